@@ -1,0 +1,59 @@
+"""survival-em: exact verification of "On Reward Function for Survival".
+
+The public API; everything not listed in ``__all__`` is private.
+"""
+
+from .errors import HorizonError, ModelError, ModelFileError, PolicyError
+from .inference import (
+    Evaluation,
+    ForwardMessages,
+    FreeEnergy,
+    backward_messages,
+    evaluate,
+    forward_messages,
+    free_energy,
+    posterior_marginals,
+    state_marginals,
+)
+from .model import SurvivalModel
+from .planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
+from .policy import (
+    Policy,
+    as_policy,
+    deterministic_policy,
+    markov_policy,
+    observation_policy,
+    policy_table,
+    uniform_policy,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "SurvivalModel",
+    "ModelError",
+    "ModelFileError",
+    "PolicyError",
+    "HorizonError",
+    "Policy",
+    "as_policy",
+    "markov_policy",
+    "deterministic_policy",
+    "observation_policy",
+    "uniform_policy",
+    "policy_table",
+    "Evaluation",
+    "ForwardMessages",
+    "FreeEnergy",
+    "evaluate",
+    "state_marginals",
+    "forward_messages",
+    "backward_messages",
+    "posterior_marginals",
+    "free_energy",
+    "ValueIteration",
+    "SurvivalDP",
+    "value_iteration",
+    "survival_dp",
+]

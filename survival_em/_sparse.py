@@ -1,0 +1,131 @@
+"""Sparse kernels shared by inference and planning (private).
+
+Two operations carry every recursion of the package:
+
+* ``matvec(op, x)``: ``y = M x`` for a CSR matrix split into row blocks, the
+  blocks multiplied on a thread pool (scipy's CSR kernel releases the GIL, so
+  two cores read the matrix at once).
+* ``log_matvec(op, log_x)``: ``log(M exp(log_x))`` exactly in log space.  The
+  fast path shifts by ``max(log_x)`` and uses ``matvec``; rows whose shifted
+  result falls below ``_EXACT_BELOW`` (so that underflowed or subnormal terms
+  could matter) are recomputed by a per-row logsumexp over their non-zeros.
+  No value is clamped: a row whose every successor has ``log_x = -inf`` is
+  ``-inf``.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["BlockedCSR", "blocked", "matvec", "log_matvec"]
+
+# Rows whose shifted sum is below this are recomputed exactly: every term that
+# underflowed is < 2.3e-308, so above the threshold their total relative weight
+# is < 1e-50 and the fast result is exact to double precision.
+_EXACT_BELOW = 1e-250
+# Below this many non-zeros a single scipy call beats the thread hand-off.
+_PARALLEL_MIN_NNZ = 200_000
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _n_threads() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=_n_threads(), thread_name_prefix="survival_em")
+    return _POOL
+
+
+class BlockedCSR(NamedTuple):
+    """A CSR matrix and row blocks that view its arrays (no copy).
+
+    matrix: the whole ``(m, n)`` CSR matrix.
+    blocks: CSR matrices over consecutive row ranges, balanced by non-zeros.
+    starts: first row of each block, length ``len(blocks) + 1``.
+    """
+
+    matrix: sp.csr_array
+    blocks: tuple
+    starts: tuple
+
+
+def blocked(matrix: sp.csr_array, n_blocks: int | None = None) -> BlockedCSR:
+    """Split a canonical CSR matrix into row blocks of about equal non-zeros."""
+    m, n = matrix.shape
+    if n_blocks is None:
+        n_blocks = _n_threads() if matrix.nnz >= _PARALLEL_MIN_NNZ else 1
+    indptr = matrix.indptr
+    targets = np.linspace(0, matrix.nnz, n_blocks + 1)
+    starts = np.searchsorted(indptr, targets[1:-1], side="left")
+    starts = np.unique(np.concatenate([[0], starts, [m]])).astype(np.int64)
+    blocks = []
+    for r0, r1 in zip(starts[:-1], starts[1:], strict=True):
+        p0, p1 = int(indptr[r0]), int(indptr[r1])
+        block = sp.csr_array(
+            (matrix.data[p0:p1], matrix.indices[p0:p1], indptr[r0 : r1 + 1] - p0),
+            shape=(int(r1 - r0), n),
+            copy=False,
+        )
+        blocks.append(block)
+    return BlockedCSR(matrix, tuple(blocks), tuple(int(s) for s in starts))
+
+
+def matvec(op: BlockedCSR, x: np.ndarray) -> np.ndarray:
+    """``M @ x`` over the row blocks of ``op``, in parallel when worth it."""
+    if len(op.blocks) == 1:
+        return op.blocks[0] @ x
+    out = np.empty(op.matrix.shape[0], dtype=np.result_type(op.matrix.dtype, x.dtype))
+    futures = [_pool().submit(block.__matmul__, x) for block in op.blocks]
+    for r0, r1, fut in zip(op.starts[:-1], op.starts[1:], futures, strict=True):
+        out[r0:r1] = fut.result()
+    return out
+
+
+def _exact_rows(matrix: sp.csr_array, rows: np.ndarray, log_x: np.ndarray) -> np.ndarray:
+    """Per-row logsumexp of ``log M[r, j] + log_x[j]`` over the non-zeros of ``rows``."""
+    sub = matrix[rows]
+    counts = np.diff(sub.indptr)
+    out = np.full(len(rows), -np.inf)
+    nonempty = counts > 0
+    if not nonempty.any():
+        return out
+    with np.errstate(divide="ignore"):
+        terms = np.log(sub.data) + log_x[sub.indices]
+    offsets = sub.indptr[:-1][nonempty]
+    row_max = np.maximum.reduceat(terms, offsets)
+    finite = np.isfinite(row_max)
+    shift = np.where(finite, row_max, 0.0)
+    rep = np.repeat(shift, counts[nonempty])
+    sums = np.add.reduceat(np.exp(terms - rep), offsets)
+    with np.errstate(divide="ignore"):
+        out[nonempty] = np.where(finite, np.log(sums) + shift, row_max)
+    return out
+
+
+def log_matvec(op: BlockedCSR, log_x: np.ndarray) -> np.ndarray:
+    """``log(M @ exp(log_x))``, exact in log space (see the module docstring)."""
+    top = np.max(log_x)
+    if not np.isfinite(top):
+        if top == -np.inf:
+            return np.full(op.matrix.shape[0], -np.inf)
+        raise FloatingPointError("log_matvec: log_x contains +inf or NaN")
+    y = matvec(op, np.exp(log_x - top))
+    with np.errstate(divide="ignore"):
+        out = np.log(y)
+    out += top
+    low = np.flatnonzero(y < _EXACT_BELOW)
+    if low.size:
+        out[low] = _exact_rows(op.matrix, low, log_x)
+    return out

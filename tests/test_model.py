@@ -1,0 +1,151 @@
+"""Model validation: every defect raises ModelError naming argument, index and value."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from numpy.testing import assert_array_equal
+
+from survival_em import ModelError, SurvivalModel
+
+
+def _chain(n_states=3, n_actions=2, seed=0):
+    rng = np.random.default_rng(seed)
+    transitions = rng.dirichlet(np.ones(n_states), size=(n_actions, n_states))
+    transitions /= transitions.sum(axis=-1, keepdims=True)
+    survival = rng.uniform(0.2, 1.0, size=n_states)
+    initial = np.full(n_states, 1.0 / n_states)
+    return transitions, survival, initial
+
+
+def test_dense_and_sparse_transitions_give_the_same_stacked_matrix():
+    transitions, survival, initial = _chain()
+    dense = SurvivalModel(transitions, survival, initial)
+    sparse = SurvivalModel([sp.csr_array(t) for t in transitions], survival, initial)
+    assert (dense.transition_matrix != sparse.transition_matrix).nnz == 0
+    assert_array_equal(dense.dense_transitions(), transitions)
+    for a in range(2):
+        assert_array_equal(dense.transitions(a).toarray(), transitions[a])
+    # Row s*A + a holds P(.|s, a).
+    assert_array_equal(dense.transition_matrix[[1 * 2 + 1]].toarray()[0], transitions[1, 1])
+
+
+def test_sizes_and_fully_observed_defaults():
+    model = SurvivalModel(*_chain(4, 3))
+    assert (model.n_states, model.n_actions, model.n_observations) == (4, 3, 4)
+    assert model.is_fully_observed and model.observations is None
+    assert model.reward.shape == (4, 3)
+    assert not model.survival_depends_on_action
+
+
+def test_arrays_are_read_only():
+    model = SurvivalModel(*_chain())
+    for arr in (model.survival, model.initial, model.reward, model.transition_matrix.data):
+        with pytest.raises(ValueError):
+            arr[0] = 0.5
+
+
+def test_input_arrays_are_copied():
+    transitions, survival, initial = _chain()
+    model = SurvivalModel(transitions, survival, initial)
+    survival[0] = 0.123
+    assert model.survival[0] != 0.123
+
+
+def test_row_not_summing_to_one_names_worst_row_and_sum():
+    transitions, survival, initial = _chain()
+    transitions[1, 2] *= 0.97
+    with pytest.raises(ModelError, match=r"`transitions\[1, 2\]` sums to 0\.97"):
+        SurvivalModel(transitions, survival, initial)
+
+
+def test_row_sum_tolerance_is_1e_12_and_explicit():
+    transitions, survival, initial = _chain()
+    transitions[0, 0, 0] += 1e-11
+    with pytest.raises(ModelError, match="sums to"):
+        SurvivalModel(transitions, survival, initial)
+    SurvivalModel(transitions, survival, initial, atol=1e-10)
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [(np.nan, r"`transitions\[0, 1, 2\]` is nan: not finite"),
+     (np.inf, r"`transitions\[0, 1, 2\]` is inf"),
+     (-0.1, r"`transitions\[0, 1, 2\]` is -0\.1: probabilities are >= 0")],
+)
+def test_bad_transition_entries(value, match):
+    transitions, survival, initial = _chain()
+    transitions[0, 1, 2] = value
+    with pytest.raises(ModelError, match=match):
+        SurvivalModel(transitions, survival, initial)
+
+
+@pytest.mark.parametrize("shape", [(2, 3), (2, 3, 4), (0, 3, 3)])
+def test_bad_transition_shapes(shape):
+    _, survival, initial = _chain()
+    with pytest.raises(ModelError, match="`transitions"):
+        SurvivalModel(np.ones(shape) / shape[-1], survival, initial)
+
+
+def test_sparse_sequence_of_mismatched_shapes():
+    transitions, survival, initial = _chain()
+    with pytest.raises(ModelError, match=r"`transitions\[1\]` has shape \(2, 2\)"):
+        SurvivalModel([sp.csr_array(transitions[0]), sp.eye(2, format="csr")], survival, initial)
+
+
+@pytest.mark.parametrize(
+    ("value", "reason"),
+    [(0.0, "log 0 has no reward"), (1.5, r"\(0, 1\]"), (-0.2, r"\(0, 1\]"), (np.nan, "nan")],
+)
+def test_survival_outside_unit_interval(value, reason):
+    transitions, survival, initial = _chain()
+    survival[2] = value
+    with pytest.raises(ModelError, match=rf"`survival\[2\]` is .*{reason}"):
+        SurvivalModel(transitions, survival, initial)
+
+
+def test_survival_per_state_action_and_bad_shape():
+    transitions, _, initial = _chain()
+    model = SurvivalModel(transitions, np.full((3, 2), 0.5), initial)
+    assert model.survival_depends_on_action
+    with pytest.raises(ModelError, match=r"`survival` has shape \(3, 3\)"):
+        SurvivalModel(transitions, np.full((3, 3), 0.5), initial)
+    bad = np.full((3, 2), 0.5)
+    bad[1, 1] = 0.0
+    with pytest.raises(ModelError, match=r"`survival\[1, 1\]` is 0\.0"):
+        SurvivalModel(transitions, bad, initial)
+
+
+def test_initial_off_the_simplex():
+    transitions, survival, _ = _chain()
+    with pytest.raises(ModelError, match=r"`initial` sums to 0\.8999"):
+        SurvivalModel(transitions, survival, [0.3, 0.3, 0.3])
+    with pytest.raises(ModelError, match=r"`initial\[1\]` is -0\.5"):
+        SurvivalModel(transitions, survival, [1.0, -0.5, 0.5])
+    with pytest.raises(ModelError, match=r"`initial` has shape \(2,\)"):
+        SurvivalModel(transitions, survival, [0.5, 0.5])
+
+
+def test_observations_validated():
+    transitions, survival, initial = _chain()
+    obs = np.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
+    model = SurvivalModel(transitions, survival, initial, obs)
+    assert model.n_observations == 2 and not model.is_fully_observed
+    bad = obs.copy()
+    bad[1] = [0.5, 0.4]
+    with pytest.raises(ModelError, match=r"`observations\[1\]` sums to 0\.9"):
+        SurvivalModel(transitions, survival, initial, bad)
+    with pytest.raises(ModelError, match=r"`observations` has shape \(2, 2\)"):
+        SurvivalModel(transitions, survival, initial, obs[:2])
+
+
+def test_labels_must_match_sizes():
+    transitions, survival, initial = _chain()
+    model = SurvivalModel(transitions, survival, initial, action_labels=["stay", "go"],
+                          state_labels=["a", "b", "c"])
+    assert list(model.action_labels) == ["stay", "go"]
+    with pytest.raises(ModelError, match="`action_labels` has"):
+        SurvivalModel(transitions, survival, initial, action_labels=["only one"])
+
+
+def test_model_error_is_a_value_error():
+    assert issubclass(ModelError, ValueError)
