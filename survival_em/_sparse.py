@@ -127,5 +127,12 @@ def log_matvec(op: BlockedCSR, log_x: np.ndarray) -> np.ndarray:
     out += top
     low = np.flatnonzero(y < _EXACT_BELOW)
     if low.size:
-        out[low] = _exact_rows(op.matrix, low, log_x)
+        finite = np.isfinite(log_x)
+        if not finite.all():
+            # A row whose every successor is -inf is exactly -inf (y = 0 there);
+            # only rows that reach a finite entry need the exact sum.
+            reach = matvec(op, finite.astype(np.float64))
+            low = low[reach[low] > 0]
+        if low.size:
+            out[low] = _exact_rows(op.matrix, low, log_x)
     return out

@@ -141,9 +141,8 @@ def load_model(path: str | os.PathLike) -> SurvivalModel:
                                shape=(n_s, n_o))
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelFileError(f"`path` {str(path)!r}: inconsistent arrays ({exc})") from exc
-    transitions = [tm[a::n_a] for a in range(n_a)]
     model = SurvivalModel(
-        transitions, arrays["survival"], arrays["initial"], obs,
+        tm, arrays["survival"], arrays["initial"], obs,
         **{name: arrays.get(name) for name in _LABELS},
         metadata=header.get("metadata") or {},
     )

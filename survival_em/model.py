@@ -77,13 +77,41 @@ def _canonical_csr(matrix, shape: tuple[int, int]) -> sp.csr_array:
 
 
 def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int]:
-    """Validate ``transitions`` and stack it into the ``(S*A, S)`` CSR matrix."""
+    """Validate ``transitions`` and stack it into the ``(S*A, S)`` CSR matrix.
+
+    Accepted: a dense ``(A, S, S)`` array; a sequence of ``A`` (sparse or dense)
+    ``(S, S)`` matrices; or one sparse ``(S*A, S)`` matrix already in the stacked
+    layout (row ``s*A + a``), which is used as it is (no reordering).
+    """
+    if sp.issparse(transitions) and transitions.ndim == 2:
+        rows_total, n_states = transitions.shape
+        if n_states == 0 or rows_total % n_states:
+            raise ModelError(
+                f"`transitions` has shape {transitions.shape}: a stacked matrix must be (S*A, S)"
+            )
+        n_actions = rows_total // n_states
+        stacked = _canonical_csr(transitions, (rows_total, n_states))
+    else:
+        stacked, n_states, n_actions = _stack(transitions)
+    row = np.repeat(np.arange(stacked.shape[0]), np.diff(stacked.indptr))
+
+    def entry(k):  # stacked non-zero k -> (a, s, s')
+        return (row[k] % n_actions, row[k] // n_actions, stacked.indices[k])
+
+    _check_finite_nonneg("transitions", stacked.data, entry)
+    sums = np.bincount(row, weights=stacked.data, minlength=stacked.shape[0])
+    _check_rows_sum_to_one(
+        "transitions", sums, lambda r: (r % n_actions, r // n_actions), atol)
+    return stacked, n_states, n_actions
+
+
+def _stack(transitions) -> tuple[sp.csr_array, int, int]:
     if isinstance(transitions, np.ndarray) or not isinstance(transitions, Sequence):
         dense = np.asarray(transitions)
         if dense.ndim != 3 or dense.shape[1] != dense.shape[2]:
             raise ModelError(
-                f"`transitions` has shape {dense.shape}: expected (A, S, S) or a sequence "
-                "of A sparse (S, S) matrices"
+                f"`transitions` has shape {dense.shape}: expected (A, S, S), a sequence "
+                "of A sparse (S, S) matrices, or a stacked sparse (S*A, S) matrix"
             )
         if not np.issubdtype(dense.dtype, np.number) or np.iscomplexobj(dense):
             raise ModelError(f"`transitions` has dtype {dense.dtype}: expected real numbers")
@@ -93,29 +121,16 @@ def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int
     if not mats:
         raise ModelError("`transitions` is empty: need at least one action")
     n_actions = len(mats)
-    n_states = mats[0].shape[0]
+    n_states = mats[0].shape[0] if mats[0].ndim == 2 else 0
     if n_states == 0:
         raise ModelError("`transitions` has 0 states")
-    blocks = []
     for a, mat in enumerate(mats):
         if mat.ndim != 2 or mat.shape != (n_states, n_states):
             raise ModelError(
                 f"`transitions[{a}]` has shape {mat.shape}: expected ({n_states}, {n_states})"
             )
-        block = _canonical_csr(mat, (n_states, n_states))
-        data = block.data
-        rows = np.repeat(np.arange(n_states), np.diff(block.indptr))
-        cols = block.indices
-
-        def index_of(k, a=a, rows=rows, cols=cols):
-            return (a, rows[k], cols[k])
-
-        _check_finite_nonneg("transitions", data, index_of)
-        sums = np.asarray(block.sum(axis=1)).ravel()
-        _check_rows_sum_to_one("transitions", sums, lambda k, a=a: (a, k), atol)
-        blocks.append(block)
-    # Row s*A + a of the stacked matrix is row s of action a.
-    stacked = sp.vstack(blocks, format="csr")  # row a*S + s
+    # Interleave: row s*A + a of the result is row s of action a.
+    stacked = sp.vstack([sp.csr_array(m, dtype=np.float64) for m in mats], format="csr")
     order = (np.arange(n_states)[:, None] + n_states * np.arange(n_actions)[None, :]).ravel()
     return _canonical_csr(stacked[order], (n_states * n_actions, n_states)), n_states, n_actions
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import _backups as bk
 from .errors import HorizonError
-from .inference import _check_horizon
+from .inference import _check_horizon, _Sum
 from .model import SurvivalModel
 from .policy import Policy, deterministic_policy
 
@@ -112,7 +112,7 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
     gamma = float(discount)
     v = np.zeros(model.n_states)
     stop = tol * (1 - gamma) / gamma
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
         q = model.reward + gamma * bk.expected_next(model, v)
         v_new = q.max(axis=1)
         delta = float(np.max(np.abs(v_new - v)))
@@ -144,14 +144,18 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     history-dependent policies, so this is the optimum of the survival problem.
     """
     horizon = _check_horizon(horizon)
-    log_w = np.zeros(model.n_states)
+    # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
+    z, shift = np.zeros(model.n_states), _Sum()
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        q = bk.log_q_values(model, log_w)
+        q = bk.log_q_values(model, z)
         actions[t] = np.argmax(q, axis=1)
-        log_w = np.take_along_axis(q, actions[t][:, None], axis=1)[:, 0]
+        z = np.take_along_axis(q, actions[t][:, None], axis=1)[:, 0]
+        top = float(np.max(z))
+        z -= top
+        shift.add(top)
     return SurvivalDP(
-        log_survival=bk.log_total(model.log_initial + log_w),
-        state_log_survival=log_w,
+        log_survival=bk.log_total(model.log_initial + z) + shift.value,
+        state_log_survival=z + shift.value,
         policy=deterministic_policy(model, actions),
     )

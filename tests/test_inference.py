@@ -64,7 +64,7 @@ def test_free_energy_and_both_kls_match_trajectory_sums(data):
     assert_allclose(exact.log_survival, oracle.log_survival, **TOL)
 
 
-@given(model_and_policy(max_states=6, max_horizon=8))
+@given(model_and_policy(max_states=6, max_horizon=8, max_trajectories=None))
 def test_backward_messages_give_the_same_log_survival_as_the_forward_pass(mp):
     log_beta = backward_messages(mp.model, mp.policy, mp.horizon)
     from scipy.special import logsumexp
@@ -74,7 +74,7 @@ def test_backward_messages_give_the_same_log_survival_as_the_forward_pass(mp):
     assert np.all(log_beta[-1] == 0.0)
 
 
-@given(model_and_policy(max_states=6, max_horizon=8))
+@given(model_and_policy(max_states=6, max_horizon=8, max_trajectories=None))
 def test_filtered_messages_are_distributions(mp):
     fwd = forward_messages(mp.model, mp.policy, mp.horizon)
     assert_allclose(np.exp(fwd.log_filtered).sum(axis=1), 1.0, atol=1e-12)
@@ -85,7 +85,7 @@ def test_filtered_messages_are_distributions(mp):
 
 @given(st.data())
 def test_decomposition_log_survival_equals_neg_free_energy_plus_kl(data):
-    mp = data.draw(model_and_policy(max_states=8, max_horizon=12))
+    mp = data.draw(model_and_policy(max_states=8, max_horizon=12, max_trajectories=None))
     q = data.draw(policies(mp.model, mp.horizon, time_varying=True, deterministic=False))
     fe = free_energy(mp.model, q, mp.policy, mp.horizon)
     assert_allclose(fe.log_survival, evaluate(mp.model, mp.policy, mp.horizon).log_survival,
@@ -97,7 +97,7 @@ def test_decomposition_log_survival_equals_neg_free_energy_plus_kl(data):
         assert fe.neg_free_energy == -np.inf
 
 
-@given(model_and_policy(max_states=8, max_horizon=12))
+@given(model_and_policy(max_states=8, max_horizon=12, max_trajectories=None))
 def test_jensen_gap_is_the_kl_of_the_prior_to_its_posterior(mp):
     ev = evaluate(mp.model, mp.policy, mp.horizon)
     fe = free_energy(mp.model, mp.policy, mp.policy, mp.horizon)

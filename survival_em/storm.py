@@ -1,0 +1,386 @@
+"""Storm as an independent checker: DRN export and step-bounded model checking.
+
+The survival problem of a :class:`~survival_em.model.SurvivalModel` is a
+bounded reachability problem of an MDP with one extra absorbing state
+``dead`` (index ``S``): from ``s`` under ``a``
+
+    P⁺(s' | s, a)   = p(s, a) · P(s' | s, a)     for s' < S,
+    P⁺(dead | s, a) = 1 − p(s, a),               P⁺(dead | dead, ·) = 1,
+
+so that, with A₁ .. A_T drawn from (s₀, a₀) .. (s_{T−1}, a_{T−1}),
+
+    W₀(s) = max_π P(A₁ = … = A_T = 1 | s₀ = s) = 1 − Pmin_s[F≤T "dead"]
+          = Pmax_s[F[T,T] ¬"dead"],
+    max_π log P(Ā_T | π) = log Σ_s P(s₀ = s) W₀(s),
+
+which is what :func:`~survival_em.planning.survival_dp` computes by the
+multiplicative DP (``state_log_survival = log W₀``). The value-iteration
+analogue is Storm's ``Rmax=? [C≤T]`` on the model's own MDP with the
+state-action reward r(s, a) = log p(s, a), equal to
+:func:`~survival_em.planning.value_iteration` with ``horizon=T``.
+
+Observations are ignored: Storm gets the fully observed MDP, as ``survival_dp``
+and ``value_iteration`` do.
+
+Storm computes step-bounded properties of MDPs by exactly T rounds of
+multiply-and-reduce (``SparseNondeterministicStepBoundedHorizonHelper`` →
+``Multiplier::repeatedMultiplyAndReduce``), and ``C≤T`` likewise, with no
+convergence test; the min-max solver method of the environment applies to
+unbounded properties only, so no environment setting is needed for exact
+iteration.  The complement ``1 − Pmin`` has an absolute error of a few ulp of 1,
+so its ``log_survival`` agrees with the DP to about ``1e-16·T / Σ_s P(s₀=s) W₀(s)``;
+the ``F[T,T]`` form keeps the relative precision (:func:`storm_max_survival`).
+
+``stormpy`` is an optional dependency (the ``test`` and ``bench`` extras); it is
+imported inside the functions.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from .inference import _check_horizon
+from .model import SurvivalModel
+
+__all__ = [
+    "DEAD_LABEL",
+    "INIT_LABEL",
+    "REWARD_MODEL",
+    "StormResult",
+    "StormRewardResult",
+    "to_drn",
+    "storm_model",
+    "storm_max_survival",
+    "storm_expected_log_reward",
+]
+
+#: Label of the absorbing state ``S`` entered when the agent dies.
+DEAD_LABEL = "dead"
+#: Label of the states with ``initial[s] > 0``.
+INIT_LABEL = "init"
+#: Name of the state-action reward model r(s, a) = log p(s, a).
+REWARD_MODEL = "reward"
+
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+class StormResult(NamedTuple):
+    """Storm's optimal survival W₀(s) for every state, from :func:`storm_max_survival`.
+
+    log_survival: log Σ_s P(s₀=s) W₀(s) = max_π log P(Ā_T | π).
+    state_survival: W₀(s) = 1 − Pmin_s[F≤T "dead"] (``method="complement"``) or
+        Pmax_s[F[T,T] ¬"dead"] (``method="direct"``), shape (S,) (the dead state dropped).
+    build_seconds: wall time to build the Storm model (components or DRN parse).
+    check_seconds: wall time of ``stormpy.model_checking``.
+    """
+
+    log_survival: float
+    state_survival: np.ndarray
+    build_seconds: float
+    check_seconds: float
+
+
+class StormRewardResult(NamedTuple):
+    """Storm's ``Rmax=? [C≤T]`` with the reward r(s, a) = log p(s, a).
+
+    value: Σ_s P(s₀=s) V₀(s) = max_π T·J_T(π).
+    state_values: V₀(s) = max_π E_π[Σ_{t<T} r(sₜ, aₜ) | s₀ = s], shape (S,).
+    build_seconds: wall time to build the Storm model.
+    check_seconds: wall time of ``stormpy.model_checking``.
+    """
+
+    value: float
+    state_values: np.ndarray
+    build_seconds: float
+    check_seconds: float
+
+
+def _stormpy():
+    try:
+        import stormpy
+        import stormpy.datastructures
+        import stormpy.models
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "survival_em.storm needs stormpy (the Storm model checker's Python API); "
+            "install it with `pip install stormpy` (or `pip install survival-em[test]`)"
+        ) from err
+    return stormpy
+
+
+def _row_survival(model: SurvivalModel) -> np.ndarray:
+    """p(s, a) for row ``s*A + a`` of the transition matrix, shape (S*A,)."""
+    p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
+    return np.broadcast_to(p, (model.n_states, model.n_actions)).reshape(-1)
+
+
+def _survival_matrix(model: SurvivalModel) -> sp.csr_array:
+    """The ``(S*A + 1, S + 1)`` matrix P⁺ with the dead state ``S``, CSR, sorted.
+
+    Row ``s*A + a`` holds p(s,a)·P(·|s,a) in columns ``< S`` and 1 − p(s,a) in
+    column ``S`` (absent when p = 1); the last row is the dead self-loop.
+    """
+    m = model.transition_matrix
+    n_s, n_rows = model.n_states, m.shape[0]
+    p = _row_survival(model)
+    alive = sp.csr_array((m.data * np.repeat(p, np.diff(m.indptr)), m.indices, m.indptr),
+                         shape=m.shape)
+    die = 1.0 - p
+    dying = np.flatnonzero(die > 0)
+    to_dead = sp.csr_array((die[dying], (dying, np.zeros_like(dying))), shape=(n_rows, 1))
+    loop = sp.csr_array((np.ones(1), (np.zeros(1, int), np.full(1, n_s))), shape=(1, n_s + 1))
+    out = sp.vstack([sp.hstack([alive, to_dead], format="csr"), loop], format="csr")
+    out.sort_indices()
+    return out
+
+
+def _action_names(model: SurvivalModel) -> list[str]:
+    labels = model.action_labels
+    if labels is not None:
+        names = [str(x) for x in labels]
+        if all(_TOKEN.match(n) for n in names) and len(set(names)) == len(names):
+            return names
+    return [str(a) for a in range(model.n_actions)]
+
+
+def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
+    """The survival MDP (with the absorbing ``dead`` state) in Storm's DRN format.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        Its observations, if any, are ignored (the fully observed MDP is written).
+    path : str or path-like, optional
+        Where to write the text as well (UTF-8); the text is returned either way.
+
+    Returns
+    -------
+    str
+        The DRN text, ``@type: MDP`` with ``@nr_states`` = S + 1 and
+        ``@nr_choices`` = S·A + 1: states ``0 .. S−1`` in model order, each with
+        its A actions in order (named by ``model.action_labels`` when these are
+        distinct identifiers, else ``0 .. A−1``), and the dead state ``S`` with
+        one ``__NOLABEL__`` self-loop. The label ``init`` marks the states with
+        ``initial[s] > 0`` and ``dead`` the dead state; Storm computes a value
+        for every state and :func:`storm_max_survival` weights them by
+        ``initial``. There are no reward models.
+
+    Notes
+    -----
+    Row ``s·A + a`` lists ``s' : p(s,a)·P(s'|s,a)`` for the support of
+    P(·|s,a) in increasing ``s'``, then ``S : 1 − p(s,a)`` when p(s,a) < 1.
+    Each probability is one float64 (the product is rounded once) written with
+    ``repr``, which round-trips exactly through Storm's parser
+    (``boost::lexical_cast<double>``), so the DRN route builds the same matrix
+    as :func:`storm_model`.
+    """
+    matrix = _survival_matrix(model)
+    n_s, n_a = model.n_states, model.n_actions
+    names = _action_names(model)
+    indptr, cols, vals = matrix.indptr.tolist(), matrix.indices.tolist(), matrix.data.tolist()
+    initial = model.initial
+    lines = [
+        "// survival_em.storm.to_drn: the survival MDP of a SurvivalModel",
+        f"// state {n_s} is the absorbing dead state; P(dead | s, a) = 1 - p(s, a)",
+        "@type: MDP",
+        "@parameters",
+        "",
+        "@nr_states",
+        str(n_s + 1),
+        "@nr_choices",
+        str(n_s * n_a + 1),
+        "@model",
+    ]
+    append = lines.append
+    row = 0
+    for s in range(n_s):
+        append(f"state {s} {INIT_LABEL}" if initial[s] > 0 else f"state {s}")
+        for a in range(n_a):
+            append(f"\taction {names[a]}")
+            for k in range(indptr[row], indptr[row + 1]):
+                append(f"\t\t{cols[k]} : {vals[k]!r}")
+            row += 1
+    append(f"state {n_s} {DEAD_LABEL}")
+    append("\taction __NOLABEL__")
+    append(f"\t\t{n_s} : 1.0")
+    text = "\n".join(lines) + "\n"
+    if path is not None:
+        Path(path).write_text(text, encoding="utf-8")
+    return text
+
+
+def _sparse_matrix(stormpy, matrix: sp.csr_array, group_size: int, n_groups: int):
+    """A stormpy ``SparseMatrix`` with row groups ``0, A, 2A, …`` (one per state)."""
+    builder = stormpy.datastructures.SparseMatrixBuilder[float](
+        rows=matrix.shape[0], columns=matrix.shape[1], entries=matrix.nnz,
+        force_dimensions=True, has_custom_row_grouping=True, row_groups=n_groups,
+    )
+    rows = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
+    groups = np.arange(n_groups) * group_size
+    builder.add_next_values(rows.tolist(), matrix.indices.tolist(), matrix.data.tolist(),
+                            groups.tolist())
+    return builder.build()
+
+
+def storm_model(model: SurvivalModel, *, dead_state: bool = True):
+    """Build the stormpy sparse MDP directly from the arrays (no DRN file).
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        Its observations, if any, are ignored.
+    dead_state : bool
+        True (default): the survival MDP P⁺ of :func:`to_drn`, same numbers,
+        states, choices and labels (``init``, ``dead``). False: the model's own
+        MDP P (S states, S·A choices, label ``init``) with the state-action
+        reward model ``"reward"`` holding r(s, a) = log p(s, a), for
+        ``Rmax=? [C≤T]`` (:func:`storm_expected_log_reward`).
+
+    Returns
+    -------
+    stormpy.models.SparseMdp
+    """
+    stormpy = _stormpy()
+    models = stormpy.models
+    n_s, n_a = model.n_states, model.n_actions
+    if dead_state:
+        matrix = _sparse_matrix(stormpy, _survival_matrix(model), n_a, n_s + 1)
+        labeling = models.StateLabeling(n_s + 1)
+        labeling.add_label(DEAD_LABEL)
+        labeling.add_label_to_state(DEAD_LABEL, n_s)
+        rewards = {}
+    else:
+        matrix = _sparse_matrix(stormpy, model.transition_matrix, n_a, n_s)
+        labeling = models.StateLabeling(n_s)
+        rewards = {REWARD_MODEL: models.SparseRewardModel[float](
+            optional_state_action_reward_vector=model.reward.reshape(-1).tolist())}
+    labeling.add_label(INIT_LABEL)
+    for s in np.flatnonzero(model.initial > 0).tolist():
+        labeling.add_label_to_state(INIT_LABEL, s)
+    components = models.SparseModelComponents[float](
+        transition_matrix=matrix, state_labeling=labeling, reward_models=rewards)
+    return models.SparseMdp[float](components)
+
+
+def _check_all_states(stormpy, mdp, formula: str) -> tuple[np.ndarray, float]:
+    prop = stormpy.parse_properties(formula)[0]
+    start = time.perf_counter()
+    result = stormpy.model_checking(mdp, prop, only_initial_states=False)
+    seconds = time.perf_counter() - start
+    return np.asarray(result.get_value_vector(), dtype=np.float64), seconds
+
+
+def storm_max_survival(model: SurvivalModel, horizon: int, *, method: str = "complement",
+                       via: str = "components") -> StormResult:
+    """max_π log P(Ā_T | π) by Storm, from the survival MDP P⁺ of :func:`to_drn`.
+
+    ``method="complement"`` (default) checks ``Pmin=? [F≤T "dead"]`` and takes
+
+        W₀(s) = 1 − Pmin_s[F≤T "dead"],   log_survival = log Σ_s P(s₀=s) W₀(s);
+
+    Storm iterates the probabilities of dying,
+    x_{k+1}(s) = min_a [1 − p(s,a) + Σ_{s'} p(s,a) P(s'|s,a) x_k(s')], x₀ = 0,
+    T times, on the states from which dying within T steps has positive
+    probability under every scheduler.  ``method="direct"`` checks
+    ``Pmax=? [F[T,T] !"dead"]`` (alive at step T; ``dead`` is absorbing, so
+    alive at T means A₁ = … = A_T = 1), which Storm iterates as survival
+    probabilities, with no complement.
+
+    Independent of :func:`~survival_em.planning.survival_dp`, which computes
+    ``log W₀`` in log space.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    horizon : int
+        T ≥ 1, the number of survival draws A₁ .. A_T.
+    method : {"complement", "direct"}
+        The property checked (above).
+    via : {"components", "drn"}
+        Build the Storm model with :func:`storm_model` (default, fast) or by
+        writing :func:`to_drn` to a temporary file and parsing it with
+        ``stormpy.build_model_from_drn``; both give the same matrix.
+
+    Returns
+    -------
+    StormResult
+
+    Notes
+    -----
+    Precision: the complement has an absolute error of a few ulp of 1 (about
+    1e-16·T), so it matches ``exp(state_log_survival)`` to ~1e-15 absolute but
+    ``log_survival`` only to ~1e-16·T / Σ_s P(s₀=s) W₀(s); a survival below
+    ~1e-16 is lost (``1 − Pmin`` may then be 0 or a few ulp below 0, and
+    ``log_survival`` −inf or nan: nothing is clamped).  ``"direct"`` keeps the
+    relative precision, so its logs match the DP to ~1e-16·T absolute, until
+    the survival underflows float64 (below ~1e-308), where the log-space DP
+    still works.
+    """
+    horizon = _check_horizon(horizon)
+    formulas = {
+        "complement": f'Pmin=? [F<={horizon} "{DEAD_LABEL}"]',
+        "direct": f'Pmax=? [F[{horizon},{horizon}] !"{DEAD_LABEL}"]',
+    }
+    if method not in formulas:
+        raise ValueError(f"`method` is {method!r}: expected 'complement' or 'direct'")
+    if via not in ("components", "drn"):
+        raise ValueError(f"`via` is {via!r}: expected 'components' or 'drn'")
+    stormpy = _stormpy()
+    start = time.perf_counter()
+    if via == "components":
+        mdp = storm_model(model)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "survival.drn"
+            to_drn(model, path)
+            mdp = stormpy.build_model_from_drn(str(path))
+    build_seconds = time.perf_counter() - start
+    values, check_seconds = _check_all_states(stormpy, mdp, formulas[method])
+    values = values[: model.n_states]
+    state_survival = 1.0 - values if method == "complement" else values
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_survival = float(np.log(model.initial @ state_survival))
+    return StormResult(
+        log_survival=log_survival, state_survival=state_survival,
+        build_seconds=build_seconds, check_seconds=check_seconds,
+    )
+
+
+def storm_expected_log_reward(model: SurvivalModel, horizon: int) -> StormRewardResult:
+    """max_π T·J_T(π) by Storm: ``R{"reward"}max=? [C≤T]`` with r = log p.
+
+        V₀(s) = max_π E_π[Σ_{t<T} log p(sₜ, aₜ) | s₀ = s],   value = Σ_s P(s₀=s) V₀(s),
+
+    the quantity of :func:`~survival_em.planning.value_iteration` with
+    ``horizon=T``, on the model's own MDP (no dead state; Storm accepts the
+    negative rewards for step-bounded cumulative rewards).
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    horizon : int
+        T ≥ 1.
+
+    Returns
+    -------
+    StormRewardResult
+    """
+    horizon = _check_horizon(horizon)
+    stormpy = _stormpy()
+    start = time.perf_counter()
+    mdp = storm_model(model, dead_state=False)
+    build_seconds = time.perf_counter() - start
+    values, check_seconds = _check_all_states(
+        stormpy, mdp, f'R{{"{REWARD_MODEL}"}}max=? [C<={horizon}]')
+    return StormRewardResult(
+        value=float(model.initial @ values), state_values=values,
+        build_seconds=build_seconds, check_seconds=check_seconds,
+    )
