@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BlockedCSR", "blocked", "matvec", "log_matvec"]
+__all__ = ["BlockedCSR", "blocked", "map_blocks", "matvec", "log_matvec", "exact_rows"]
 
 # Rows whose shifted sum is below this are recomputed exactly: every term that
 # underflowed is < 2.3e-308, so above the threshold their total relative weight
@@ -54,21 +54,28 @@ class BlockedCSR(NamedTuple):
     matrix: the whole ``(m, n)`` CSR matrix.
     blocks: CSR matrices over consecutive row ranges, balanced by non-zeros.
     starts: first row of each block, length ``len(blocks) + 1``.
+    log_min_coefficient: log of the smallest stored entry (0 when there is none).
     """
 
     matrix: sp.csr_array
     blocks: tuple
     starts: tuple
+    log_min_coefficient: float
 
 
-def blocked(matrix: sp.csr_array, n_blocks: int | None = None) -> BlockedCSR:
-    """Split a canonical CSR matrix into row blocks of about equal non-zeros."""
+def blocked(matrix: sp.csr_array, n_blocks: int | None = None, align: int = 1) -> BlockedCSR:
+    """Split a canonical CSR matrix into row blocks of about equal non-zeros.
+
+    Block boundaries fall on multiples of ``align`` (``A`` for the ``(S*A, S)``
+    transition matrix, so that each block holds whole states).
+    """
     m, n = matrix.shape
     if n_blocks is None:
         n_blocks = _n_threads() if matrix.nnz >= _PARALLEL_MIN_NNZ else 1
     indptr = matrix.indptr
     targets = np.linspace(0, matrix.nnz, n_blocks + 1)
     starts = np.searchsorted(indptr, targets[1:-1], side="left")
+    starts = (starts // align) * align
     starts = np.unique(np.concatenate([[0], starts, [m]])).astype(np.int64)
     blocks = []
     for r0, r1 in zip(starts[:-1], starts[1:], strict=True):
@@ -79,7 +86,25 @@ def blocked(matrix: sp.csr_array, n_blocks: int | None = None) -> BlockedCSR:
             copy=False,
         )
         blocks.append(block)
-    return BlockedCSR(matrix, tuple(blocks), tuple(int(s) for s in starts))
+    log_min = float(np.log(matrix.data.min())) if matrix.nnz else 0.0
+    return BlockedCSR(matrix, tuple(blocks), tuple(int(s) for s in starts), log_min)
+
+
+def map_blocks(op: BlockedCSR, x: np.ndarray, fn) -> list:
+    """``[fn(r0, r1, M[r0:r1] @ x) for each block]``, the blocks on the thread pool.
+
+    ``fn`` runs in the worker thread, so element-wise work after the product
+    (numpy releases the GIL) is split across the cores with it.
+    """
+    pairs = list(zip(op.starts[:-1], op.starts[1:], strict=True))
+    if len(op.blocks) == 1:
+        return [fn(0, pairs[0][1], op.blocks[0] @ x)]
+
+    def work(k):
+        r0, r1 = pairs[k]
+        return fn(r0, r1, op.blocks[k] @ x)
+
+    return [f.result() for f in [_pool().submit(work, k) for k in range(len(op.blocks))]]
 
 
 def matvec(op: BlockedCSR, x: np.ndarray) -> np.ndarray:
@@ -87,13 +112,15 @@ def matvec(op: BlockedCSR, x: np.ndarray) -> np.ndarray:
     if len(op.blocks) == 1:
         return op.blocks[0] @ x
     out = np.empty(op.matrix.shape[0], dtype=np.result_type(op.matrix.dtype, x.dtype))
-    futures = [_pool().submit(block.__matmul__, x) for block in op.blocks]
-    for r0, r1, fut in zip(op.starts[:-1], op.starts[1:], futures, strict=True):
-        out[r0:r1] = fut.result()
+
+    def store(r0, r1, y):
+        out[r0:r1] = y
+
+    map_blocks(op, x, store)
     return out
 
 
-def _exact_rows(matrix: sp.csr_array, rows: np.ndarray, log_x: np.ndarray) -> np.ndarray:
+def exact_rows(matrix: sp.csr_array, rows: np.ndarray, log_x: np.ndarray) -> np.ndarray:
     """Per-row logsumexp of ``log M[r, j] + log_x[j]`` over the non-zeros of ``rows``."""
     sub = matrix[rows]
     counts = np.diff(sub.indptr)
@@ -114,25 +141,37 @@ def _exact_rows(matrix: sp.csr_array, rows: np.ndarray, log_x: np.ndarray) -> np
     return out
 
 
-def log_matvec(op: BlockedCSR, log_x: np.ndarray) -> np.ndarray:
-    """``log(M @ exp(log_x))``, exact in log space (see the module docstring)."""
-    top = np.max(log_x)
+def log_matvec(op: BlockedCSR, log_x: np.ndarray, top: float | None = None,
+               scaled: np.ndarray | None = None) -> np.ndarray:
+    """``log(M @ exp(log_x))``, exact in log space (see the module docstring).
+
+    ``top = max(log_x)`` and ``scaled = exp(log_x − top)`` may be passed when the
+    caller has them already.
+    """
+    if top is None:
+        top = float(np.max(log_x))
     if not np.isfinite(top):
         if top == -np.inf:
             return np.full(op.matrix.shape[0], -np.inf)
         raise FloatingPointError("log_matvec: log_x contains +inf or NaN")
-    y = matvec(op, np.exp(log_x - top))
+    if scaled is None:
+        scaled = np.exp(log_x - top)
+    y = matvec(op, scaled)
     with np.errstate(divide="ignore"):
         out = np.log(y)
     out += top
     low = np.flatnonzero(y < _EXACT_BELOW)
     if low.size:
         finite = np.isfinite(log_x)
-        if not finite.all():
-            # A row whose every successor is -inf is exactly -inf (y = 0 there);
-            # only rows that reach a finite entry need the exact sum.
+        if finite.all():
+            pass  # y = 0 can only be underflow: every low row gets the exact sum
+        elif float(log_x[finite].min()) - top + op.log_min_coefficient > -700.0:
+            # No product M[i, j]·exp(log_x[j] − top) with a finite input underflows,
+            # so a row with y = 0 has only -inf inputs and is exactly -inf.
+            low = low[y[low] > 0]
+        else:
             reach = matvec(op, finite.astype(np.float64))
             low = low[reach[low] > 0]
-        if low.size:
-            out[low] = _exact_rows(op.matrix, low, log_x)
+    if low.size:
+        out[low] = exact_rows(op.matrix, low, log_x)
     return out

@@ -171,12 +171,16 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     for t, probs, log_probs in _steps(model, pol, horizon):
         weights = d[:, None] * probs
         reward_total.add(float(np.sum(weights * model.reward)))
-        log_w = log_f[:, None] + log_probs + model.reward
-        log_c = bk.log_total(log_w)
+        log_w = log_f[:, None] + log_probs
+        log_w += model.reward
+        top = float(np.max(log_w))
+        scaled = np.exp(log_w - top)
+        log_c = float(np.log(scaled.sum())) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
             d = bk.push_forward(model, weights)
-            log_f = bk.log_push_forward(model, log_w) - log_c
+            log_f = bk.log_push_forward(model, log_w, top, scaled)
+            log_f -= log_c
     curve = np.exp(log_curve)
     return Evaluation(
         log_survival=float(log_curve[-1]),

@@ -351,7 +351,7 @@ class SurvivalModel:
     @cached_property
     def _backward_op(self) -> _sparse.BlockedCSR:
         """Blocks of ``transition_matrix`` for ``(P v)[s*A + a] = Σ_{s'} P(s'|s,a) v(s')``."""
-        return _sparse.blocked(self._matrix)
+        return _sparse.blocked(self._matrix, align=self._n_actions)
 
     @cached_property
     def _forward_op(self) -> _sparse.BlockedCSR:

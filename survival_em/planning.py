@@ -93,9 +93,7 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     v = np.zeros(model.n_states)
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        q = bk.q_values(model, v)
-        actions[t] = np.argmax(q, axis=1)
-        v = np.take_along_axis(q, actions[t][:, None], axis=1)[:, 0]
+        v, actions[t] = bk.greedy_backup(model, v)
     return ValueIteration(
         value=float(model.initial @ v), state_values=v,
         policy=deterministic_policy(model, actions), horizon=horizon, discount=None,
@@ -113,8 +111,7 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
     v = np.zeros(model.n_states)
     stop = tol * (1 - gamma) / gamma
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
-        q = model.reward + gamma * bk.expected_next(model, v)
-        v_new = q.max(axis=1)
+        v_new, _ = bk.greedy_backup(model, v, gamma)
         delta = float(np.max(np.abs(v_new - v)))
         v = v_new
         if delta <= stop:
@@ -124,8 +121,7 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
             f"`max_iterations` ({max_iterations}) reached with ‖ΔV‖ = {delta:.3g} > "
             f"{stop:.3g}; raise it or `tol`"
         )
-    q = model.reward + gamma * bk.expected_next(model, v)
-    actions = np.argmax(q, axis=1)
+    _, actions = bk.greedy_backup(model, v, gamma)
     return ValueIteration(
         value=float(model.initial @ v), state_values=v,
         policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
@@ -148,9 +144,7 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     z, shift = np.zeros(model.n_states), _Sum()
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        q = bk.log_q_values(model, z)
-        actions[t] = np.argmax(q, axis=1)
-        z = np.take_along_axis(q, actions[t][:, None], axis=1)[:, 0]
+        z, actions[t] = bk.max_actions(bk.log_q_values(model, z))
         top = float(np.max(z))
         z -= top
         shift.add(top)
