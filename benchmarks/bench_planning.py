@@ -96,19 +96,24 @@ def _reset_peak() -> bool:
 
 
 def _runner(name: str, model, horizon: int):
-    """A function () -> (value, state_values, policy or None) for one method."""
+    """A function () -> (value, state_values, W₀ or None, policy or None, solve seconds or None).
+
+    ``state_values`` is V₀ (log W₀ for the survival methods); W₀ is the survival
+    probability, given for the survival methods only.
+    """
     if name == "se_vi":
         from survival_em import value_iteration
 
         def run():
             r = value_iteration(model, horizon=horizon)
-            return r.value, r.state_values, np.asarray(r.policy.table)
+            return r.value, r.state_values, None, np.asarray(r.policy.table), None
     elif name == "se_dp":
         from survival_em import survival_dp
 
         def run():
             r = survival_dp(model, horizon)
-            return r.log_survival, r.state_log_survival, np.asarray(r.policy.table)
+            w0 = np.exp(r.state_log_survival)
+            return r.log_survival, r.state_log_survival, w0, np.asarray(r.policy.table), None
     elif name == "mdptoolbox_fh":
         import mdptoolbox.mdp
         import mdptoolbox.util
@@ -121,14 +126,15 @@ def _runner(name: str, model, horizon: int):
             transitions = [model.transitions(a) for a in range(model.n_actions)]
             fh = mdptoolbox.mdp.FiniteHorizon(transitions, np.asarray(model.reward), 1, N=horizon)
             fh.run()
-            v0 = fh.V[:, 0]
-            return float(model.initial @ v0), v0, fh.policy.T.copy()  # (T, S) like ours
+            v0 = fh.V[:, 0].copy()
+            # policy[:, n] is stage n; transposed to (T, S) like survival_em's.
+            return float(model.initial @ v0), v0, None, fh.policy.T.copy(), fh.time
     elif name == "storm_reward":
         from survival_em.storm import storm_expected_log_reward
 
         def run():
             r = storm_expected_log_reward(model, horizon)
-            return r.value, r.state_values, None
+            return r.value, r.state_values, None, None, r.check_seconds
     elif name in ("storm_complement", "storm_direct"):
         from survival_em.storm import storm_max_survival
 
@@ -136,8 +142,9 @@ def _runner(name: str, model, horizon: int):
 
         def run():
             r = storm_max_survival(model, horizon, method=method)
+            w0 = r.state_survival
             with np.errstate(divide="ignore", invalid="ignore"):
-                return r.log_survival, np.log(r.state_survival), None
+                return r.log_survival, np.log(w0), w0, None, r.check_seconds
     else:
         raise SystemExit(f"unknown method {name!r}")
     return run
@@ -152,19 +159,24 @@ def child(name: str, horizon: int, repeats: int, out: Path) -> None:
     run = _runner(name, model, horizon)
     exact_peak = _reset_peak()
     base = _status_kib("VmRSS") if exact_peak else _maxrss_kib()
-    times = []
+    times, solves, result = [], [], None
     for _ in range(repeats):
+        result = None  # free the previous run's output before the next run
         start = time.perf_counter()
-        value, state_values, policy = run()
+        result = run()
         times.append(time.perf_counter() - start)
+        solves.append(times[-1] if result[-1] is None else result[-1])
+    value, state_values, w0, policy, _ = result
     # ru_maxrss keeps the RSS of the process image before exec (a copy of the parent),
     # which clear_refs does not reset; VmHWM is this image's own peak.
     peak = _status_kib("VmHWM") if exact_peak else _maxrss_kib()
     np.save(out / f"{name}_v.npy", state_values)
+    if w0 is not None:
+        np.save(out / f"{name}_w.npy", w0)
     if policy is not None:
         np.save(out / f"{name}_pi.npy", policy.astype(np.int8))
     summary = {
-        "first": times[0], "best": min(times), "peak_mib": (peak - base) / MIB,
+        "first": times[0], "best": min(times), "solve": min(solves), "peak_mib": (peak - base) / MIB,
         "exact_peak": exact_peak, "value": value, "has_policy": policy is not None,
     }
     (out / f"{name}.json").write_text(json.dumps(summary))
@@ -216,32 +228,47 @@ def main(argv=None) -> None:
         out = Path(tmp)
         res = {name: _spawn(name, args.horizon, args.repeats, out) for name in METHODS}
         values = {name: np.load(out / f"{name}_v.npy") for name in METHODS}
+        survivals = {name: np.load(out / f"{name}_w.npy")
+                     for name in METHODS if METHODS[name][1] == "se_dp"}
         policies = {name: np.load(out / f"{name}_pi.npy")
                     for name in METHODS if res[name]["has_policy"]}
     model = paper_grid()  # after the children, so that they do not start from a big parent
     print(f"model: {model}")
 
-    header = (f"{'method':<32} {'first (s)':>9} {'best (s)':>9} {'peak MiB':>9} "
-              f"{'value':>22} {'|Δ value|':>9} {'max|ΔV0|':>9} {'time ×':>7} {'mem ×':>7}")
+    header = (f"{'method':<32} {'first (s)':>9} {'best (s)':>9} {'solve (s)':>9} "
+              f"{'peak MiB':>9} {'value':>20} {'|Δ value|':>9} {'max|ΔV0|':>9} {'max|ΔW0|':>9} "
+              f"{'time ×':>7} {'mem ×':>7}")
+    notes = []
     print()
     print(header)
     print("-" * len(header))
     for name, (label, ref) in METHODS.items():
         r, base = res[name], res[ref]
         dv = abs(r["value"] - base["value"])
-        with np.errstate(invalid="ignore"):
-            diff = np.abs(values[name] - values[ref])
-        finite = np.isfinite(values[ref])
-        dv0 = float(np.max(diff[finite])) if finite.any() else float("nan")
+        finite = np.isfinite(values[name])
+        if not finite.all():
+            bad = ~finite
+            notes.append(
+                f"{label}: log W0 is not finite on {np.count_nonzero(bad)} states, where its W0 "
+                f"is {survivals[name][bad].min():.1e} .. {survivals[name][bad].max():.1e} and "
+                f"survival_em's log W0 ≤ {values[ref][bad].max():.1f}; left out of max|ΔV0|")
+        dv0 = float(np.max(np.abs(values[name][finite] - values[ref][finite])))
+        dw0 = (float(np.max(np.abs(survivals[name] - survivals[ref])))
+               if ref == "se_dp" else float("nan"))
         mem_ratio = r["peak_mib"] / base["peak_mib"] if base["peak_mib"] > 0 else float("nan")
-        print(f"{label:<32} {r['first']:>9.3f} {r['best']:>9.3f} {r['peak_mib']:>9.1f} "
-              f"{r['value']:>22.16f} {dv:>9.2e} {_fmt(dv0, '9.2e'):>9} "
+        print(f"{label:<32} {r['first']:>9.3f} {r['best']:>9.3f} {r['solve']:>9.3f} "
+              f"{r['peak_mib']:>9.1f} {r['value']:>20.16f} {dv:>9.2e} {_fmt(dv0, '9.2e'):>9} "
+              f"{_fmt(dw0, '9.2e') if ref == 'se_dp' else '-':>9} "
               f"{r['best'] / base['best']:>7.2f} {_fmt(mem_ratio, '7.2f'):>7}")
     print()
-    print("value: Σ_s P(s0=s) V0(s) for the value-iteration analogues (vs survival_em "
-          "value_iteration), log survival for the survival analogues (vs survival_dp);")
-    print("max|ΔV0|: over states with a finite survival_em value (exp(-inf) survival "
-          "states excluded); ratios: method / its survival_em counterpart.")
+    for note in notes:
+        print("note:", note)
+    print("value: Σ_s P(s0=s) V0(s) for the value-iteration analogues (vs value_iteration), the "
+          "log survival for the survival analogues (vs survival_dp).")
+    print("max|ΔV0|: on the value scale (log W0 for the survival analogues), over the states "
+          "where it is finite; max|ΔW0|: on the probability scale W0, over all states.")
+    print("solve: the solver's own part (Storm: model_checking; pymdptoolbox: run()); time × and "
+          "mem ×: best time and peak memory over the survival_em counterpart's.")
     if not all(r["exact_peak"] for r in res.values()):
         print("note: /proc/self/clear_refs unavailable; peak MiB is a lower bound "
               "(ru_maxrss after the model build as baseline)")

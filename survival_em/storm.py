@@ -70,6 +70,8 @@ INIT_LABEL = "init"
 REWARD_MODEL = "reward"
 
 _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+# Entries per call of SparseMatrixBuilder.add_next_values.
+_CHUNK = 1 << 20
 
 
 class StormResult(NamedTuple):
@@ -223,10 +225,17 @@ def _sparse_matrix(stormpy, matrix: sp.csr_array, group_size: int, n_groups: int
         rows=matrix.shape[0], columns=matrix.shape[1], entries=matrix.nnz,
         force_dimensions=True, has_custom_row_grouping=True, row_groups=n_groups,
     )
-    rows = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
+    n_rows, indptr = matrix.shape[0], matrix.indptr
     groups = np.arange(n_groups) * group_size
-    builder.add_next_values(rows.tolist(), matrix.indices.tolist(), matrix.data.tolist(),
-                            groups.tolist())
+    # Whole rows at a time, about _CHUNK entries each, so that the Python lists
+    # handed to the builder stay small; each chunk brings the row groups it starts.
+    cuts = np.unique(np.r_[np.searchsorted(indptr, np.arange(0, matrix.nnz, _CHUNK)), n_rows])
+    for r0, r1 in zip(cuts[:-1].tolist(), cuts[1:].tolist(), strict=True):
+        k0, k1 = int(indptr[r0]), int(indptr[r1])
+        rows = np.repeat(np.arange(r0, r1), np.diff(indptr[r0 : r1 + 1]))
+        starts = groups[(groups >= r0) & (groups < r1)]
+        builder.add_next_values(rows.tolist(), matrix.indices[k0:k1].tolist(),
+                                matrix.data[k0:k1].tolist(), starts.tolist())
     return builder.build()
 
 

@@ -21,6 +21,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 stormpy = pytest.importorskip("stormpy")
 
 from survival_em import HorizonError, SurvivalModel, survival_dp, value_iteration  # noqa: E402
+from survival_em import storm as storm_module  # noqa: E402
 from survival_em.storm import (  # noqa: E402
     DEAD_LABEL,
     INIT_LABEL,
@@ -153,6 +154,19 @@ def test_drn_round_trips_survival_one_tiny_and_near_one(tmp_path):
     assert _entries(parsed) == _entries(built)
     dead_entries = [r for r, c, _ in _entries(built) if c == model.n_states]
     assert len(dead_entries) == np.count_nonzero(_row_survival(model) < 1) + 1
+
+
+@pytest.mark.parametrize("chunk", (1, 3, 7))
+def test_storm_model_built_in_small_chunks_equals_one_chunk(model, chunk, monkeypatch):
+    whole = storm_model(model)
+    monkeypatch.setattr(storm_module, "_CHUNK", chunk)
+    chunked = storm_model(model)
+    assert _entries(chunked) == _entries(whole)
+    assert_array_equal(chunked.nondeterministic_choice_indices,
+                       whole.nondeterministic_choice_indices)
+    plain = storm_model(model, dead_state=False)
+    monkeypatch.setattr(storm_module, "_CHUNK", 1 << 20)
+    assert _entries(plain) == _entries(storm_model(model, dead_state=False))
 
 
 def test_drn_rows_hold_scaled_transitions_then_death(model):

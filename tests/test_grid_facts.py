@@ -1,0 +1,53 @@
+"""The spec's facts about the default paper grid, and Monte Carlo against the exact curve."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from survival_em import evaluate, uniform_policy
+from survival_em.grid import paper_grid
+from survival_em.random_models import random_model, random_policy
+from survival_em.simulate import dkw_band, simulate_lifetimes
+
+HORIZON = 60
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return paper_grid()
+
+
+@pytest.fixture(scope="module")
+def uniform_eval(grid):
+    return evaluate(grid, uniform_policy(grid), HORIZON)
+
+
+def test_uniform_policy_median_lifetime_is_13(uniform_eval):
+    # The spec's fact (and errata E6: the paper's "not longer than 25 steps").
+    assert uniform_eval.median_lifetime == 13
+    assert uniform_eval.survival_curve[14] <= 0.5 < uniform_eval.survival_curve[13]
+    assert uniform_eval.survival_curve[26] > 0
+
+
+def test_survival_after_the_first_draw_is_one(uniform_eval):
+    # f(60) = 1 and c = 1 at every start state: S(1) = 1 up to rounding.
+    assert_allclose(uniform_eval.survival_curve[1], 1.0, rtol=0, atol=1e-14)
+
+
+def test_simulated_survival_curve_lies_in_the_dkw_band(grid, uniform_eval):
+    n, alpha = 4000, 1e-3
+    sim = simulate_lifetimes(grid, uniform_policy(grid), HORIZON, n, np.random.default_rng(2026))
+    eps = dkw_band(n, alpha)
+    assert np.max(np.abs(sim.survival_curve - uniform_eval.survival_curve)) <= eps
+    sim_median = int(np.flatnonzero(sim.survival_curve[1:] <= 0.5)[0])
+    assert abs(sim_median - 13) <= 1
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_simulated_curve_of_random_models_and_time_varying_policies(seed):
+    model = random_model(seed, 6, 3, 2, survival_per_action=True)
+    pol = random_policy(seed + 10, model, 12, over="observation")
+    exact = evaluate(model, pol, 12)
+    n, alpha = 20_000, 1e-3
+    sim = simulate_lifetimes(model, pol, 12, n, np.random.default_rng(seed))
+    assert np.max(np.abs(sim.survival_curve - exact.survival_curve)) <= dkw_band(n, alpha)

@@ -1,0 +1,67 @@
+"""The verify CLI: exit codes, JSON report, usage errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from survival_em.io import save_model
+from survival_em.random_models import random_model
+from survival_em.verify import main
+
+
+def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
+    report = tmp_path / "out" / "report.json"
+    code = main(["--model", "random:3:6,3", "--horizon", "8", "--random-models", "3",
+                 "--json", str(report)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "0 failed" in out
+    data = json.loads(report.read_text())
+    assert data["horizon"] == 8 and data["model"]["n_states"] == 6
+    ids = [c["id"] for c in data["checks"]]
+    assert {"P1", "P2", "P3", "C9", "R1", "R7"} <= set(ids)
+    for check in data["checks"]:
+        assert set(check) >= {"id", "statement", "residual", "tolerance", "passed", "finding"}
+        assert check["passed"] is True
+    assert sorted(p.name for p in report.parent.iterdir()) == ["report.json"]
+
+
+def test_saved_model_is_accepted(tmp_path, capsys):
+    path = save_model(random_model(5, 4, 2, 3), tmp_path / "m.npz")
+    assert main(["--model", str(path), "--horizon", "5", "--random-models", "2", "--quiet"]) == 0
+    assert "passed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv", [
+    ["--horizon", "0"],
+    ["--horizon", "ten"],
+    ["--model", "random:x"],
+    ["--model", "random:1:0,2"],
+    ["--model", "/no/such/file.npz"],
+    ["--random-models", "-1"],
+    ["--no-such-option"],
+])
+def test_bad_arguments_are_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "usage:" in capsys.readouterr().err
+
+
+def test_corrupt_model_file_is_a_usage_error(tmp_path, capsys):
+    path = tmp_path / "bad.npz"
+    path.write_bytes(b"not a model")
+    with pytest.raises(SystemExit) as exc:
+        main(["--model", str(path)])
+    assert exc.value.code == 2
+    assert "not a readable survival-em model" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_default_run_on_the_paper_grid_exits_zero():
+    proc = subprocess.run([sys.executable, "-m", "survival_em.verify", "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert " 0 failed" in proc.stdout
