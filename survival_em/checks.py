@@ -91,9 +91,6 @@ def model_checks(run: ModelRun, rtol: float = 1e-10) -> list[CheckResult]:
          "log_survival_dp": run.dp.log_survival, "gap_nats": dp_gap,
          "survival_ratio_dp_over_vi": float(np.exp(dp_gap))},
     ))
-    out.append(CheckResult(
-        "C9", f"gap log P(π_DP) − log P(π_VI) = {dp_gap:.3g} nats (ratio {np.exp(dp_gap):.6g})",
-        dp_gap, np.inf, True, True, {"gap_nats": dp_gap, "ratio": float(np.exp(dp_gap))}))
     fe = free_energy(model, uniform_policy(model), uniform_policy(model), horizon)
     out.append(_check("P4", "backward log Σ P(s₀)β₀ = forward log S(T) (uniform π)",
                       _rel(fe.log_survival, run.uniform.log_survival), rtol))

@@ -19,8 +19,11 @@ from .checks import CheckResult, model_checks, random_model_checks, run_model
 from .errors import ModelError
 from .model import SurvivalModel
 
-DEFAULT_HORIZON = 100
+DEFAULT_HORIZON = 50
+DEFAULT_ITERATIONS = 3
 DEFAULT_RANDOM_MODELS = 8
+E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
+           "both": ("soft-bellman", "posterior")}
 
 
 def _parse_model(spec: str) -> tuple[str, dict]:
@@ -43,6 +46,19 @@ def _parse_model(spec: str) -> tuple[str, dict]:
         raise argparse.ArgumentTypeError(
             f"`--model` {spec!r}: not 'paper-grid', 'random:SEED' or an existing .npz file")
     return "file", {"path": spec}
+
+
+KNOWN_IDS = {"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
+             "R7", "S1"} | {f"C{i}" for i in range(1, 13)}
+
+
+def _claim_ids(text: str) -> set[str]:
+    ids = {x.strip().upper() for x in text.split(",") if x.strip()}
+    unknown = sorted(ids - KNOWN_IDS)
+    if not ids or unknown:
+        raise argparse.ArgumentTypeError(
+            f"`--claims` {text!r}: unknown ids {unknown}; known: {', '.join(sorted(KNOWN_IDS))}")
+    return ids
 
 
 def _positive(name):
@@ -70,6 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
                         default=DEFAULT_RANDOM_MODELS,
                         help="seeded tiny models checked against brute force "
                              f"(default {DEFAULT_RANDOM_MODELS})")
+    parser.add_argument("--iterations", type=_positive("--iterations"),
+                        default=DEFAULT_ITERATIONS,
+                        help=f"EM iterations on the model (default {DEFAULT_ITERATIONS})")
+    parser.add_argument("--e-step", choices=sorted(E_STEPS), default="both",
+                        help="which EM variants run on the model (default both)")
+    parser.add_argument("--claims", type=_claim_ids, metavar="IDS",
+                        help="comma-separated ids to check, e.g. C1,C4,P3 (default all)")
+    parser.add_argument("--plot", type=Path, metavar="DIR",
+                        help="write PNG figures (needs matplotlib)")
     parser.add_argument("--json", type=Path, metavar="PATH",
                         help="write a machine-readable report (atomically)")
     parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
@@ -150,7 +175,7 @@ def format_table(results: list[CheckResult]) -> str:
              "-" * (width + 36)]
     for r in results:
         verdict = "finding" if r.finding else ("pass" if r.passed else "FAIL")
-        tol = "-" if math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
+        tol = "-" if r.finding or math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
         lines.append(f"{r.id:<4} {r.statement:<{width}} {r.residual:>10.2e} {tol:>8}  {verdict}")
     return "\n".join(lines)
 
@@ -167,6 +192,44 @@ def _write_json_atomic(path: Path, payload: dict) -> None:
         raise
 
 
+def _run(args, model) -> tuple[list[CheckResult], object]:
+    from .claims import check_claims, main_run, tiny_runs
+
+    only = args.claims
+    run = run_model(model, args.horizon)
+    results = grid_checks(model, run) + model_checks(run)
+    results += random_model_checks(range(args.random_models))
+    results += storm_checks(range(min(3, args.random_models)))
+    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=not args.quiet and None)
+    tiny = tiny_runs(range(args.random_models))
+    results += check_claims(main, tiny, only)
+    if only is not None:
+        results = [r for r in results if r.id in only]
+    return results, main
+
+
+def _plots(directory: Path, main) -> list[str]:
+    from .inference import evaluate
+    from .plots import plot_em_history, plot_survival_curves
+
+    base = main.base
+    histories = {name: res.history for name, res in
+                 (("soft-bellman", main.soft), ("posterior", main.posterior)) if res is not None}
+    curves = {"uniform": base.uniform.survival_curve, "value iteration": base.vi_eval.survival_curve,
+              "survival DP": base.dp_eval.survival_curve}
+    for name, res in (("soft-bellman EM", main.soft), ("posterior EM", main.posterior)):
+        if res is not None:
+            curves[name] = evaluate(base.model, res.policy, base.horizon).survival_curve
+    return [str(plot_em_history(histories, base.vi.value, base.dp.log_survival,
+                                directory / "em_history.png")),
+            str(plot_survival_curves(curves, directory / "survival_curves.png"))]
+
+
+def _history_json(main) -> dict:
+    return {name: [r._asdict() for r in res.history] for name, res in
+            (("soft-bellman", main.soft), ("posterior", main.posterior)) if res is not None}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -176,21 +239,34 @@ def main(argv: list[str] | None = None) -> int:
         model = _load(kind, opts)
     except ModelError as exc:
         parser.error(str(exc))  # exits 2
-    run = run_model(model, args.horizon)
-    seeds = range(args.random_models)
-    results = (grid_checks(model, run) + model_checks(run) + random_model_checks(seeds)
-               + storm_checks(range(min(3, args.random_models))))
+    if args.plot is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            parser.error("`--plot` needs matplotlib: pip install 'survival-em[plot]'")
+    results, main_run_ = _run(args, model)
+    figures = _plots(args.plot, main_run_) if args.plot is not None else []
     elapsed = time.perf_counter() - start
     failed = [r for r in results if not r.passed]
+    base = main_run_.base
     if not args.quiet:
-        print(f"survival-em {__version__}: {model!r}, T = {args.horizon}")
-        print(f"uniform π: log P(Ā_T) = {run.uniform.log_survival:.6g}, "
-              f"T·J_T = {run.uniform.expected_log_reward:.6g}, "
-              f"median lifetime = {run.uniform.median_lifetime}")
-        print(f"value iteration: max T·J_T = {run.vi.value:.10g}, "
-              f"its log P(Ā_T) = {run.vi_eval.log_survival:.10g}")
-        print(f"survival DP: max log P(Ā_T) = {run.dp.log_survival:.10g}\n")
+        print(f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
+              f"EM iterations = {args.iterations}")
+        print(f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
+              f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
+              f"median lifetime = {base.uniform.median_lifetime}")
+        print(f"value iteration: max T·J_T = {base.vi.value:.10g}, "
+              f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}")
+        print(f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}")
+        for name, res in (("soft-bellman EM", main_run_.soft), ("posterior EM", main_run_.posterior)):
+            if res is not None:
+                last = res.history[-1]
+                print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
+                      f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
+        print()
         print(format_table(results))
+        for path in figures:
+            print(f"figure: {path}")
         print()
     print(f"{len(results) - len(failed)} passed, {len(failed)} failed "
           f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
@@ -201,7 +277,10 @@ def main(argv: list[str] | None = None) -> int:
                       "n_actions": model.n_actions, "n_observations": model.n_observations,
                       "metadata": model.metadata},
             "horizon": args.horizon,
+            "iterations": args.iterations,
             "checks": [r._asdict() for r in results],
+            "em_history": _history_json(main_run_),
+            "figures": figures,
             "elapsed_s": elapsed,
         })
     return 1 if failed else 0
