@@ -3,7 +3,18 @@
 The public API; everything not listed in ``__all__`` is private.
 """
 
+from .em import (
+    EMRecord,
+    EMResult,
+    EStep,
+    m_step,
+    posterior_e_step,
+    run_em,
+    soft_bellman_e_step,
+    soft_bellman_e_step_discounted,
+)
 from .errors import HorizonError, ModelError, ModelFileError, PolicyError
+from .grid import GridLayout, paper_grid
 from .inference import (
     Evaluation,
     ForwardMessages,
@@ -15,6 +26,7 @@ from .inference import (
     posterior_marginals,
     state_marginals,
 )
+from .io import load_model, save_model
 from .model import SurvivalModel
 from .planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
 from .policy import (
@@ -56,4 +68,16 @@ __all__ = [
     "SurvivalDP",
     "value_iteration",
     "survival_dp",
+    "EStep",
+    "EMRecord",
+    "EMResult",
+    "soft_bellman_e_step",
+    "soft_bellman_e_step_discounted",
+    "posterior_e_step",
+    "m_step",
+    "run_em",
+    "paper_grid",
+    "GridLayout",
+    "save_model",
+    "load_model",
 ]

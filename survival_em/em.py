@@ -30,7 +30,7 @@ from . import _sparse
 from .errors import HorizonError, PolicyError
 from .inference import _check_horizon, _steps, _Sum, evaluate, free_energy
 from .model import SurvivalModel
-from .policy import Policy, as_policy, check_horizon, markov_policy, uniform_policy
+from .policy import Policy, as_policy, check_horizon, markov_policy, state_policy_at, uniform_policy
 
 __all__ = [
     "EStep",
@@ -75,42 +75,55 @@ def _writable_table(model: SurvivalModel, prior: Policy, horizon: int,
 
 
 def _backward_e_step(model, prior, horizon, out, log_space: bool) -> EStep:
-    """The shared backward pass: z ← shifted Vₜ (or log βₜ), πₜ ← normalised exp(log π + Ψ)."""
+    """The shared backward pass: z ← shifted Vₜ (or log βₜ), πₜ ← π^k_t exp(Ψₜ − Vₜ).
+
+    Soft-Bellman: Ψₜ = r + P Vₜ₊₁ (a mat-vec); posterior: Ψₜ = r + log P exp(log βₜ₊₁)
+    (the exact log-space mat-vec). The element-wise work of each row block runs on
+    the thread that multiplied it; πₜ^k is read before πₜ is written, so ``out`` may
+    be the prior's own table.
+    """
     pol = as_policy(model, prior)
     check_horizon(pol, horizon)
     table = _writable_table(model, pol, horizon, out)
     z, shift = np.zeros(model.n_states), _Sum()
+    n_a = model.n_actions
+    stationary = None if pol.time_varying else state_policy_at(model, pol, 0)
     max_change = 0.0
-    a = model.n_actions
-    for t, probs, log_probs in _steps(model, pol, horizon, reverse=True):
-        old = probs if (out is None or not np.shares_memory(out, probs)) else probs.copy()
-        if log_space:
-            psi = bk.log_q_values(model, z)
-        else:
-            psi = None
+    for t in range(horizon - 1, -1, -1):
+        probs = stationary if stationary is not None else state_policy_at(model, pol, t)
         v = np.empty(model.n_states)
         new = table[t]
+        changes = []
 
-        def fn(r0, r1, y, psi=psi, log_probs=log_probs, new=new, v=v):
-            s = slice(r0 // a, r1 // a)
-            x = (psi[s] if psi is not None else y.reshape(-1, a) + model.reward[s]) + log_probs[s]
+        def fn(r0, r1, y, probs=probs, v=v, new=new, changes=changes):
+            s = slice(r0 // n_a, r1 // n_a)
+            x = y.reshape(-1, n_a)  # a fresh array: the block's product or log_q_values
+            if not log_space:
+                x += model.reward[s]
+            x += bk.log_of(probs[s])
             v[s] = bk.logsumexp_actions(x)
-            np.exp(x - v[s][:, None], out=new[s])
+            x -= v[s][:, None]
+            np.exp(x, out=x)
+            changes.append(float(np.max(np.abs(x - probs[s]))) if x.size else 0.0)
+            new[s] = x
 
         if log_space:
-            fn(0, model.n_states * a, None)
+            psi = bk.log_q_values(model, z)
+            fn(0, model.n_states * n_a, psi)
         else:
             _sparse.map_blocks(model._backward_op, z, fn)
-        max_change = max(max_change, float(np.max(np.abs(new - old))))
         top = float(np.max(v))
         z = v - top
         shift.add(top)
+        max_change = max(max_change, *changes)
     state_values = z + shift.value
-    value = bk.log_total(model.log_initial + z) + shift.value if log_space else float(
-        model.initial @ z) + shift.value
+    if log_space:
+        value = bk.log_total(model.log_initial + z) + shift.value
+    else:
+        value = float(model.initial @ z) + shift.value
     view = table.view()
     view.flags.writeable = False
-    return EStep(Policy(view, "state", a), value, state_values, max_change)
+    return EStep(Policy(view, "state", n_a), value, state_values, max_change)
 
 
 def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
