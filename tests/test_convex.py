@@ -10,13 +10,15 @@ Two independent checks of :func:`survival_em.em.soft_bellman_e_step`:
 
 Tolerances. CLARABEL runs with tol_gap_abs = tol_gap_rel = tol_feas = 1e-10
 (tighter settings end in "optimal_inaccurate" on some of these models, see
-survival_em/convex.py). Over these seeds the optimum then agrees with the
-backward pass to ≤ 3.4e-10 (finite horizon) and ≤ 8.5e-10 relative
-(discounted); the tests allow VALUE_ATOL = 3e-9 (about 10x). The maximiser is
+survival_em/convex.py). The optimum then agrees with the backward pass to
+≤ 2.8e-10 on these seeds (≤ 3.4e-10 over seeds 0..199) in finite horizon and
+≤ 4.1e-10 relative discounted (|value| up to ~100); the tests allow
+VALUE_ATOL = 3e-9, absolute and relative (about 10x). The maximiser is
 determined only to about the square root of that: −F is flat to second order
 at its maximum (curvature νₜ(s)/π per coordinate), so a gap δ leaves
-|Δπₜ(a|s)| ~ √(δ/νₜ(s)) and |Δμ| ~ √δ. Observed: max |Δμ| and
-max √νₜ(s)·|Δπₜ(·|s)| ≤ 4.9e-6; allowed OCCUPANCY_ATOL = 5e-5.
+|Δπₜ(a|s)| ~ √(δ/νₜ(s)) and |Δμ| ~ √δ. Observed here: max |Δμ| 2.4e-6 and
+max √νₜ(s)·|Δπₜ(·|s)| 3.6e-6 (≤ 4.9e-6 over seeds 0..199); allowed
+OCCUPANCY_ATOL = 5e-5.
 """
 
 from __future__ import annotations
