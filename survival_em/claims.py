@@ -129,17 +129,19 @@ def check_c1_c2(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
     worst_eq, worst_le = 0.0, 0.0
     pairs = []
     model, horizon = main.base.model, main.base.horizon
-    pairs.append((model, main.soft.policy, uniform_policy(model), horizon, None))
+    pairs.append((model, main.soft.policy, uniform_policy(model), horizon,
+                  main.base.uniform.log_survival))
     for run in tiny:
         rng = np.random.default_rng(run.seed)
         pairs.append((run.model, random_policy(rng, run.model, run.horizon),
-                      random_policy(rng, run.model, run.horizon), run.horizon, True))
-    for m, q, p, h, use_oracle in pairs:
+                      random_policy(rng, run.model, run.horizon), run.horizon, None))
+    for m, q, p, h, known_log_p in pairs:
         fe = free_energy(m, q, p, h)
-        log_p = evaluate(m, p, h).log_survival
+        # log P(Ā_T|π) by the forward filter (evaluate), not the backward pass of free_energy.
+        log_p = evaluate(m, p, h).log_survival if known_log_p is None else known_log_p
         worst_eq = max(worst_eq, abs(log_p - fe.neg_free_energy - fe.kl_posterior))
         worst_le = max(worst_le, fe.neg_free_energy - log_p)
-        if use_oracle:
+        if known_log_p is None:  # a tiny model: the trajectory sums too
             bf = brute_force(m, p, h, q_policy=q)
             worst_eq = max(worst_eq, abs(bf.log_survival - bf.neg_free_energy - bf.kl_posterior),
                            abs(fe.neg_free_energy - bf.neg_free_energy),

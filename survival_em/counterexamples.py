@@ -8,7 +8,7 @@
   second inequality can be strict: :func:`c9_gap_example` has a gap of
   log 1.1 ≈ 0.0953 nats.
 
-Both rest on Jensen's inequality for the concave log (proofs/jensen_gap.md): the
+Both rest on Jensen's inequality for the concave log (proofs/C8_jensen_gap.md): the
 bound scores an action by E[log Π p], the survival probability by log E[Π p],
 and a gamble with a high-variance product Π p can win the second and lose the
 first against a safe action with a constant product.

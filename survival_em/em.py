@@ -261,7 +261,7 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     initial_policy : Policy or array, optional
         π⁰ (state-based); the uniform policy by default.
     tol : float
-        Stop once ``max_policy_change`` ≤ tol (0: run all iterations).
+        Stop once ``max_policy_change`` ≤ tol (0: only once the policy stops changing at all).
     progress : bool, optional
         A tqdm progress bar; by default shown only when stderr is a terminal.
 

@@ -320,7 +320,7 @@ def brute_force(
     ----------
     Paper §II-B ("Maximization of Survival Probability by Variational Method"),
     the display ``eq:log_fe`` and the relation -F(P_π, P_π) = T·J_T(π);
-    proofs/decomposition.md and proofs/jensen_gap.md.
+    proofs/C1_decomposition.md and proofs/C8_jensen_gap.md.
     """
     horizon = _check_horizon_arg(horizon)
     pol = as_policy(model, policy)

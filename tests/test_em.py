@@ -74,15 +74,56 @@ def test_bound_after_m_step_is_non_decreasing(model, horizon):
     assert np.all(np.diff(chain) >= -1e-10 * np.maximum(1.0, np.abs(chain[1:])))
 
 
+def _slack(*values):
+    # Rewards reach log 1e-300 ≈ -690 per step: compare differences relative to their scale.
+    return 1e-10 * max(1.0, *(abs(v) for v in values))
+
+
 @given(mdps, st.integers(1, 6))
 def test_soft_bellman_em_gap_within_proximal_point_bound(model, horizon):
     # C7: max T·J_T − T·J_T(π^k) ≤ KL(P_π*‖P_π⁰)/k = T log A / k from uniform π⁰.
-    best = value_iteration(model, horizon).value
+    vi = value_iteration(model, horizon)
+    d0 = free_energy(model, vi.policy, uniform_policy(model), horizon).kl_prior
+    assert_allclose(d0, horizon * np.log(model.n_actions), rtol=1e-12, atol=1e-12)
     hist = run_em(model, horizon, 8, progress=False).history
     for k, record in enumerate(hist, start=1):
-        gap = best - record.expected_log_reward
-        assert gap >= -1e-10
-        assert gap <= horizon * np.log(model.n_actions) / k + 1e-10
+        gap = vi.value - record.expected_log_reward
+        assert gap >= -_slack(vi.value)
+        assert gap <= d0 / k + _slack(vi.value)
+
+
+@given(st.data())
+def test_proximal_point_three_point_identity_is_exact(data):
+    # proofs/C7_convergence_rate.md: for every π, with π' the E-step's policy from π^k,
+    # T·J_T(π) − KL(P_π‖P_k) = T·J_T(π') − KL(P_π'‖P_k) − KL(P_π‖P_π').
+    model = data.draw(mdps)
+    horizon = data.draw(st.integers(1, 5))
+    prior = data.draw(policies(model, horizon, over="state", deterministic=False))
+    other = data.draw(policies(model, horizon, time_varying=True, over="state"))
+    new = soft_bellman_e_step(model, prior, horizon).policy
+    lhs = free_energy(model, other, prior, horizon).neg_free_energy
+    rhs = (free_energy(model, new, prior, horizon).neg_free_energy
+           - free_energy(model, other, new, horizon).kl_prior)
+    assert_allclose(lhs, rhs, atol=_slack(lhs, rhs), rtol=0)
+
+
+@given(mdps, st.integers(1, 5))
+def test_each_em_step_raises_the_bound_by_the_symmetrised_kl(model, horizon):
+    # T·J_T(π^{k+1}) − T·J_T(π^k) = KL(P_{k+1}‖P_k) + KL(P_k‖P_{k+1}) (proofs/C7).
+    history = run_em(model, horizon, 3, progress=False).history  # may stop early: tol = 0
+    tables = [uniform_policy(model)]
+    # Step by step to keep every iterate (run_em overwrites its table in place).
+    for _ in range(3):
+        tables.append(soft_bellman_e_step(model, tables[-1], horizon).policy)
+    for k in range(3):
+        p_k, p_k1 = tables[k], tables[k + 1]
+        j_k = evaluate(model, p_k, horizon).expected_log_reward
+        j_k1 = evaluate(model, p_k1, horizon).expected_log_reward
+        sym = (free_energy(model, p_k1, p_k, horizon).kl_prior
+               + free_energy(model, p_k, p_k1, horizon).kl_prior)
+        assert_allclose(j_k1 - j_k, sym, atol=_slack(j_k, j_k1), rtol=0)
+        if k < len(history):
+            assert_allclose(j_k1, history[k].expected_log_reward, atol=_slack(j_k1), rtol=0)
 
 
 def test_soft_bellman_em_converges_to_the_value_iteration_optimum():
@@ -164,3 +205,21 @@ def test_run_em_stops_when_the_policy_stops_changing():
     result = run_em(model, 3, 1000, tol=1e-6, progress=False)
     assert result.converged and len(result.history) < 1000
     assert result.history[-1].max_policy_change <= 1e-6
+
+
+@given(st.data())
+def test_change_in_log_survival_decomposes_exactly(data):
+    # proofs/C11: log P(π^{k+1}) − log P(π^k)
+    #   = G(π^{k+1}) + KL(P_{k+1}‖P_k) − KL(P_{k+1}‖P(·|Ā_T, π^k)), G the Jensen gap.
+    model = data.draw(mdps)
+    horizon = data.draw(st.integers(1, 5))
+    prior = data.draw(policies(model, horizon, over="state", deterministic=False))
+    new = soft_bellman_e_step(model, prior, horizon).policy
+    before = evaluate(model, prior, horizon).log_survival
+    after = evaluate(model, new, horizon).log_survival
+    against_prior = free_energy(model, new, prior, horizon)
+    gap_new = free_energy(model, new, new, horizon).kl_posterior
+    rhs = gap_new + against_prior.kl_prior - against_prior.kl_posterior
+    assert_allclose(after - before, rhs, atol=_slack(before, after), rtol=0)
+    # ... and the drop is at most the E-step's variational gap.
+    assert after >= before - against_prior.kl_posterior - _slack(before, after)
