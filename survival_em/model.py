@@ -135,6 +135,20 @@ def _stack(transitions) -> tuple[sp.csr_array, int, int]:
     return _canonical_csr(stacked[order], (n_states * n_actions, n_states)), n_states, n_actions
 
 
+def _row_cumsum(matrix: sp.csr_array) -> np.ndarray:
+    """The running sum of each CSR row's data, restarted at every row (so a small
+    probability late in the matrix keeps its full precision), by row-length groups."""
+    lengths = np.diff(matrix.indptr)
+    out = np.empty_like(matrix.data)
+    for length in np.unique(lengths):
+        if length == 0:
+            continue
+        rows = np.flatnonzero(lengths == length)
+        idx = matrix.indptr[rows][:, None] + np.arange(length)[None, :]
+        out[idx] = np.cumsum(matrix.data[idx], axis=1)
+    return out
+
+
 def _readonly(x: np.ndarray) -> np.ndarray:
     x = np.array(x, copy=True)
     x.flags.writeable = False
@@ -358,6 +372,15 @@ class SurvivalModel:
         """Blocks of the transpose, ``(S, S*A)``, for ``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)``."""
         t = _canonical_csr(self._matrix.T, (self._n_states, self._n_states * self._n_actions))
         return _sparse.blocked(t)
+
+    @cached_property
+    def _transition_cumsum(self) -> np.ndarray:
+        """Per-row running sums of ``transition_matrix.data`` (inverse-CDF sampling)."""
+        return _row_cumsum(self._matrix)
+
+    @cached_property
+    def _observation_cumsum(self) -> np.ndarray | None:
+        return None if self._observations is None else _row_cumsum(self._observations)
 
     def __repr__(self) -> str:
         kind = "MDP" if self.is_fully_observed else f"POMDP, O={self._n_observations}"

@@ -19,29 +19,22 @@ __all__ = ["sample_initial", "sample_next", "sample_observations", "sample_survi
            "simulate_lifetimes", "Lifetimes", "dkw_band"]
 
 
-def _categorical_rows(data, indptr, indices, rows, rng) -> np.ndarray:
-    """One draw from each CSR row in ``rows`` (inverse CDF within the row)."""
-    cum = _cumulative(data)
+def _categorical_rows(row_cum, indptr, indices, rows, rng) -> np.ndarray:
+    """One draw from each CSR row in ``rows`` by inverse CDF; ``row_cum`` holds each row's
+    own running sum, and the uniform is scaled by the row's total (no renormalised copy)."""
     start, stop = indptr[rows], indptr[rows + 1]
-    base = np.where(start > 0, cum[start - 1], 0.0)
-    total = cum[stop - 1] - base
-    target = base + rng.random(len(rows)) * total
-    k = np.searchsorted(cum, target, side="right")
-    k = np.clip(k, start, stop - 1)
+    target = rng.random(len(rows)) * row_cum[stop - 1]
+    if len(rows) == 1:  # one step of one episode (the Gymnasium environment)
+        r0, r1 = int(start[0]), int(stop[0])
+        k = min(r0 + int(np.searchsorted(row_cum[r0:r1], target[0], side="right")), r1 - 1)
+        return indices[k : k + 1].astype(np.int64)
+    # First k in [start, stop) with row_cum[k] > target: count the entries ≤ target.
+    k = start.astype(np.int64).copy()
+    width = int(np.max(stop - start)) if len(rows) else 0
+    for j in range(width - 1):
+        pos = np.minimum(start + j, stop - 1)
+        k += (row_cum[pos] <= target) & (start + j < stop - 1)
     return indices[k].astype(np.int64)
-
-
-_CUM: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _cumulative(data: np.ndarray) -> np.ndarray:
-    key = id(data)
-    hit = _CUM.get(key)
-    if hit is None or hit[0] is not data:
-        hit = (data, np.cumsum(data))
-        _CUM.clear()
-        _CUM[key] = hit
-    return hit[1]
 
 
 def sample_initial(model: SurvivalModel, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -54,7 +47,7 @@ def sample_next(model: SurvivalModel, states: np.ndarray, actions: np.ndarray,
     """s' ~ P(· | s, a) for each pair, from the rows ``s*A + a`` of the transition matrix."""
     tm = model.transition_matrix
     rows = np.asarray(states, dtype=np.int64) * model.n_actions + np.asarray(actions)
-    return _categorical_rows(tm.data, tm.indptr, tm.indices, rows, rng)
+    return _categorical_rows(model._transition_cumsum, tm.indptr, tm.indices, rows, rng)
 
 
 def sample_observations(model: SurvivalModel, states: np.ndarray,
@@ -63,7 +56,7 @@ def sample_observations(model: SurvivalModel, states: np.ndarray,
     if model.observations is None:
         return np.asarray(states, dtype=np.int64)
     obs = model.observations
-    return _categorical_rows(obs.data, obs.indptr, obs.indices,
+    return _categorical_rows(model._observation_cumsum, obs.indptr, obs.indices,
                              np.asarray(states, dtype=np.int64), rng)
 
 

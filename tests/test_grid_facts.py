@@ -51,3 +51,20 @@ def test_simulated_curve_of_random_models_and_time_varying_policies(seed):
     n, alpha = 20_000, 1e-3
     sim = simulate_lifetimes(model, pol, 12, n, np.random.default_rng(seed))
     assert np.max(np.abs(sim.survival_curve - exact.survival_curve)) <= dkw_band(n, alpha)
+
+
+def test_single_row_and_batched_sampling_draw_the_same_distribution():
+    # Both paths of the inverse-CDF sampler against the exact row, by a chi-square-free
+    # check: empirical frequencies within 5 standard errors of P(·|s, a).
+    from survival_em.simulate import sample_next
+
+    model = random_model(11, 5, 2)
+    row = model.transition_matrix[[3 * 2 + 1]].toarray()[0]
+    n = 20_000
+    batched = sample_next(model, np.full(n, 3), np.full(n, 1), np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    single = np.array([sample_next(model, [3], [1], rng)[0] for _ in range(n)])
+    se = np.sqrt(row * (1 - row) / n) + 1e-12
+    for draws in (batched, single):
+        freq = np.bincount(draws, minlength=5) / n
+        assert np.all(np.abs(freq - row) <= 5 * se)
