@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BlockedCSR", "blocked", "map_blocks", "matvec", "log_matvec", "exact_rows"]
+__all__ = ["BlockedCSR", "blocked", "map_blocks", "map_ranges", "matvec", "log_matvec", "exact_rows"]
 
 # Rows whose shifted sum is below this are recomputed exactly: every term that
 # underflowed is < 2.3e-308, so above the threshold their total relative weight
@@ -105,6 +105,18 @@ def map_blocks(op: BlockedCSR, x: np.ndarray, fn) -> list:
         return fn(r0, r1, op.blocks[k] @ x)
 
     return [f.result() for f in [_pool().submit(work, k) for k in range(len(op.blocks))]]
+
+
+def map_ranges(n: int, fn, min_size: int = 50_000) -> list:
+    """``[fn(lo, hi) for consecutive ranges covering 0 .. n]`` on the thread pool: the
+    element-wise work of a step split across the cores (numpy releases the GIL)."""
+    k = _n_threads() if n >= min_size else 1
+    edges = np.linspace(0, n, k + 1).astype(np.int64)
+    if k == 1:
+        return [fn(0, n)]
+    futures = [_pool().submit(fn, int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:],
+                                                                       strict=True)]
+    return [f.result() for f in futures]
 
 
 def matvec(op: BlockedCSR, x: np.ndarray) -> np.ndarray:

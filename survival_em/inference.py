@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _backups as bk
+from . import _sparse
 from .errors import HorizonError
 from .model import SurvivalModel
 from .policy import Policy, as_policy, check_horizon, state_policy_at
@@ -168,14 +169,27 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     log_f = model.log_initial.copy()
     log_curve = np.zeros(horizon + 1)
     reward_total, log_s = _Sum(), _Sum()
+    shape = (model.n_states, model.n_actions)
+    weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
     for t, probs, log_probs in _steps(model, pol, horizon):
-        weights = d[:, None] * probs
-        reward_total.add(float(np.sum(weights * model.reward)))
-        log_w = log_f[:, None] + log_probs
-        log_w += model.reward
-        top = float(np.max(log_w))
-        scaled = np.exp(log_w - top)
-        log_c = float(np.log(scaled.sum())) + top
+        def prepare(lo, hi, probs=probs, log_probs=log_probs, d=d, log_f=log_f):
+            s = slice(lo, hi)
+            np.multiply(d[s, None], probs[s], out=weights[s])
+            np.add(log_f[s, None], log_probs[s], out=log_w[s])
+            log_w[s] += model.reward[s]
+            return float(np.sum(weights[s] * model.reward[s])), float(np.max(log_w[s]))
+
+        parts = _sparse.map_ranges(model.n_states, prepare)
+        for part, _ in parts:
+            reward_total.add(part)
+        top = max(m for _, m in parts)
+
+        def scale(lo, hi, top=top):
+            np.subtract(log_w[lo:hi], top, out=scaled[lo:hi])
+            np.exp(scaled[lo:hi], out=scaled[lo:hi])
+            return float(scaled[lo:hi].sum())
+
+        log_c = float(np.log(sum(_sparse.map_ranges(model.n_states, scale)))) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
             d = bk.push_forward(model, weights)
