@@ -66,7 +66,7 @@ def _check_rows_sum_to_one(name: str, sums: np.ndarray, index_of, atol: float) -
 
 
 def _canonical_csr(matrix, shape: tuple[int, int]) -> sp.csr_array:
-    m = sp.csr_array(matrix, dtype=np.float64)
+    m = sp.csr_array(matrix, dtype=np.float64, copy=True)  # never modify the caller's arrays
     m.sum_duplicates()
     m.sort_indices()
     m.eliminate_zeros()

@@ -149,3 +149,13 @@ def test_labels_must_match_sizes():
 
 def test_model_error_is_a_value_error():
     assert issubclass(ModelError, ValueError)
+
+
+def test_a_models_own_read_only_arrays_can_build_another_model():
+    transitions, survival, initial = _chain()
+    obs = np.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
+    model = SurvivalModel(transitions, survival, initial, obs)
+    again = SurvivalModel(model.transition_matrix, model.survival, model.initial,
+                          model.observations)
+    assert (again.transition_matrix != model.transition_matrix).nnz == 0
+    assert (again.observations != model.observations).nnz == 0
