@@ -43,7 +43,7 @@ __all__ = [
     "run_em",
 ]
 
-EStepKind = Literal["soft-bellman", "posterior"]
+EStepKind = Literal["soft-bellman", "posterior", "gradient"]
 
 
 class EStep(NamedTuple):
@@ -246,7 +246,7 @@ def _progress(iterations: int, progress: bool | None):
 
 def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
            e_step: EStepKind = "soft-bellman", initial_policy=None, tol: float = 0.0,
-           progress: bool | None = None) -> EMResult:
+           progress: bool | None = None, policy_class: str = "memoryless") -> EMResult:
     """Run Algorithm 1 for ``iterations`` iterations (or until the policy changes by ≤ ``tol``).
 
     Parameters
@@ -256,14 +256,21 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         T.
     iterations : int
         K ≥ 1, the most iterations run.
-    e_step : {"soft-bellman", "posterior"}
-        The analytic E-step for Markov π_Q, or the exact posterior (Q unrestricted).
+    e_step : {"soft-bellman", "posterior", "gradient"}
+        The analytic E-step for Markov π_Q, the exact posterior (Q unrestricted), or the
+        POMDP's parametric E-step (L-BFGS on the exact −F(φ, θ) and its gradient,
+        :func:`survival_em.gradient.gradient_em`, which returns a
+        :class:`~survival_em.gradient.GradientEMResult` whose first fields are these).
     initial_policy : Policy or array, optional
-        π⁰ (state-based); the uniform policy by default.
+        π⁰ (state-based); the uniform policy by default. For ``e_step="gradient"``: the
+        logits θ⁰ of ``policy_class``.
     tol : float
         Stop once ``max_policy_change`` ≤ tol (0: only once the policy stops changing at all).
     progress : bool, optional
         A tqdm progress bar; by default shown only when stderr is a terminal.
+    policy_class : str
+        For ``e_step="gradient"`` only: ``"memoryless"``, ``"memoryless-time-varying"`` or
+        ``"fsc:N"`` (an N-node finite-state controller).
 
     Returns
     -------
@@ -274,8 +281,14 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     horizon = _check_horizon(horizon)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
+    if e_step == "gradient":
+        from .gradient import gradient_em
+
+        return gradient_em(model, horizon, iterations, policy_class=policy_class,
+                           initial=initial_policy, tol=tol, progress=progress)
     if e_step not in ("soft-bellman", "posterior"):
-        raise ValueError(f"`e_step` is {e_step!r}: expected 'soft-bellman' or 'posterior'")
+        raise ValueError(
+            f"`e_step` is {e_step!r}: expected 'soft-bellman', 'posterior' or 'gradient'")
     step = soft_bellman_e_step if e_step == "soft-bellman" else posterior_e_step
     pol = as_policy(model, uniform_policy(model) if initial_policy is None else initial_policy)
     if pol.over != "state":

@@ -195,7 +195,7 @@ def test_run_em_arguments():
     with pytest.raises(HorizonError, match="`iterations`"):
         run_em(model, 3, 0)
     with pytest.raises(ValueError, match="`e_step`"):
-        run_em(model, 3, 2, e_step="gradient")
+        run_em(model, 3, 2, e_step="newton")
     with pytest.raises(PolicyError, match="T=4 steps but `horizon` is 3"):
         run_em(model, 3, 2, initial_policy=random_policy(1, model, 4))
 

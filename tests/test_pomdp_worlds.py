@@ -1,0 +1,135 @@
+"""The paper grid as a POMDP (point-mass beliefs) and the noisy grid (memory matters)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from survival_em.belief import belief_space, belief_survival_dp, belief_value_iteration
+from survival_em.errors import ModelError
+from survival_em.grid import GridLayout, paper_grid
+from survival_em.memoryless import aliased_memoryless_optimum, aliased_pomdp, best_deterministic_memoryless
+from survival_em.planning import survival_dp, value_iteration
+from survival_em.pomdp_worlds import (
+    NOISY_GRID,
+    grid_beliefs_are_point_masses,
+    noisy_grid_pomdp,
+    pomdp_ordering,
+    small_paper_grid,
+)
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 6])
+def test_small_paper_grid_beliefs_are_point_masses_and_optima_equal_the_mdp(horizon):
+    check = grid_beliefs_are_point_masses(small_paper_grid(), horizon)
+    assert check.point_masses and check.max_support == 1
+    assert check.n_nodes[0] == check.n_nodes[1]
+    assert_allclose(check.belief_value, check.mdp_value, atol=1e-12, rtol=1e-12)
+    assert_allclose(check.belief_log_survival, check.mdp_log_survival, atol=1e-12, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_full_paper_grid_beliefs_are_point_masses_at_horizon_4():
+    check = grid_beliefs_are_point_masses(paper_grid(), 4)
+    assert check.point_masses
+    assert check.n_nodes == (9072, 9072)  # 648 starts, then the reachable (x, a, b, E, c)
+    assert_allclose(check.belief_value, check.mdp_value, atol=1e-12, rtol=1e-12)
+    assert_allclose(check.belief_log_survival, check.mdp_log_survival, atol=1e-12, rtol=1e-12)
+
+
+def test_a_grid_whose_classes_hide_the_start_has_spread_beliefs():
+    """The point masses come from E starting known: start E uniform over a class and they spread."""
+    grid = small_paper_grid()
+    init = np.zeros(grid.n_states)
+    st = grid.state_labels
+    start = (st["c"] == 1) & np.isin(st["E"], [4, 5])  # one class (bins of width 10/3: 4, 5, 6)
+    init[start] = 1.0 / start.sum()
+    from survival_em.model import SurvivalModel
+
+    model = SurvivalModel(grid.transition_matrix, grid.survival, init, grid.observations)
+    check = grid_beliefs_are_point_masses(model, 3)
+    assert not check.point_masses and check.max_support == 2
+    assert check.belief_value <= check.mdp_value + 1e-12
+    assert check.belief_log_survival <= check.mdp_log_survival + 1e-12
+
+
+# -- the noisy grid -------------------------------------------------------------------
+
+
+def test_noisy_grid_observation_matrix_swaps_a_and_b_with_probability_q():
+    q = 0.25
+    model = noisy_grid_pomdp(q)
+    base = paper_grid(**NOISY_GRID)
+    assert (model.n_states, model.n_observations) == (1008, 288)
+    layout = GridLayout.of(base)
+    obs = model.observations
+    st = model.state_labels
+    assert np.all(np.diff(obs.indptr) == 2)  # a != b always: two distinct reports
+    assert_allclose(obs.sum(axis=1), 1.0, atol=1e-15)
+    for s in range(0, model.n_states, 37):
+        cols, vals = obs.indices[obs.indptr[s]:obs.indptr[s + 1]], obs.data[obs.indptr[s]:obs.indptr[s + 1]]
+        rep = layout.decode_observation(cols)
+        true = vals == 0.75
+        assert rep["a"][true][0] == st["a"][s] and rep["b"][true][0] == st["b"][s]
+        assert rep["a"][~true][0] == st["b"][s] and rep["b"][~true][0] == st["a"][s]
+        assert_allclose(vals[~true], q)
+        assert np.all(rep["x"] == st["x"][s]) and np.all(rep["c"] == st["c"][s])
+    # the dynamics, survival and start are the grid's own
+    assert (model.transition_matrix != base.transition_matrix).nnz == 0
+    assert np.array_equal(model.survival, base.survival)
+    # q = 0 is the paper grid
+    assert (noisy_grid_pomdp(0.0).observations != base.observations).nnz == 0
+    with pytest.raises(ModelError, match="swap_probability"):
+        noisy_grid_pomdp(1.5)
+
+
+def test_noisy_grid_ordering_is_strict_for_both_objectives():
+    horizon = 6
+    order = pomdp_ordering(noisy_grid_pomdp(0.25), horizon)
+    assert not order.memoryless_exact  # 5^288 policies: a local optimum, a lower bound
+    # memoryless (lower bound) < belief optimum < MDP optimum, with room to spare
+    assert order.memoryless_expected_log_reward < order.belief_expected_log_reward - 0.3
+    assert order.belief_expected_log_reward < order.mdp_expected_log_reward - 0.5
+    assert order.memoryless_log_survival < order.belief_log_survival - 0.2
+    assert order.belief_log_survival < order.mdp_log_survival - 0.1
+    assert_allclose([order.belief_expected_log_reward, order.mdp_expected_log_reward,
+                     order.belief_log_survival, order.mdp_log_survival],
+                    [-1.3895512702918618, -0.625, -0.8510374597701742, -0.6010231660983096],
+                    rtol=1e-10)
+
+
+def test_noise_free_grid_has_no_gap_between_belief_and_mdp():
+    model = noisy_grid_pomdp(0.0)
+    for horizon in (2, 5):
+        assert_allclose(belief_value_iteration(model, horizon).value,
+                        value_iteration(model, horizon).value, atol=1e-12)
+        assert_allclose(belief_survival_dp(model, horizon).log_survival,
+                        survival_dp(model, horizon).log_survival, atol=1e-12)
+
+
+def test_more_noise_never_helps_the_belief_optimum():
+    values = [belief_value_iteration(noisy_grid_pomdp(q), 4).value for q in (0.0, 0.1, 0.25, 0.5)]
+    assert np.all(np.diff(values) <= 1e-12)
+
+
+def test_aliased_ordering_is_exact_and_strict():
+    order = pomdp_ordering(aliased_pomdp(), 10)
+    assert order.memoryless_exact and order.n_memoryless_policies == 4
+    assert order.memoryless_expected_log_reward < order.belief_expected_log_reward \
+        < order.mdp_expected_log_reward
+    assert order.memoryless_log_survival < order.belief_log_survival < order.mdp_log_survival
+
+
+def test_gradient_levels_fit_the_ordering_in_the_aliased_rooms():
+    """The other policy classes (survival_em.gradient / fsc) between the exact levels."""
+    gradient = pytest.importorskip("survival_em.gradient")
+    model, horizon = aliased_pomdp(), 10
+    opt = aliased_memoryless_optimum(horizon)
+    belief_j = belief_value_iteration(model, horizon, space=belief_space(model, horizon)).value
+    det = best_deterministic_memoryless(model, horizon)
+    mem = gradient.gradient_em(model, horizon, 30).history[-1].expected_log_reward
+    assert det.expected_log_reward < mem <= opt.expected_log_reward + 1e-10
+    assert_allclose(mem, opt.expected_log_reward, atol=1e-6)  # L-BFGS finds the stochastic optimum
+    fsc = gradient.gradient_em(model, horizon, 10, policy_class="fsc:2").history[-1].expected_log_reward
+    assert fsc <= belief_j + 1e-10
