@@ -1,0 +1,461 @@
+"""Ground-truth export: the optimal policies of a model, their exact values and survival curves.
+
+    python -m survival_em.groundtruth --model paper-grid|PATH.npz|random:SEED[:S,A[,O]]
+                                      --horizon T [--discount 0.95] --out FILE [--quiet]
+
+writes ``FILE`` and ``FILE.json`` (the name ``FILE`` exactly as given, ``.json``
+appended), each atomically (a temporary file in the same folder, renamed).  Exit
+status 0 on success, 2 on bad usage (a bad option, a model that cannot be
+loaded, a missing output folder).  The library API is :func:`write_ground_truth`
+and :func:`read_ground_truth`.
+
+File layout (format ``survival-em-ground-truth``, version 1)
+-------------------------------------------------------------
+``FILE`` is a NumPy ``.npz`` archive (``numpy.savez_compressed``; read it with
+``numpy.load(FILE, allow_pickle=False)``); no array has an object dtype.  With
+T the horizon and S the number of states:
+
+=================================  ============  ==========================================
+key                                shape, dtype  content
+=================================  ============  ==========================================
+``header``                         (n,) uint8    the UTF-8 bytes of the JSON header below
+``vi_finite_policy``               (T, S) int8   finite-horizon value iteration: the action
+                                                 a = d_t(s) at time t (max T·J_T)
+``vi_finite_state_values``         (S,) f8       V₀(s) = max E[Σ_{t<T} log p | s₀ = s]
+``vi_discounted_policy``           (S,) int8     discounted value iteration (γ), stationary
+``vi_discounted_state_values``     (S,) f8       V*(s), the discounted optimum per state
+``survival_dp_policy``             (T, S) int8   the survival DP (max log P(Ā_T))
+``survival_dp_state_log_survival`` (S,) f8       max log P(A₁..A_T = 1 | s₀ = s)
+``<name>_survival_curve``          (T+1,) f8     S(t) = P(A₁ = … = A_t = 1), t = 0 .. T, for
+                                                 <name> in vi_finite, vi_discounted,
+                                                 survival_dp, uniform
+``<name>_log_survival_curve``      (T+1,) f8     log S(t) (finite where S(t) underflows)
+=================================  ============  ==========================================
+
+The policies are int8 whenever A ≤ 127 (int32 otherwise; the header gives every
+array's dtype and shape).  Actions index the model's actions (the paper grid:
+0 UP, 1 DOWN, 2 RIGHT, 3 LEFT, 4 EAT); states index the model's states (the
+paper grid's encoding is in :mod:`survival_em.grid` and in the header's
+``model.metadata``).  The uniform policy, π(a|s) = 1/A, is not stored.  The key
+prefix ``best_memoryless_`` (``best_memoryless_policy``, (O,) or (O, A): the best
+memoryless observation policy) is reserved: it is absent until that optimum is
+computed, and ``policies.best_memoryless`` in the header is then null.
+
+``FILE.json`` is the same header as a JSON file, plus ``"npz": {"file", "bytes",
+"sha256"}``, the name, size and SHA-256 of ``FILE``, so that a pair left
+inconsistent by an interrupted rewrite is detected (``FILE`` is replaced first).
+
+The header (a JSON object; numbers are IEEE doubles written with Python's
+shortest round-trip ``repr``, so they read back bit for bit; -Infinity may
+appear for a log-probability that is -inf; null for an absent value):
+
+* ``format``, ``version``, ``created`` (UTC, ISO 8601), ``library``
+  (``{"name": "survival-em", "version": ...}``), ``horizon`` (T), ``discount`` (γ);
+* ``model``: ``source`` (the ``--model`` argument, or null), ``n_states``,
+  ``n_actions``, ``n_observations``, ``fully_observed``, ``survival_shape``,
+  ``metadata`` (every parameter of the model: ``model.metadata``), and ``hash``
+  (``algorithm``, ``value``, ``description``: how :func:`model_hash` is computed);
+* ``conventions``: the definitions of every value, in words;
+* ``optimum``: ``max_expected_log_reward`` (max T·J_T), ``max_log_survival`` (max
+  log P(Ā_T)), ``max_discounted_value`` and ``max_discounted_error_bound``;
+* ``policies``: for each of ``vi_finite``, ``vi_discounted``, ``survival_dp``,
+  ``uniform`` (and ``best_memoryless``: null), a ``description``, the ``arrays``
+  that hold it, and its exact ``values``: ``expected_log_reward`` (T·J_T),
+  ``log_survival`` (log P(Ā_T) = log S(T)), ``survival_probability`` (S(T)),
+  ``median_lifetime`` (smallest m with S(m+1) ≤ 1/2, null if S(T) > 1/2),
+  ``mean_lifetime`` (Σ_{t=1}^{T} S(t)), ``discounted_value`` (E Σ γᵗ log p on the
+  process without death), ``discounted_horizon`` (null: the infinite sum, for a
+  stationary policy; T: the sum over t < T, for a time-varying one) and
+  ``discounted_error_bound``;
+* ``arrays``: for every key of ``FILE`` but ``header``, its ``shape``, ``dtype``
+  (NumPy's ``dtype.str``, e.g. ``"|i1"``, ``"<f8"``) and ``description``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import ModelError, ModelFileError
+from .model import SurvivalModel
+from .scoring import DEFAULT_DISCOUNT, GroundTruth, Reference, _check_discount, ground_truth
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "GroundTruthFileError",
+    "HASH_DESCRIPTION",
+    "model_hash",
+    "read_ground_truth",
+    "write_ground_truth",
+    "main",
+]
+
+FORMAT = "survival-em-ground-truth"
+FORMAT_VERSION = 1
+
+HASH_DESCRIPTION = (
+    "SHA-256 over, in this order, the arrays transition_matrix.data, transition_matrix.indices, "
+    "transition_matrix.indptr, survival, initial and, when the model has observations, "
+    "observations.data, observations.indices, observations.indptr (the CSR arrays as the model "
+    "holds them: canonical, sorted indices, no explicit zeros; in a survival-em model file they "
+    "are tm_data, tm_indices, tm_indptr, survival, initial, obs_data, obs_indices, obs_indptr). "
+    "Each array is cast to little-endian float64 ('<f8', data, survival, initial) or int64 "
+    "('<i8', indices, indptr) and fed as the ASCII line '<name> <dtype> <d0>,<d1>,...\\n' "
+    "(name as above, shape dimensions in decimal) followed by its C-order bytes. A fully "
+    "observed model feeds the line 'observations none\\n' instead of the three observation arrays."
+)
+
+_POLICIES = {
+    "vi_finite": "finite-horizon value iteration on r = log p: maximises T·J_T; deterministic, "
+                 "time-varying (T, S), ties to the lowest action",
+    "vi_discounted": "discounted value iteration on r = log p (γ = discount, sup-norm error "
+                     "<= max_discounted_error_bound): deterministic, stationary (S,), greedy",
+    "survival_dp": "the survival dynamic program: maximises log P(Ā_T) = log S(T); "
+                   "deterministic, time-varying (T, S), ties to the lowest action",
+    "uniform": "the uniformly random policy π(a|s) = 1/A (not stored)",
+}
+
+_CONVENTIONS = {
+    "draws": "A_{t+1} depends on s_t (and a_t), t = 0 .. T-1; A_0 = 1",
+    "survival_curve": "S(t) = P(A_1 = ... = A_t = 1), t = 0 .. T, S(0) = 1; the lifetime L has "
+                      "P(L >= t) = S(t)",
+    "log_survival": "log P(Ā_T) = log S(T)",
+    "expected_log_reward": "T·J_T = E[sum_{t=0}^{T-1} log p(s_t, a_t)] on the process without death",
+    "discounted_value": "E[sum_t γ^t log p(s_t, a_t)] from s_0 ~ initial, on the process without "
+                        "death: t = 0 .. ∞ when discounted_horizon is null, t = 0 .. T-1 otherwise",
+    "median_lifetime": "the smallest m with S(m+1) <= 1/2 (null when S(T) > 1/2)",
+    "mean_lifetime": "E[min(L, T)] = sum_{t=1}^{T} S(t)",
+    "policy_arrays": "policy[t, s] (time-varying) or policy[s] (stationary): the action index",
+}
+
+
+class GroundTruthFileError(ModelFileError):
+    """A ground-truth file is missing, truncated, corrupt, inconsistent or of another format."""
+
+
+# -- the model hash ------------------------------------------------------------------------------
+def model_hash(model: SurvivalModel) -> str:
+    """The SHA-256 (hex) of the model's arrays, as :data:`HASH_DESCRIPTION` states.
+
+    Reproducible with numpy and hashlib alone from a model file of
+    :func:`survival_em.io.save_model` (its ``tm_*``, ``survival``, ``initial`` and
+    ``obs_*`` arrays).
+    """
+    digest = hashlib.sha256()
+
+    def feed(name: str, array: np.ndarray, dtype: str) -> None:
+        a = np.ascontiguousarray(np.asarray(array).astype(dtype, copy=False))
+        shape = ",".join(str(int(d)) for d in a.shape)
+        digest.update(f"{name} {dtype} {shape}\n".encode("ascii"))
+        digest.update(a.tobytes(order="C"))
+
+    tm = model.transition_matrix
+    feed("transition_matrix.data", tm.data, "<f8")
+    feed("transition_matrix.indices", tm.indices, "<i8")
+    feed("transition_matrix.indptr", tm.indptr, "<i8")
+    feed("survival", model.survival, "<f8")
+    feed("initial", model.initial, "<f8")
+    obs = model.observations
+    if obs is None:
+        digest.update(b"observations none\n")
+    else:
+        feed("observations.data", obs.data, "<f8")
+        feed("observations.indices", obs.indices, "<i8")
+        feed("observations.indptr", obs.indptr, "<i8")
+    return digest.hexdigest()
+
+
+# -- writing -------------------------------------------------------------------------------------
+def _values(ref: Reference) -> dict:
+    return {
+        "expected_log_reward": float(ref.expected_log_reward),
+        "log_survival": float(ref.log_survival),
+        "survival_probability": float(math.exp(ref.log_survival)),
+        "median_lifetime": ref.median_lifetime,
+        "mean_lifetime": float(ref.mean_lifetime),
+        "discounted_value": float(ref.discounted_value),
+        "discounted_horizon": ref.discounted_horizon,
+        "discounted_error_bound": float(ref.discounted_error_bound),
+    }
+
+
+def _arrays(gt: GroundTruth) -> tuple[dict, dict]:
+    """The npz arrays and their header descriptions."""
+    arrays, described = {}, {}
+
+    def put(key: str, value: np.ndarray, description: str) -> None:
+        arrays[key] = np.ascontiguousarray(value)
+        described[key] = {"shape": list(arrays[key].shape), "dtype": arrays[key].dtype.str,
+                          "description": description}
+
+    put("vi_finite_policy", gt.value_iteration.policy.table,
+        "action a = d_t(s) of finite-horizon value iteration, [t, s]")
+    put("vi_finite_state_values", gt.state_values, "V_0(s) = max E[sum_{t<T} log p | s_0 = s]")
+    put("vi_discounted_policy", gt.discounted_value_iteration.policy.table,
+        "action a = d(s) of discounted value iteration, [s]")
+    put("vi_discounted_state_values", gt.discounted_state_values,
+        "V*(s), the optimal discounted value per state")
+    put("survival_dp_policy", gt.survival_dp.policy.table,
+        "action a = d_t(s) of the survival DP, [t, s]")
+    put("survival_dp_state_log_survival", gt.state_log_survival, "max log P(A_1..A_T = 1 | s_0 = s)")
+    for name, ref in (("vi_finite", gt.value_iteration), ("vi_discounted", gt.discounted_value_iteration),
+                      ("survival_dp", gt.survival_dp), ("uniform", gt.uniform)):
+        put(f"{name}_survival_curve", ref.survival_curve, f"S(t), t = 0 .. T, of {name}")
+        put(f"{name}_log_survival_curve", ref.log_survival_curve, f"log S(t), t = 0 .. T, of {name}")
+    return arrays, described
+
+
+def _header(model: SurvivalModel, gt: GroundTruth, described: dict, source: str | None) -> dict:
+    policies = {}
+    refs = {"vi_finite": gt.value_iteration, "vi_discounted": gt.discounted_value_iteration,
+            "survival_dp": gt.survival_dp, "uniform": gt.uniform}
+    for name, ref in refs.items():
+        keys = [k for k in described if k.startswith(name + "_")]
+        policies[name] = {"description": _POLICIES[name], "arrays": keys, "values": _values(ref)}
+    policies["best_memoryless"] = None  # reserved: the best memoryless observation policy
+    return {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "library": {"name": "survival-em", "version": __version__},
+        "horizon": gt.horizon,
+        "discount": gt.discount,
+        "model": {
+            "source": source,
+            "n_states": model.n_states,
+            "n_actions": model.n_actions,
+            "n_observations": model.n_observations,
+            "fully_observed": model.is_fully_observed,
+            "survival_shape": list(model.survival.shape),
+            "metadata": model.metadata,
+            "hash": {"algorithm": "sha256", "value": model_hash(model),
+                     "description": HASH_DESCRIPTION},
+        },
+        "conventions": _CONVENTIONS,
+        "optimum": {
+            "max_expected_log_reward": float(gt.max_expected_log_reward),
+            "max_log_survival": float(gt.max_log_survival),
+            "max_discounted_value": float(gt.max_discounted_value),
+            "max_discounted_error_bound": float(gt.max_discounted_error_bound),
+        },
+        "policies": policies,
+        "arrays": described,
+    }
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """``FILE.json`` for ``FILE``."""
+    path = Path(path)
+    return path.with_name(path.name + ".json")
+
+
+def write_ground_truth(model: SurvivalModel, horizon: int, path: str | os.PathLike,
+                       discount: float = DEFAULT_DISCOUNT, *, source: str | None = None,
+                       truth: GroundTruth | None = None) -> Path:
+    """Compute the ground truth of ``model`` and write ``path`` and ``path.json`` atomically.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    horizon : int
+        T ≥ 1.
+    path : path
+        The ``.npz`` to write (its name is used as given); ``path.json`` is written next to it.
+    discount : float
+        γ ∈ (0, 1) (default 0.95).
+    source : str, optional
+        How the model was specified (recorded in the header).
+    truth : GroundTruth, optional
+        A ground truth already computed by :func:`survival_em.scoring.ground_truth` for this
+        model, ``horizon`` and ``discount``.
+
+    Returns
+    -------
+    Path
+        ``path``.  The layout is the module docstring's.
+    """
+    path = Path(path)
+    gamma = _check_discount(discount)
+    if truth is None:
+        truth = ground_truth(model, horizon, gamma)
+    elif truth.horizon != horizon or truth.discount != gamma or truth.n_states != model.n_states:
+        raise ModelError("`truth` is for another horizon, discount or model")
+    arrays, described = _arrays(truth)
+    header = _header(model, truth, described, source)
+    header_bytes = json.dumps(header, sort_keys=True, allow_nan=True).encode("utf-8")
+    arrays["header"] = np.frombuffer(header_bytes, dtype=np.uint8)
+    _atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+    sidecar = dict(header, npz={"file": path.name, "bytes": path.stat().st_size,
+                                "sha256": _sha256_file(path)})
+    text = json.dumps(sidecar, sort_keys=True, indent=1, allow_nan=True) + "\n"
+    _atomic_write(sidecar_path(path), lambda fh: fh.write(text.encode("utf-8")))
+    return path
+
+
+# -- reading -------------------------------------------------------------------------------------
+def read_ground_truth(path: str | os.PathLike) -> dict:
+    """Read a file of :func:`write_ground_truth`: ``{"header": dict, "arrays": {key: ndarray}}``.
+
+    Checks the format and version, that every array the header lists is present
+    with its shape and dtype, and, when ``path.json`` exists, that it describes
+    this very file (its ``npz.sha256``).
+
+    Raises
+    ------
+    GroundTruthFileError
+        The file is missing, truncated, corrupt, of another format or version, or
+        inconsistent with its header or its ``.json``.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    except FileNotFoundError as exc:
+        raise GroundTruthFileError(f"`path` {str(path)!r} does not exist") from exc
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise GroundTruthFileError(
+            f"`path` {str(path)!r} is not a readable .npz ({type(exc).__name__}: {exc})") from exc
+    if "header" not in arrays:
+        raise GroundTruthFileError(f"`path` {str(path)!r} has no `header`: not a ground-truth file")
+    try:
+        header = json.loads(arrays.pop("header").tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise GroundTruthFileError(f"`path` {str(path)!r} has a corrupt JSON `header`: {exc}") from exc
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise GroundTruthFileError(f"`path` {str(path)!r}: header `format` is not {FORMAT!r}")
+    if header.get("version") != FORMAT_VERSION:
+        raise GroundTruthFileError(
+            f"`path` {str(path)!r}: header `version` is {header.get('version')!r}; this survival-em "
+            f"reads version {FORMAT_VERSION}")
+    for key, spec in header.get("arrays", {}).items():
+        if key not in arrays:
+            raise GroundTruthFileError(f"`path` {str(path)!r} lacks the array `{key}`")
+        a = arrays[key]
+        if list(a.shape) != spec["shape"] or a.dtype.str != spec["dtype"]:
+            raise GroundTruthFileError(
+                f"`path` {str(path)!r}: `{key}` is {a.dtype.str} {list(a.shape)}, the header says "
+                f"{spec['dtype']} {spec['shape']}")
+    side = sidecar_path(path)
+    if side.exists():
+        try:
+            recorded = json.loads(side.read_text(encoding="utf-8"))["npz"]["sha256"]
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise GroundTruthFileError(f"`{side}` is not a readable ground-truth sidecar: {exc}") from exc
+        if recorded != _sha256_file(path):
+            raise GroundTruthFileError(
+                f"`{side}` records the SHA-256 of another file than `{path}` (an interrupted rewrite?)")
+    return {"header": header, "arrays": arrays}
+
+
+# -- the command line ----------------------------------------------------------------------------
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"`--horizon` {text!r}: expected an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"`--horizon` {value}: expected >= 1")
+    return value
+
+
+def _discount(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"`--discount` {text!r}: expected a number") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"`--discount` {value!r}: expected 0 < γ < 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .verify import _parse_model
+
+    parser = argparse.ArgumentParser(
+        prog="python -m survival_em.groundtruth",
+        description="Write the exact optimal policies of a survival model, with their values and "
+                    "survival curves, as FILE (.npz) and FILE.json (layout: the module docstring).")
+    parser.add_argument("--model", type=_parse_model, default=("paper-grid", {}),
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved model .npz")
+    parser.add_argument("--horizon", type=_positive_int, required=True, help="horizon T >= 1")
+    parser.add_argument("--discount", type=_discount, default=DEFAULT_DISCOUNT,
+                        help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE",
+                        help="the .npz to write; FILE.json is written next to it")
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+    parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    return parser
+
+
+def _summary(header: dict, path: Path) -> str:
+    lines = [f"{path}: T = {header['horizon']}, γ = {header['discount']}, "
+             f"S = {header['model']['n_states']}, model hash {header['model']['hash']['value'][:16]}…",
+             f"{'policy':<14} {'T·J_T':>14} {'log P(Ā_T)':>14} {'discounted':>14} {'median':>7}"]
+    for name, entry in header["policies"].items():
+        if entry is None:
+            continue
+        v = entry["values"]
+        median = "-" if v["median_lifetime"] is None else str(v["median_lifetime"])
+        lines.append(f"{name:<14} {v['expected_log_reward']:>14.6f} {v['log_survival']:>14.6f} "
+                     f"{v['discounted_value']:>14.6f} {median:>7}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit status (argparse exits 2 on bad usage)."""
+    from .verify import _load
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    out: Path = args.out
+    if out.exists() and out.is_dir():
+        parser.error(f"`--out` {str(out)!r} is a folder: expected a file name")
+    if not out.parent.is_dir():
+        parser.error(f"`--out` {str(out)!r}: the folder {str(out.parent)!r} does not exist")
+    kind, opts = args.model
+    try:
+        model = _load(kind, opts)
+    except ModelError as exc:
+        parser.error(str(exc))  # exits 2
+    source = {"paper-grid": "paper-grid", "file": opts.get("path")}.get(kind)
+    if kind == "random":
+        source = "random:" + str(opts["seed"]) + ":" + ",".join(map(str, opts["sizes"]))
+    write_ground_truth(model, args.horizon, out, args.discount, source=source)
+    if not args.quiet:
+        print(_summary(read_ground_truth(out)["header"], out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
