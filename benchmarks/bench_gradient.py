@@ -1,0 +1,104 @@
+"""Exact −F(φ, θ) and its gradient on the paper grid, and one full gradient E-step.
+
+    python benchmarks/bench_gradient.py [--horizon 100] [--repeats 3] [--fsc-nodes 2]
+                                        [--maxiter 200] [--gtol 1e-8] [--ftol 1e-13]
+
+Rows:
+
+* value + gradient (memoryless): one call of ``neg_free_energy_and_grad`` with π_φ(a|o)
+  a softmax over the grid's 38,880 observations x 5 actions (φ: small random logits,
+  θ = 0 the uniform prior); median of ``--repeats`` calls. ``value only`` skips the
+  forward pass and the gradient.
+* value + gradient (N-node controller): the same for ``fsc_neg_free_energy_and_grad``.
+* gradient E-step: ``gradient_e_step`` from θ = 0 (warm start φ = θ), L-BFGS-B with the
+  stated stopping rule: stop when max_i |∂(−F)/∂φ_i| ≤ gtol, or when an iteration improves
+  −F by at most ftol·max(|f_k|, |f_{k+1}|, 1), or after maxiter iterations (scipy's
+  options of the same names); its iterations, evaluations, wall time and the gain
+  −F(φ, θ) − T·J_T(θ).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from survival_em.fsc import fsc_neg_free_energy_and_grad
+from survival_em.gradient import DEFAULT_INNER, gradient_e_step, neg_free_energy_and_grad
+from survival_em.grid import paper_grid
+
+
+def _median_time(fn, repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--horizon", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--fsc-nodes", type=int, default=2, help="0 skips the controller row")
+    parser.add_argument("--maxiter", type=int, default=DEFAULT_INNER["maxiter"])
+    parser.add_argument("--gtol", type=float, default=DEFAULT_INNER["gtol"])
+    parser.add_argument("--ftol", type=float, default=DEFAULT_INNER["ftol"])
+    args = parser.parse_args()
+    horizon = args.horizon
+
+    t0 = time.perf_counter()
+    model = paper_grid()
+    n_o, n_a = model.n_observations, model.n_actions
+    theta = np.zeros((n_o, n_a))
+    neg_free_energy_and_grad(model, theta, theta, 2)  # builds the model's cached sparse operators
+    build = time.perf_counter() - t0
+    print(f"paper grid: S = {model.n_states:,}, O = {n_o:,}, A = {n_a}, "
+          f"nnz(P) = {model.transition_matrix.nnz:,}, T = {horizon} (built in {build:.1f} s)\n")
+
+    rng = np.random.default_rng(0)
+    phi = 0.1 * rng.standard_normal((n_o, n_a))
+    rows = []
+    t_vg, res = _median_time(lambda: neg_free_energy_and_grad(model, phi, theta, horizon),
+                             args.repeats)
+    rows.append(("value + gradient, memoryless", f"{n_o * n_a:,}", t_vg, f"{res.value:.6f}",
+                 f"{np.max(np.abs(res.grad)):.3e}"))
+    t_v, res_v = _median_time(lambda: neg_free_energy_and_grad(model, phi, theta, horizon,
+                                                               want_grad=False), args.repeats)
+    rows.append(("value only, memoryless", f"{n_o * n_a:,}", t_v, f"{res_v.value:.6f}", "-"))
+    if args.fsc_nodes > 0:
+        n = args.fsc_nodes
+        phi_c = 0.1 * rng.standard_normal((n, n_o, n_a, n))
+        t_c, res_c = _median_time(lambda: fsc_neg_free_energy_and_grad(
+            model, phi_c, np.zeros_like(phi_c), horizon), args.repeats)
+        rows.append((f"value + gradient, {n}-node controller", f"{phi_c.size:,}", t_c,
+                     f"{res_c.value:.6f}", f"{np.max(np.abs(res_c.grad)):.3e}"))
+
+    print(f"{'evaluation':<36} {'parameters':>11} {'seconds':>8} {'−F(φ, θ)':>14} {'max|∇|':>10}")
+    print("-" * 83)
+    for name, size, secs, value, grad in rows:
+        print(f"{name:<36} {size:>11} {secs:>8.2f} {value:>14} {grad:>10}")
+
+    t0 = time.perf_counter()
+    est = gradient_e_step(model, theta, horizon, maxiter=args.maxiter, gtol=args.gtol,
+                          ftol=args.ftol)
+    wall = time.perf_counter() - t0
+    print(f"\ngradient E-step from θ = 0 (uniform), T = {horizon}; stop: max|∇| ≤ {args.gtol:g}, "
+          f"relative gain ≤ {args.ftol:g}, or {args.maxiter} iterations")
+    print(f"{'iterations':>10} {'evaluations':>11} {'wall s':>8} {'s/eval':>7} "
+          f"{'T·J_T(θ)':>12} {'−F(φ^k, θ)':>12} {'gain':>10} {'max|∇|':>10} {'below start':>11}")
+    print("-" * 101)
+    print(f"{est.iterations:>10} {est.evaluations:>11} {wall:>8.1f} "
+          f"{wall / max(est.evaluations + 2, 1):>7.2f} {est.start_value:>12.6f} {est.value:>12.6f} "
+          f"{est.value - est.start_value:>10.4g} {est.max_abs_grad:>10.3e} "
+          f"{str(est.ended_below_start):>11}")
+    print(f"scipy: {est.message} (converged: {est.converged})")
+    print("\ns/eval: wall time over the evaluations, counting the two outside L-BFGS-B "
+          "(the warm start's value, the final gradient).")
+
+
+if __name__ == "__main__":
+    main()

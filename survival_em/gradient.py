@@ -1,0 +1,584 @@
+"""Parametric Algorithm 1 for POMDPs: exact −F(φ, θ), its exact gradient, the L-BFGS E-step.
+
+The paper (§II-B, eqs. ``algo2_1``, ``algo2_2``) parametrises π_θ and π_φ, ascends
+the bound −F(φ, θ^k) by gradient methods (E-step) and copies θ^{k+1} = φ^k
+(M-step). Here π_φ is a memoryless softmax observation policy
+
+    π_φ(a|o) = exp φ[o, a] / Σ_b exp φ[o, b]          (stationary, ``phi[o, a]``)
+    π_φ,t(a|o) = softmax(φ[t, o, :])_a                  (time-varying, ``phi[t, o, a]``)
+
+acting on states through P(o|s), and −F and ∇_φ(−F) are computed exactly by one
+forward and one backward recursion (no sampling). Finite-state controllers are
+in :mod:`survival_em.fsc`.
+
+The objective
+-------------
+The trajectory τ = (s₀, o₀, a₀, …, s_{T−1}, o_{T−1}, a_{T−1}, s_T, o_T) includes the
+observations; P(o|s) and the dynamics cancel in Q_φ(τ)/P_θ(τ), so
+
+    −F(φ, θ) = E_φ[Σ_{t<T} r(sₜ, aₜ)] − KL(P_φ ‖ P_θ)
+             = Σₜ Σ_s dₜ(s) Σ_o P(o|s) Σ_a π_φ(a|o) [r(s,a) − L(o,a)],
+    L(o,a)   = log π_φ(a|o) − log π_θ(a|o)      (from log-softmax: finite for finite logits),
+
+with dₜ(s) = P_φ(sₜ = s) the state marginals of the process without death:
+
+    d₀ = P(s₀),   dₜ₊₁(s') = Σ_{s,a} P(s'|s,a) π_φ(a|s) dₜ(s),   π_φ(a|s) = Σ_o P(o|s) π_φ(a|o).
+
+The same number is Σ_s P(s₀=s) U₀(s) for the regularised value
+
+    U_T = 0,   qₜ(s,a) = r(s,a) + Σ_{s'} P(s'|s,a) Uₜ₊₁(s'),
+    Uₜ(s) = Σ_o P(o|s) Σ_a π_φ(a|o) [qₜ(s,a) − L(o,a)] = Σ_a π_φ(a|s) qₜ(s,a) − κ(s),
+    κ(s) = Σ_o P(o|s) KL(π_φ(·|o) ‖ π_θ(·|o)).
+
+At φ = θ, L = 0 and −F(θ, θ) = T·J_T(θ) (claim C4).
+
+The gradient
+------------
+Differentiate Uₜ(s) in φ. The −log π_φ term contributes Σ_a π_φ(a|o) ∂ log π_φ(a|o)
+= Σ_a ∂π_φ(a|o) = ∂1 = 0 (log π_θ does not depend on φ), so
+
+    ∂Uₜ(s) = Σ_o P(o|s) Σ_a ∂π_φ(a|o) [qₜ(s,a) − L(o,a)] + Σ_a π_φ(a|s) Σ_{s'} P(s'|s,a) ∂Uₜ₊₁(s'),
+
+and unrolling from t = 0 with the forward marginals dₜ (the finite-horizon
+likelihood-ratio / policy-gradient identity, summed exactly over s, o, a):
+
+    ∂(−F) = Σₜ Σ_s dₜ(s) Σ_o P(o|s) Σ_a ∂π_φ(a|o) [qₜ(s,a) − L(o,a)].
+
+With the softmax Jacobian ∂π_φ(a|o)/∂φ[o,b] = π_φ(a|o)(δ_ab − π_φ(b|o)):
+
+    ∂(−F)/∂φ[o,b] = π_φ(b|o) [M(o,b) − Σ_a π_φ(a|o) M(o,a)],
+    M(o,a) = Σₜ Gₜ(o,a) − ρ(o) L(o,a),
+    Gₜ(o,a) = Σ_s P(o|s) dₜ(s) qₜ(s,a),      ρ(o) = Σₜ Σ_s P(o|s) dₜ(s)
+
+(for time-varying φ the sum over t is not taken: ∂/∂φ[t,o,b] uses Gₜ, ρₜ, Lₜ).
+Σ_s P(o|s)(·) is one multiplication by P(o|s)ᵀ, done once per evaluation for a
+stationary φ (Σₜ dₜ qₜ is accumulated on states first).
+
+Cost: T forward pushes and T−1 backward mat-vecs with the model's sparse
+operators (:mod:`survival_em._backups`), and the (T, S) table of dₜ in memory.
+
+Gauge
+-----
+softmax(φ[o, :]) is invariant under φ[o, :] ↦ φ[o, :] + c. The gradient is
+orthogonal to every such direction (Σ_b ∂(−F)/∂φ[o,b] = 0), and every L-BFGS
+search direction is a combination of gradients and of differences of iterates,
+so the ascent never leaves the affine set Σ_a φ[o,a] = Σ_a θ[o,a]: the gauge is
+fixed by the warm start and nothing is bounded. For an observation o never
+reached (ρ(o) = 0) the gradient is 0 and φ[o] stays at θ[o]. Since π_θ > 0 the
+KL term ρ(o)·KL(π_φ(·|o) ‖ π_θ(·|o)) has unbounded slope at the simplex boundary while
+T·J_T is a polynomial in π_φ, so every local maximiser of −F(·, θ) is interior in each
+reached row and its logits are finite (they can be large: advantages grow with T·|r|).
+
+The inner ascent
+----------------
+The E-step (:func:`gradient_e_step`) runs scipy's L-BFGS-B on the exact value and
+gradient, warm-started at φ = θ^k. Row o of the gradient carries the factor ρ(o), the
+expected number of visits of o, which spans many orders of magnitude on the paper grid;
+near the optimum the Hessian's block o is ≈ −ρ(o)·(diag π − π πᵀ) (the KL term) plus
+the coupling through the dynamics. Plain L-BFGS-B on φ then needs thousands of
+iterations. So the ascent runs in rounds: each round fixes w(o) = √ρ(o) (computed at
+the round's start point; 1 where ρ(o) = 0) and runs L-BFGS-B on x = w·(φ − φ_round),
+a diagonal preconditioner (it rescales whole rows, so the gauge argument below is
+unchanged). A round ends on scipy's own rules; the rounds end when
+max |∂(−F)/∂φ| ≤ gtol, when a round gains ≤ ftol·max(|−F|, 1), or when the iteration /
+evaluation budget is spent (:data:`DEFAULT_INNER`). ``precondition=False`` gives one
+plain round.
+
+Everything here is derived in the module docstring above; claims C4 and C5 are
+proofs/C4_bound_equals_rl_objective.md and proofs/C5_monotone_bound.md
+(the "parametric version" paragraph).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import minimize
+from scipy.special import log_softmax
+
+from . import _backups as bk
+from .em import EMRecord
+from .errors import HorizonError, PolicyError
+from .inference import _check_horizon, evaluate, free_energy
+from .model import SurvivalModel
+from .policy import Policy, observation_policy
+
+__all__ = [
+    "NegFreeEnergy",
+    "GradientEStep",
+    "InnerRecord",
+    "GradientEMResult",
+    "softmax_policy",
+    "neg_free_energy_and_grad",
+    "gradient_e_step",
+    "gradient_em",
+    "DEFAULT_INNER",
+]
+
+#: Default rules of the inner ascent (:func:`gradient_e_step`): at most ``maxiter`` L-BFGS-B
+#: iterations and ``maxfun`` evaluations in all; converged when max_i |∂(−F)/∂φ_i| ≤ ``gtol``
+#: or when a whole round improves −F by at most ``ftol``·max(|−F|, 1); ``precondition``:
+#: rescale each row φ[o] by √ρ(o) (the module docstring, "The inner ascent").
+DEFAULT_INNER: Mapping[str, Any] = {"maxiter": 500, "gtol": 1e-8, "ftol": 1e-13, "maxfun": 2000,
+                                    "precondition": True}
+
+
+class NegFreeEnergy(NamedTuple):
+    """−F(φ, θ) and its gradient.
+
+    value: −F(φ, θ) = T·J_T(φ) − KL(P_φ ‖ P_θ) (trajectories include the observations).
+    grad: ∂(−F)/∂φ, the shape of ``phi`` (None when not asked for).
+    visits: ρ = the expected number of visits of each row of ``phi`` under π_φ, i.e.
+        Σₜ P_φ(oₜ = o) (stationary, shape (O,)), P_φ(oₜ = o) (time-varying, (T, O)), or
+        Σₜ P_φ(nₜ = n, oₜ = o) for a controller, (N, O); None with ``grad``.
+    """
+
+    value: float
+    grad: np.ndarray | None
+    visits: np.ndarray | None = None
+
+
+class GradientEStep(NamedTuple):
+    """Result of one parametric E-step, φ^k ≈ argmax_φ −F(φ, θ^k).
+
+    phi: the logits φ^k where the ascent ended.
+    value: −F(φ^k, θ^k).
+    start_value: −F(θ^k, θ^k) = T·J_T(θ^k) (C4), the value at the warm start φ = θ^k.
+    iterations: L-BFGS-B iterations.
+    evaluations: value-and-gradient evaluations (line-search steps included).
+    converged: scipy's ``success`` (a stopping rule gtol / ftol met, not maxiter / maxfun).
+    message: scipy's message.
+    ended_below_start: value < start_value; C5's chain is certified only when False.
+    max_abs_grad: max_i |∂(−F)/∂φ_i| at φ^k.
+    """
+
+    phi: np.ndarray
+    value: float
+    start_value: float
+    iterations: int
+    evaluations: int
+    converged: bool
+    message: str
+    ended_below_start: bool
+    max_abs_grad: float
+
+
+class InnerRecord(NamedTuple):
+    """What the inner ascent of EM iteration k did (see :class:`GradientEStep`)."""
+
+    iteration: int
+    value: float
+    start_value: float
+    iterations: int
+    evaluations: int
+    converged: bool
+    message: str
+    ended_below_start: bool
+    max_abs_grad: float
+
+
+class GradientEMResult(NamedTuple):
+    """Parametric Algorithm 1. The first three fields are those of :class:`~survival_em.em.EMResult`
+    (``EMResult(*result[:3])`` converts).
+
+    policy: the final π_{θ^K}: an observation :class:`~survival_em.policy.Policy` (memoryless)
+        or a :class:`~survival_em.fsc.Controller` (``policy_class="fsc:N"``).
+    history: one :class:`~survival_em.em.EMRecord` per iteration (fields as for the MDP EM):
+        e_step_value = −F(φ^k, θ^k); neg_free_energy = −F(φ^k, θ^{k+1}) = −F(θ^{k+1}, θ^{k+1})
+        by the free-energy recursion (= T·J_T(θ^{k+1}), C4); expected_log_reward,
+        log_survival of θ^{k+1}; kl_to_posterior = KL(P_{θ^{k+1}} ‖ P(·|Ā_T, θ^{k+1}));
+        max_policy_change = max |π_{θ^{k+1}} − π_{θ^k}|.
+    converged: ``max_policy_change`` fell to ``tol`` or below.
+    parameters: the final logits θ^K.
+    inner: one :class:`InnerRecord` per iteration.
+    c5_certified: no inner ascent ended below its warm start, so by C5 the sequence
+        ``neg_free_energy`` is non-decreasing (up to rounding).
+    """
+
+    policy: Any
+    history: list
+    converged: bool
+    parameters: np.ndarray
+    inner: list
+    c5_certified: bool
+
+
+# -- policies ---------------------------------------------------------------------------
+
+
+def _observation_matrix(model: SurvivalModel) -> sp.csr_array:
+    """P(o|s) as CSR (S, O); the identity when the model is fully observed."""
+    if model.observations is not None:
+        return model.observations
+    return sp.identity(model.n_states, format="csr")
+
+
+def _check_logits(model: SurvivalModel, name: str, x, horizon: int | None) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    o, a = model.n_observations, model.n_actions
+    ok = arr.shape == (o, a) or (arr.ndim == 3 and arr.shape[1:] == (o, a)
+                                 and (horizon is None or arr.shape[0] == horizon))
+    if not ok:
+        raise PolicyError(f"`{name}` has shape {arr.shape}: expected ({o}, {a}) or "
+                          f"({horizon if horizon is not None else 'T'}, {o}, {a}) logits")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = ", ".join(map(str, np.unravel_index(int(np.flatnonzero(bad)[0]), arr.shape)))
+        raise PolicyError(f"`{name}[{idx}]` is {float(arr[bad][0])!r}: logits must be finite")
+    return arr
+
+
+def softmax_policy(model: SurvivalModel, logits) -> Policy:
+    """The observation policy π(a|o) = softmax(logits[o, :]) (or ``logits[t, o, :]``)."""
+    arr = _check_logits(model, "logits", logits, None)
+    return observation_policy(model, np.exp(log_softmax(arr, axis=-1)))
+
+
+# -- −F and its gradient ----------------------------------------------------------------
+
+
+def _row_dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Σ_a x[s, a] y[s, a]."""
+    return np.einsum("sa,sa->s", x, y)
+
+
+def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
+                             want_grad: bool = True) -> NegFreeEnergy:
+    """Exact −F(φ, θ) = T·J_T(φ) − KL(P_φ ‖ P_θ) and ∂(−F)/∂φ for softmax observation policies.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        A POMDP (or an MDP, read as o = s).
+    phi : array (O, A) or (T, O, A)
+        Logits of π_φ (the variational policy), finite.
+    theta : array (O, A) or (T, O, A)
+        Logits of π_θ (the prior); a stationary θ is broadcast over t when φ is time-varying.
+    horizon : int
+        T ≥ 1.
+    want_grad : bool
+        False: the value only (no table of dₜ is kept).
+
+    Returns
+    -------
+    NegFreeEnergy
+        ``value`` = Σ_s P(s₀=s) U₀(s); ``grad`` as derived in the module docstring.
+
+    Notes
+    -----
+    Implements the E-step objective of the paper's eq. ``algo2_1``; the derivation of the
+    forward-backward recursion and of the gradient is the module docstring.
+    """
+    horizon = _check_horizon(horizon)
+    phi = _check_logits(model, "phi", phi, horizon)
+    theta = _check_logits(model, "theta", theta, horizon)
+    if phi.ndim == 2 and theta.ndim == 3:
+        raise PolicyError("`theta` is time-varying but `phi` is stationary: use a time-varying `phi`")
+    if phi.ndim == 3 and theta.ndim == 2:
+        theta = np.broadcast_to(theta, phi.shape)
+    obs = _observation_matrix(model)
+    log_pi = log_softmax(phi, axis=-1)
+    pi = np.exp(log_pi)
+    log_ratio = log_pi - log_softmax(theta, axis=-1)  # L(o, a)
+    kl_o = np.sum(pi * log_ratio, axis=-1)  # KL(π_φ(·|o) ‖ π_θ(·|o))
+    stationary = phi.ndim == 2
+
+    def at(t):  # π_φ(a|s) and κ(s) at time t
+        if stationary:
+            return pi_s, kappa
+        return np.asarray(obs @ pi[t]), np.asarray(obs @ kl_o[t])
+
+    if stationary:
+        pi_s, kappa = np.asarray(obs @ pi), np.asarray(obs @ kl_o)
+    reward = model.reward
+    d = None
+    if want_grad:  # forward: dₜ, t = 0 .. T−1 (the value alone needs only the backward pass)
+        d = np.empty((horizon, model.n_states))
+        d[0] = model.initial
+        for t in range(horizon - 1):
+            d[t + 1] = bk.push_forward(model, d[t][:, None] * at(t)[0])
+    u = np.zeros(model.n_states)
+    acc = np.zeros((model.n_states, model.n_actions)) if (want_grad and stationary) else None
+    grad = np.empty_like(phi) if want_grad else None
+    visits = np.empty(phi.shape[:-1]) if (want_grad and not stationary) else None
+    for t in range(horizon - 1, -1, -1):
+        q = bk.expected_next(model, u) + reward if t + 1 < horizon else np.array(reward)
+        probs, k_t = at(t)
+        if want_grad:
+            dq = d[t][:, None] * q
+            if stationary:
+                acc += dq
+            else:
+                visits[t] = np.asarray(obs.T @ d[t])
+                m = np.asarray(obs.T @ dq) - visits[t][:, None] * log_ratio[t]
+                grad[t] = pi[t] * (m - np.sum(pi[t] * m, axis=-1, keepdims=True))
+        u = _row_dot(probs, q) - k_t
+    value = float(model.initial @ u)
+    if want_grad and stationary:
+        visits = np.asarray(obs.T @ d.sum(axis=0))
+        m = np.asarray(obs.T @ acc) - visits[:, None] * log_ratio
+        grad = pi * (m - np.sum(pi * m, axis=-1, keepdims=True))
+    return NegFreeEnergy(value, grad, visits)
+
+
+# -- the E-step: L-BFGS-B on the exact value and gradient ----------------------------------
+
+
+def _inner_options(inner: Mapping[str, Any] | None, **kwargs) -> dict:
+    opts = dict(DEFAULT_INNER)
+    if inner:
+        unknown = set(inner) - set(DEFAULT_INNER)
+        if unknown:
+            raise ValueError(f"`inner` has unknown keys {sorted(unknown)}: expected some of "
+                             f"{sorted(DEFAULT_INNER)}")
+        opts.update(inner)
+    opts.update({k: v for k, v in kwargs.items() if v is not None})
+    return opts
+
+
+def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.ndarray,
+                  opts: Mapping[str, Any]) -> GradientEStep:
+    """Maximise ``fun(φ).value`` from φ = θ by rounds of L-BFGS-B (no bounds); shared with fsc.py.
+
+    Round r starts at φ_r (φ₀ = θ) with the row scales w = √ρ(φ_r) (1 where ρ = 0, or
+    everywhere without ``precondition``) and minimises x ↦ −(−F)(φ_r + x / w) from x = 0,
+    with gradient −∇(−F) / w and pgtol = gtol / max w (so that it stops only when
+    max |∇_φ(−F)| ≤ gtol). Rounds end when max |∇_φ(−F)| ≤ gtol (converged), when a round
+    gains at most ftol·max(|−F|, 1) (converged: L-BFGS-B stalls even on fresh scales), or
+    when maxiter / maxfun are spent in all (not converged). L-BFGS-B accepts only steps
+    that lower its objective, so −F is non-decreasing over the rounds; ``ended_below_start``
+    is computed from the values anyway.
+    """
+    shape = theta.shape
+    maxiter, maxfun = int(opts["maxiter"]), int(opts["maxfun"])
+    gtol, ftol = float(opts["gtol"]), float(opts["ftol"])
+    current = fun(theta, True)
+    phi, start_value = theta, current.value
+    iterations = evaluations = 0
+    converged, message = False, "no L-BFGS-B iteration was run"
+    while True:
+        max_grad = float(np.max(np.abs(current.grad))) if current.grad.size else 0.0
+        if max_grad <= gtol:
+            converged, message = True, f"max |∇(−F)| = {max_grad:.3g} <= gtol = {gtol:g}"
+            break
+        if iterations >= maxiter or evaluations >= maxfun:
+            message = f"iteration or evaluation limit reached ({iterations} iterations, " \
+                      f"{evaluations} evaluations); last round: {message}"
+            break
+        if opts["precondition"]:
+            visits = current.visits
+            w = np.where(visits > 0, np.sqrt(np.where(visits > 0, visits, 1.0)), 1.0)
+        else:
+            w = np.ones(shape[: current.visits.ndim])
+        w = w.reshape(w.shape + (1,) * (len(shape) - w.ndim))
+        base = phi
+        seen: list = []  # the latest evaluation (x, result)
+
+        def objective(x, base=base, w=w, seen=seen):
+            res = fun(base + x.reshape(shape) / w, True)
+            seen[:] = [(x.copy(), res)]
+            return -res.value, -(res.grad / w).ravel()
+
+        out = minimize(objective, np.zeros(theta.size), jac=True, method="L-BFGS-B",
+                       options={"maxiter": maxiter - iterations, "maxfun": maxfun - evaluations,
+                                "gtol": gtol / float(np.max(w)), "ftol": ftol})
+        iterations += int(out.nit)
+        evaluations += int(out.nfev)
+        message = str(out.message)
+        new_phi = base + out.x.reshape(shape) / w
+        last = seen[0] if seen and np.array_equal(seen[0][0], out.x) else None
+        new = last[1] if last is not None else fun(new_phi, True)
+        gain = new.value - current.value
+        phi, current = new_phi, new  # where L-BFGS-B ended, even if lower (then reported)
+        if gain <= ftol * max(abs(current.value), 1.0):
+            max_grad = float(np.max(np.abs(current.grad))) if current.grad.size else 0.0
+            converged = gain >= 0
+            message = f"a round gained {gain:.3g} <= ftol·max(|−F|, 1); max |∇(−F)| = " \
+                      f"{max_grad:.3g}; last round: {message}"
+            break
+    return GradientEStep(phi=phi, value=current.value, start_value=start_value,
+                         iterations=iterations, evaluations=evaluations + 1, converged=converged,
+                         message=message, ended_below_start=bool(current.value < start_value),
+                         max_abs_grad=float(np.max(np.abs(current.grad))) if current.grad.size
+                         else 0.0)
+
+
+def gradient_e_step(model: SurvivalModel, theta, horizon: int, *, maxiter: int | None = None,
+                    gtol: float | None = None, ftol: float | None = None,
+                    maxfun: int | None = None, precondition: bool | None = None) -> GradientEStep:
+    """The parametric E-step φ^k = argmax_φ −F(φ, θ^k) (paper eq. ``algo2_1``), by L-BFGS-B.
+
+    scipy's L-BFGS-B (``jac=True``, no bounds) minimises −(−F) with the exact value and
+    gradient of :func:`neg_free_energy_and_grad`, warm-started at φ = θ^k, in rounds on
+    visit-rescaled logits (module docstring, "The inner ascent").
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    theta : array (O, A) or (T, O, A)
+        Logits θ^k of the prior (and the warm start).
+    horizon : int
+    maxiter, gtol, ftol, maxfun, precondition
+        Stopping rules, defaults :data:`DEFAULT_INNER` (500, 1e-8, 1e-13, 2000, True):
+        converged when max_i |∂(−F)/∂φ_i| ≤ gtol, or when a round of L-BFGS-B (which itself
+        stops when one iteration improves −F by ≤ ftol·max(|f_k|, |f_{k+1}|, 1)) gains
+        ≤ ftol·max(|−F|, 1) in all; not converged after maxiter iterations / maxfun
+        evaluations in all. ``precondition``: rescale each row φ[o] by √ρ(o) at the start of
+        each round (module docstring, "The inner ascent").
+
+    Returns
+    -------
+    GradientEStep
+        ``ended_below_start`` reports whether −F(φ^k, θ^k) < −F(θ^k, θ^k): L-BFGS-B's line
+        search only accepts decreasing steps, but a failed line search is reported, not
+        hidden. C5 (proofs/C5_monotone_bound.md) holds at every iteration where it is False.
+    """
+    horizon = _check_horizon(horizon)
+    theta = _check_logits(model, "theta", theta, horizon)
+    opts = _inner_options(None, maxiter=maxiter, gtol=gtol, ftol=ftol, maxfun=maxfun,
+                          precondition=precondition)
+    return _lbfgs_ascent(
+        lambda x, g: neg_free_energy_and_grad(model, x, theta, horizon, want_grad=g), theta, opts)
+
+
+# -- the EM loop ---------------------------------------------------------------------------
+
+
+def _parse_policy_class(policy_class: str) -> tuple[str, int]:
+    if policy_class == "memoryless":
+        return "memoryless", 1
+    if policy_class == "memoryless-time-varying":
+        return "time-varying", 1
+    if isinstance(policy_class, str) and policy_class.startswith("fsc:"):
+        tail = policy_class[4:]
+        if tail.isdigit() and int(tail) >= 1:
+            return "fsc", int(tail)
+    raise ValueError(f"`policy_class` is {policy_class!r}: expected 'memoryless', "
+                     "'memoryless-time-varying' or 'fsc:N' with N >= 1")
+
+
+class _Family(NamedTuple):
+    """What gradient_em needs from a policy class."""
+
+    e_step: Callable  # (theta) -> GradientEStep
+    record: Callable  # (theta) -> (neg_free_energy, expected_log_reward, log_survival, kl_post)
+    probs: Callable  # (theta) -> probability table
+    policy: Callable  # (theta) -> the policy object
+
+
+def _memoryless_family(model, horizon, opts) -> _Family:
+    def record(theta):
+        pol = softmax_policy(model, theta)
+        fe = free_energy(model, pol, pol, horizon)
+        ev = evaluate(model, pol, horizon)
+        return fe.neg_free_energy, ev.expected_log_reward, ev.log_survival, fe.kl_posterior
+
+    return _Family(
+        e_step=lambda theta: _lbfgs_ascent(
+            lambda x, g: neg_free_energy_and_grad(model, x, theta, horizon, want_grad=g), theta, opts),
+        record=record,
+        probs=lambda theta: np.exp(log_softmax(theta, axis=-1)),
+        policy=lambda theta: softmax_policy(model, theta),
+    )
+
+
+def _progress(iterations: int, progress: bool | None):
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm is optional
+        return None
+    disable = (not sys.stderr.isatty()) if progress is None else not progress
+    return tqdm(total=iterations, desc="gradient EM", unit="it", disable=disable, leave=False)
+
+
+def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
+                policy_class: str = "memoryless", initial=None, inner: Mapping[str, Any] | None = None,
+                tol: float = 0.0, seed: int = 0, progress: bool | None = None) -> GradientEMResult:
+    """Parametric Algorithm 1 (paper eqs. ``algo2_1``, ``algo2_2``): L-BFGS E-step, copy M-step.
+
+        φ^k = argmax_φ −F(φ, θ^k)   (inner L-BFGS-B ascent warm-started at φ = θ^k)
+        θ^{k+1} = φ^k               (M-step: argmax_θ −F(φ^k, θ) = φ^k, claim C3)
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    horizon : int
+        T.
+    iterations : int
+        K ≥ 1, the most EM iterations.
+    policy_class : {"memoryless", "memoryless-time-varying", "fsc:N"}
+        Softmax observation policies φ[o, a], time-varying φ[t, o, a], or N-node finite-state
+        controllers φ[n, o, a, n'] (:mod:`survival_em.fsc`, start node n₀ = 0).
+    initial : array, optional
+        θ⁰ (logits of the class's shape). Default: zeros (the uniform policy) for the
+        memoryless classes; for a controller N(0, 1) logits drawn from ``seed`` (the uniform
+        controller is a symmetric stationary point in which the nodes are never told apart).
+    inner : mapping, optional
+        Overrides of :data:`DEFAULT_INNER` (maxiter, gtol, ftol, maxfun, precondition).
+    tol : float
+        Stop once ``max_policy_change`` ≤ tol.
+    seed : int
+        Seed of the default controller θ⁰.
+    progress : bool, optional
+        A tqdm bar; by default only when stderr is a terminal.
+
+    Returns
+    -------
+    GradientEMResult
+        ``history`` of :class:`~survival_em.em.EMRecord`, each number from its own recursion:
+        e_step_value from the inner ascent, neg_free_energy from the free-energy recursion at
+        φ = θ = θ^{k+1} (memoryless: :func:`~survival_em.inference.free_energy`), T·J_T and
+        log P(Ā_T) from :func:`~survival_em.inference.evaluate` (controllers:
+        :func:`~survival_em.fsc.fsc_evaluate`), kl_to_posterior from free_energy (controllers:
+        log P(Ā_T) − T·J_T, claim C8). ``inner[k].ended_below_start`` flags the iterations at
+        which C5's chain is not certified.
+    """
+    horizon = _check_horizon(horizon)
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
+    kind, n_nodes = _parse_policy_class(policy_class)
+    opts = _inner_options(inner)
+    if kind == "fsc":
+        from . import fsc
+
+        family = fsc._family(model, horizon, n_nodes, opts)
+        theta = (np.random.default_rng(seed).standard_normal(
+            (n_nodes, model.n_observations, model.n_actions, n_nodes))
+            if initial is None else fsc._check_fsc_logits(model, "initial", initial, n_nodes))
+    else:
+        family = _memoryless_family(model, horizon, opts)
+        shape = (model.n_observations, model.n_actions)
+        if kind == "time-varying":
+            shape = (horizon, *shape)
+        theta = np.zeros(shape) if initial is None else _check_logits(model, "initial", initial, horizon)
+        if theta.shape != shape:
+            raise PolicyError(f"`initial` has shape {theta.shape}: expected {shape} for {policy_class!r}")
+    history: list[EMRecord] = []
+    records: list[InnerRecord] = []
+    bar = _progress(iterations, progress)
+    converged = False
+    for k in range(iterations):
+        est = family.e_step(theta)
+        new = est.phi  # the M-step θ^{k+1} = φ^k
+        neg_f, reward, log_surv, kl_post = family.record(new)
+        change = float(np.max(np.abs(family.probs(new) - family.probs(theta))))
+        history.append(EMRecord(k, est.value, neg_f, reward, log_surv, kl_post, change))
+        records.append(InnerRecord(k, *est[1:]))
+        theta = new
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(expected_log_reward=f"{reward:.6g}")
+        if change <= tol:
+            converged = True
+            break
+    if bar is not None:
+        bar.close()
+    final = np.array(theta)
+    final.flags.writeable = False
+    return GradientEMResult(family.policy(final), history, converged, final, records,
+                            not any(r.ended_below_start for r in records))
+
