@@ -48,8 +48,21 @@ def _parse_model(spec: str) -> tuple[str, dict]:
     return "file", {"path": spec}
 
 
-KNOWN_IDS = {"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-             "R7", "S1"} | {f"C{i}" for i in range(1, 13)}
+KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
+              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 8)})
+
+
+def _policy_class(text: str) -> str:
+    if text in ("memoryless", "belief"):
+        return text
+    if text.startswith("fsc:"):
+        try:
+            if int(text[4:]) >= 1:
+                return text
+        except ValueError:
+            pass
+    raise argparse.ArgumentTypeError(
+        f"`--policy-class` {text!r}: expected memoryless, fsc:N (N >= 1) or belief")
 
 
 def _claim_ids(text: str) -> set[str]:
@@ -91,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"EM iterations on the model (default {DEFAULT_ITERATIONS})")
     parser.add_argument("--e-step", choices=sorted(E_STEPS), default="both",
                         help="which EM variants run on the model (default both)")
+    parser.add_argument("--policy-class", type=_policy_class, default="memoryless",
+                        help="POMDP rows Q1-Q7: memoryless (default), fsc:N or belief")
     parser.add_argument("--claims", type=_claim_ids, metavar="IDS",
                         help="comma-separated ids to check, e.g. C1,C4,P3 (default all)")
     parser.add_argument("--plot", type=Path, metavar="DIR",
@@ -203,6 +218,10 @@ def _run(args, model) -> tuple[list[CheckResult], object]:
     main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=not args.quiet and None)
     tiny = tiny_runs(range(args.random_models))
     results += check_claims(main, tiny, only)
+    if only is None or any(i.startswith("Q") for i in only):
+        from .pomdp_checks import pomdp_checks
+
+        results += pomdp_checks(args.policy_class)
     if only is not None:
         results = [r for r in results if r.id in only]
     return results, main

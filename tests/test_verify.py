@@ -65,3 +65,26 @@ def test_default_run_on_the_paper_grid_exits_zero():
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert " 0 failed" in proc.stdout
+
+
+@pytest.mark.parametrize("policy_class", ["memoryless", "belief", "fsc:1"])
+def test_pomdp_rows_pass_for_each_policy_class(policy_class, capsys):
+    code = main(["--model", "random:4:4,2", "--horizon", "4", "--random-models", "2",
+                 "--policy-class", policy_class, "--claims", "Q1,Q2,Q3,Q4,Q5,Q6,Q7", "--quiet"])
+    assert code == 0, capsys.readouterr().out
+
+
+def test_bad_policy_class_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--policy-class", "fsc:0"])
+    assert exc.value.code == 2
+
+
+def test_plot_writes_both_figures(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    code = main(["--model", "random:2:5,2", "--horizon", "6", "--random-models", "2",
+                 "--claims", "C4,C5", "--plot", str(tmp_path / "figs"), "--quiet"])
+    assert code == 0
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == ["em_history.png", "survival_curves.png"]
+    assert all((tmp_path / "figs" / n).stat().st_size > 1000 for n in names)
