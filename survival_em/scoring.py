@@ -388,8 +388,10 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     Each policy is evaluated exactly (:func:`~survival_em.inference.evaluate` and
     :func:`discounted_value`).  Cost on the default paper grid: 2T backward sweeps,
     about 400 discounted sweeps (γ = 0.95), four forward passes of T steps, two
-    finite discounted sums and two sparse solves: about 25 s at T = 100 on two
-    cores (see ``benchmarks/bench_scoring.py``).
+    finite discounted sums and two sparse solves.  Measured (``benchmarks/bench_scoring.py``,
+    a 2-CPU machine shared with other jobs, load 4–6): about 70 CPU s (110–130 s wall) at
+    T = 100 and 220 CPU s (230–310 s wall) at T = 500, peak resident memory about 1 GiB
+    (model included).
 
     Parameters
     ----------
@@ -556,9 +558,10 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
     Notes
     -----
     Cost on the default paper grid with a precomputed ground truth: a forward pass
-    of T steps (about 33 ms per step on two cores) and, for a stationary policy, one
-    BiCGSTAB solve with S = 196,344 unknowns (about 4 s); see
-    ``benchmarks/bench_scoring.py``.
+    of T steps and, for a stationary policy, one BiCGSTAB solve with S = 196,344
+    unknowns (about 130–150 iterations).  Measured (``benchmarks/bench_scoring.py``,
+    a shared 2-CPU machine): 16 CPU s (24 s wall) at T = 100 and 35 CPU s (42–47 s
+    wall) at T = 500; without a precomputed ground truth add :func:`ground_truth`'s cost.
     """
     horizon = _check_horizon(horizon)
     gamma = _check_discount(discount)
@@ -741,9 +744,11 @@ def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
     nnz(P_π) = 7.1·10⁶ entries of the pushed matrix.  Per step: one sparse × dense
     product, nnz(P_π)·(2K + 1) multiply-adds with K = max_count + 1, and O(S·K)
     element-wise work.  Memory: two (S, 2K + 1) float64 arrays (162 MB each on the
-    default grid with K = 51) and the matrix.  On the default grid and two cores with
-    K = 51 a step takes about 0.2–0.3 s (memory-bound), so T = 500 takes minutes; see
-    ``benchmarks/bench_scoring.py`` for the measured times.
+    default grid with K = 51) and the matrix; peak resident memory 0.78 GiB, model
+    included.  The product is memory-bound: 0.13 s (K = 31) to 0.25 s (K = 51) on an idle
+    core; measured on a shared 2-CPU machine with K = 51 (``benchmarks/bench_scoring.py``):
+    about 45 CPU s at T = 100 and 300 CPU s at T = 500 (0.45–0.6 CPU s per step,
+    set-up included).  The cost is linear in T and in max_count.
 
     Raises
     ------
