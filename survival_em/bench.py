@@ -18,16 +18,15 @@ import csv
 import io
 import json
 import math
-import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from ._atomic import write_atomic
 from .errors import ModelError, PolicyError
 from .sarsa import DEFAULT_EXACT_HORIZON, ExperimentResult, SarsaConfig, run_experiment
 
@@ -138,19 +137,7 @@ def _csv_text(rows: list[dict]) -> str:
 # -- atomic writes ------------------------------------------------------------------------------
 def _write_atomic(path: Path, write) -> Path:
     """``write(tmp_path)`` then rename over ``path`` (same directory), or remove the temp file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes the file 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomic(path, write)
 
 
 def _write_text(path: Path, text: str) -> Path:

@@ -80,13 +80,13 @@ import json
 import math
 import os
 import sys
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from ._atomic import write_atomic_file
 from .errors import ModelError, ModelFileError
 from .model import SurvivalModel
 from .scoring import DEFAULT_DISCOUNT, GroundTruth, Reference, _check_discount, ground_truth
@@ -256,14 +256,7 @@ def _header(model: SurvivalModel, gt: GroundTruth, described: dict, source: str 
 
 
 def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic_file(path, write, mkdir=False)
 
 
 def _sha256_file(path: Path) -> str:

@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
+from ._atomic import write_atomic_file
 from .errors import ModelError, ModelFileError
 from .model import SurvivalModel
 
@@ -75,14 +75,7 @@ def save_model(model: SurvivalModel, path: str | os.PathLike) -> Path:
         value = getattr(model, name)
         if value is not None:
             arrays[name] = value
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic_file(path, lambda fh: np.savez_compressed(fh, **arrays), mkdir=False)
     return path
 
 

@@ -8,13 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from . import __version__
+from ._atomic import write_atomic_file
 from .checks import CheckResult, model_checks, random_model_checks, run_model
 from .errors import ModelError
 from .model import SurvivalModel
@@ -196,15 +195,7 @@ def format_table(results: list[CheckResult]) -> str:
 
 
 def _write_json_atomic(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=2, allow_nan=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic_file(path, lambda fh: json.dump(payload, fh, indent=2, allow_nan=True), mode="w")
 
 
 def _run(args, model) -> tuple[list[CheckResult], object]:
