@@ -36,8 +36,10 @@ def plot_em_history(histories: dict, vi_value: float, dp_log_survival: float,
     for name, history in histories.items():
         k = np.arange(1, len(history) + 1)
         ls = styles.get(name, ":")
+        bound = ("−F after M-step" if name != "posterior"
+                 else "−F at the E-step (tight: log P(Ā_T|π^(k−1)))")
         ax.plot(k, [r.neg_free_energy for r in history], ls, marker="o", ms=3,
-                label=f"{name}: −F after M-step")
+                label=f"{name}: {bound}")
         ax.plot(k, [r.expected_log_reward for r in history], ls, marker="x", ms=4,
                 label=f"{name}: T·J_T(π^k)")
         ax.plot(k, [r.log_survival for r in history], ls, marker="s", ms=3,
