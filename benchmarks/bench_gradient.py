@@ -10,11 +10,11 @@ Rows:
   θ = 0 the uniform prior); median of ``--repeats`` calls. ``value only`` skips the
   forward pass and the gradient.
 * value + gradient (N-node controller): the same for ``fsc_neg_free_energy_and_grad``.
-* gradient E-step: ``gradient_e_step`` from θ = 0 (warm start φ = θ), L-BFGS-B with the
-  stated stopping rule: stop when max_i |∂(−F)/∂φ_i| ≤ gtol, or when an iteration improves
-  −F by at most ftol·max(|f_k|, |f_{k+1}|, 1), or after maxiter iterations (scipy's
-  options of the same names); its iterations, evaluations, wall time and the gain
-  −F(φ, θ) − T·J_T(θ).
+* gradient E-step: ``gradient_e_step`` from θ = 0 (warm start φ = θ), L-BFGS-B in
+  preconditioned rounds with the stated stopping rule: converged when
+  max_i |∂(−F)/∂φ_i| ≤ gtol or when a round improves −F by at most ftol·max(|−F|, 1), not
+  converged after maxiter iterations (survival_em.gradient.DEFAULT_INNER); its iterations,
+  evaluations, wall time, the gain −F(φ, θ) − T·J_T(θ) and −F after k iterations.
 """
 
 from __future__ import annotations
@@ -87,17 +87,21 @@ def main() -> None:
                           ftol=args.ftol)
     wall = time.perf_counter() - t0
     print(f"\ngradient E-step from θ = 0 (uniform), T = {horizon}; stop: max|∇| ≤ {args.gtol:g}, "
-          f"relative gain ≤ {args.ftol:g}, or {args.maxiter} iterations")
+          f"a round's relative gain ≤ {args.ftol:g}, or {args.maxiter} iterations")
     print(f"{'iterations':>10} {'evaluations':>11} {'wall s':>8} {'s/eval':>7} "
           f"{'T·J_T(θ)':>12} {'−F(φ^k, θ)':>12} {'gain':>10} {'max|∇|':>10} {'below start':>11}")
     print("-" * 101)
     print(f"{est.iterations:>10} {est.evaluations:>11} {wall:>8.1f} "
-          f"{wall / max(est.evaluations + 2, 1):>7.2f} {est.start_value:>12.6f} {est.value:>12.6f} "
+          f"{wall / max(est.evaluations, 1):>7.2f} {est.start_value:>12.6f} {est.value:>12.6f} "
           f"{est.value - est.start_value:>10.4g} {est.max_abs_grad:>10.3e} "
           f"{str(est.ended_below_start):>11}")
-    print(f"scipy: {est.message} (converged: {est.converged})")
-    print("\ns/eval: wall time over the evaluations, counting the two outside L-BFGS-B "
-          "(the warm start's value, the final gradient).")
+    print(f"stopped: {est.message} (converged: {est.converged})")
+    marks = [k for k in (10, 25, 50, 100, 200, 300, 400, 500, 1000) if k <= est.iterations]
+    print("\n−F(φ, θ) after k iterations (the gain still to come is measured from the end):")
+    print(f"{'k':>6} {'−F':>14} {'to the end':>12}")
+    for k in marks:
+        print(f"{k:>6} {est.trace[k - 1]:>14.8f} {est.value - est.trace[k - 1]:>12.3e}")
+    print("\ns/eval: wall time over the evaluations (L-BFGS-B's and the one at the warm start).")
 
 
 if __name__ == "__main__":

@@ -73,20 +73,23 @@ The inner ascent
 ----------------
 The E-step (:func:`gradient_e_step`) runs scipy's L-BFGS-B on the exact value and
 gradient, warm-started at φ = θ^k. Row o of the gradient carries the factor ρ(o), the
-expected number of visits of o, which spans many orders of magnitude on the paper grid;
-near the optimum the Hessian's block o is ≈ −ρ(o)·(diag π − π πᵀ) (the KL term) plus
-the coupling through the dynamics. Plain L-BFGS-B on φ then needs thousands of
-iterations. So the ascent runs in rounds: each round fixes w(o) = √ρ(o) (computed at
-the round's start point; 1 where ρ(o) = 0) and runs L-BFGS-B on x = w·(φ − φ_round),
-a diagonal preconditioner (it rescales whole rows, so the gauge argument below is
-unchanged). A round ends on scipy's own rules; the rounds end when
-max |∂(−F)/∂φ| ≤ gtol, when a round gains ≤ ftol·max(|−F|, 1), or when the iteration /
-evaluation budget is spent (:data:`DEFAULT_INNER`). ``precondition=False`` gives one
-plain round.
+expected number of visits of o, which spans many orders of magnitude on the paper grid,
+and so does the curvature of row o (the KL term's block is ρ(o)·(diag π − π πᵀ)). So
+the ascent runs in rounds of at most 100 iterations: each round fixes
+w(o) = √max(ρ(o), 10⁻²·max ρ) at its start point and runs L-BFGS-B on
+x = w·(φ − φ_round), a diagonal preconditioner refreshed as the visits change (it
+rescales whole rows, so the gauge argument below is unchanged). Measured on a 3x2 grid
+(S = 22,140, O = 4,320, T = 100) from the uniform θ, after 400 iterations: plain
+max |∇| 4.9e-5 (−F = −38.2213308), preconditioned 9.4e-7 (−F = −38.2212350); the plain
+ascent is at 5.3e-6 (−38.2212366) after 1,500. The floor matters: −F(·, θ) is not
+concave, and scaling rows by √ρ down to ρ ≈ 10⁻²⁰ (no floor, or a floor of 10⁻⁴)
+drove rarely seen rows to near-deterministic logits (π down to 1e-110) and ended at a
+lower local maximum (−38.4684). The rounds end when max |∂(−F)/∂φ| ≤ gtol, when a round
+gains ≤ ftol·max(|−F|, 1), or when the iteration / evaluation budget is spent
+(:data:`DEFAULT_INNER`). ``precondition=False`` gives one plain L-BFGS-B run.
 
-Everything here is derived in the module docstring above; claims C4 and C5 are
-proofs/C4_bound_equals_rl_objective.md and proofs/C5_monotone_bound.md
-(the "parametric version" paragraph).
+Claims C4 and C5 are proofs/C4_bound_equals_rl_objective.md and
+proofs/C5_monotone_bound.md (its "parametric version" paragraph).
 """
 
 from __future__ import annotations
@@ -122,9 +125,15 @@ __all__ = [
 #: Default rules of the inner ascent (:func:`gradient_e_step`): at most ``maxiter`` L-BFGS-B
 #: iterations and ``maxfun`` evaluations in all; converged when max_i |∂(−F)/∂φ_i| ≤ ``gtol``
 #: or when a whole round improves −F by at most ``ftol``·max(|−F|, 1); ``precondition``:
-#: rescale each row φ[o] by √ρ(o) (the module docstring, "The inner ascent").
+#: rescale each row φ[o] by √max(ρ(o), 10⁻² max ρ) (the module docstring, "The inner ascent").
 DEFAULT_INNER: Mapping[str, Any] = {"maxiter": 500, "gtol": 1e-8, "ftol": 1e-13, "maxfun": 2000,
                                     "precondition": True}
+
+
+# The preconditioner of the inner ascent (module docstring, "The inner ascent"): rows are
+# scaled by √max(ρ, _VISIT_FLOOR·max ρ), refreshed every _ROUND_ITERATIONS iterations.
+_VISIT_FLOOR = 1e-2
+_ROUND_ITERATIONS = 100
 
 
 class NegFreeEnergy(NamedTuple):
@@ -154,6 +163,7 @@ class GradientEStep(NamedTuple):
     message: scipy's message.
     ended_below_start: value < start_value; C5's chain is certified only when False.
     max_abs_grad: max_i |∂(−F)/∂φ_i| at φ^k.
+    trace: −F after each L-BFGS-B iteration (length ``iterations``).
     """
 
     phi: np.ndarray
@@ -165,6 +175,7 @@ class GradientEStep(NamedTuple):
     message: str
     ended_below_start: bool
     max_abs_grad: float
+    trace: np.ndarray
 
 
 class InnerRecord(NamedTuple):
@@ -344,14 +355,16 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
                   opts: Mapping[str, Any]) -> GradientEStep:
     """Maximise ``fun(φ).value`` from φ = θ by rounds of L-BFGS-B (no bounds); shared with fsc.py.
 
-    Round r starts at φ_r (φ₀ = θ) with the row scales w = √ρ(φ_r) (1 where ρ = 0, or
-    everywhere without ``precondition``) and minimises x ↦ −(−F)(φ_r + x / w) from x = 0,
+    Round r starts at φ_r (φ₀ = θ) with the row scales w = √max(ρ(φ_r), 10⁻²·max ρ(φ_r))
+    (1 everywhere without ``precondition``) and minimises x ↦ −(−F)(φ_r + x / w) from x = 0
+    for at most :data:`_ROUND_ITERATIONS` iterations (without ``precondition``: one round),
     with gradient −∇(−F) / w and pgtol = gtol / max w (so that it stops only when
-    max |∇_φ(−F)| ≤ gtol). Rounds end when max |∇_φ(−F)| ≤ gtol (converged), when a round
-    gains at most ftol·max(|−F|, 1) (converged: L-BFGS-B stalls even on fresh scales), or
-    when maxiter / maxfun are spent in all (not converged). L-BFGS-B accepts only steps
-    that lower its objective, so −F is non-decreasing over the rounds; ``ended_below_start``
-    is computed from the values anyway.
+    max_i |∇_φ(−F)| ≤ gtol). Rounds end when max |∇_φ(−F)| ≤ gtol (converged), when a round
+    gains at most ftol·max(|−F|, 1) (converged if the gain is ≥ 0: L-BFGS-B stalls even on
+    fresh scales), or when maxiter / maxfun are spent in all (not converged). L-BFGS-B
+    accepts only steps that lower its objective, so −F should not fall; the result is
+    always where L-BFGS-B ended (never a better point substituted), and
+    ``ended_below_start`` is computed from the values.
     """
     shape = theta.shape
     maxiter, maxfun = int(opts["maxiter"]), int(opts["maxfun"])
@@ -359,6 +372,7 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
     current = fun(theta, True)
     phi, start_value = theta, current.value
     iterations = evaluations = 0
+    trace: list[float] = []
     converged, message = False, "no L-BFGS-B iteration was run"
     while True:
         max_grad = float(np.max(np.abs(current.grad))) if current.grad.size else 0.0
@@ -371,9 +385,11 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
             break
         if opts["precondition"]:
             visits = current.visits
-            w = np.where(visits > 0, np.sqrt(np.where(visits > 0, visits, 1.0)), 1.0)
+            top = float(np.max(visits)) if visits.size else 0.0
+            w = np.sqrt(np.maximum(visits, _VISIT_FLOOR * top)) if top > 0 else np.ones(visits.shape)
+            round_limit = _ROUND_ITERATIONS
         else:
-            w = np.ones(shape[: current.visits.ndim])
+            w, round_limit = np.ones(shape[: current.visits.ndim]), maxiter
         w = w.reshape(w.shape + (1,) * (len(shape) - w.ndim))
         base = phi
         seen: list = []  # the latest evaluation (x, result)
@@ -384,7 +400,9 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
             return -res.value, -(res.grad / w).ravel()
 
         out = minimize(objective, np.zeros(theta.size), jac=True, method="L-BFGS-B",
-                       options={"maxiter": maxiter - iterations, "maxfun": maxfun - evaluations,
+                       callback=lambda intermediate_result: trace.append(-intermediate_result.fun),
+                       options={"maxiter": min(maxiter - iterations, round_limit),
+                                "maxfun": maxfun - evaluations,
                                 "gtol": gtol / float(np.max(w)), "ftol": ftol})
         iterations += int(out.nit)
         evaluations += int(out.nfev)
@@ -404,7 +422,7 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
                          iterations=iterations, evaluations=evaluations + 1, converged=converged,
                          message=message, ended_below_start=bool(current.value < start_value),
                          max_abs_grad=float(np.max(np.abs(current.grad))) if current.grad.size
-                         else 0.0)
+                         else 0.0, trace=np.array(trace))
 
 
 def gradient_e_step(model: SurvivalModel, theta, horizon: int, *, maxiter: int | None = None,
@@ -427,8 +445,8 @@ def gradient_e_step(model: SurvivalModel, theta, horizon: int, *, maxiter: int |
         converged when max_i |∂(−F)/∂φ_i| ≤ gtol, or when a round of L-BFGS-B (which itself
         stops when one iteration improves −F by ≤ ftol·max(|f_k|, |f_{k+1}|, 1)) gains
         ≤ ftol·max(|−F|, 1) in all; not converged after maxiter iterations / maxfun
-        evaluations in all. ``precondition``: rescale each row φ[o] by √ρ(o) at the start of
-        each round (module docstring, "The inner ascent").
+        evaluations in all. ``precondition``: rescale each row φ[o] by √max(ρ(o), 10⁻² max ρ)
+        at the start of each round of ≤ 100 iterations (module docstring, "The inner ascent").
 
     Returns
     -------
@@ -567,7 +585,7 @@ def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         neg_f, reward, log_surv, kl_post = family.record(new)
         change = float(np.max(np.abs(family.probs(new) - family.probs(theta))))
         history.append(EMRecord(k, est.value, neg_f, reward, log_surv, kl_post, change))
-        records.append(InnerRecord(k, *est[1:]))
+        records.append(InnerRecord(k, *est[1:-1]))
         theta = new
         if bar is not None:
             bar.update(1)

@@ -183,6 +183,9 @@ def test_e_step_ends_at_a_stationary_point_above_its_warm_start(seed):
     assert_allclose(est.start_value,
                     evaluate(model, softmax_policy(model, theta), 8).expected_log_reward, **TOL)
     assert_allclose(est.value, neg_free_energy_and_grad(model, est.phi, theta, 8).value, **TOL)
+    assert len(est.trace) == est.iterations
+    assert np.all(np.diff(np.concatenate([[est.start_value], est.trace])) >= 0)
+    assert_allclose(est.trace[-1], est.value, **TOL)
     # the gauge stays where the warm start put it (module docstring, "Gauge")
     assert_allclose(est.phi.sum(axis=-1), theta.sum(axis=-1), atol=1e-9)
 
