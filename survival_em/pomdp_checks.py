@@ -1,7 +1,7 @@
 """The POMDP rows of ``python -m survival_em.verify`` (small POMDPs, exact).
 
 Each check is a pure function returning :class:`~survival_em.checks.CheckResult`
-rows; ids ``Q1``–``Q7``. The policy class of the parametric E-step is chosen by
+rows; ids ``Q1``–``Q8``. The policy class of the parametric E-step is chosen by
 ``--policy-class`` (``memoryless``, ``fsc:N`` or ``belief``).
 """
 
@@ -87,25 +87,35 @@ def _em_rows(policy_class: str, horizon: int, iterations: int) -> list[CheckResu
 
 
 def _ordering_rows(horizon: int) -> list[CheckResult]:
-    """best memoryless ≤ belief optimum ≤ MDP optimum (both objectives), and the grid."""
+    """The ordering of policy classes (both objectives) on three POMDPs, the tiger's gaps, the grid."""
     from .memoryless import aliased_pomdp
-    from .pomdp_worlds import grid_beliefs_are_point_masses, pomdp_ordering, small_paper_grid
+    from .ordering import policy_class_ordering
+    from .pomdp_worlds import grid_beliefs_are_point_masses, small_paper_grid, tiger_pomdp
 
     worst = 0.0
     detail = {}
-    for name, model in (("aliased rooms", aliased_pomdp()),
-                        ("random POMDP", random_model(3, 3, 2, 2))):
-        o = pomdp_ordering(model, horizon)
-        worst = max(worst,
-                    o.memoryless_expected_log_reward - o.belief_expected_log_reward,
-                    o.belief_expected_log_reward - o.mdp_expected_log_reward,
-                    o.memoryless_log_survival - o.belief_log_survival,
-                    o.belief_log_survival - o.mdp_log_survival)
-        detail[name] = o._asdict()
+    orders = {}
+    for name, model, t, its in (("tiger", tiger_pomdp(), 8, 15), ("aliased rooms", aliased_pomdp(), 10, 30),
+                                ("random POMDP", random_model(3, 3, 2, 2), horizon, 10)):
+        o = policy_class_ordering(model, t, seeds=(0,), em_iterations=its)
+        orders[name] = o
+        worst = max(worst, o.residual)
+        detail[name] = {"horizon": t, "levels": [lv._asdict() for lv in o.levels],
+                        "memory_gain": o.memory_gain}
+    # the tiger: memory matters for both objectives, between the exact levels
+    tiger = orders["tiger"]
+    gaps = []
+    for i in (1, 2):
+        exact = [tiger.levels[k][i] for k in (0, 2, 4, 5)]  # det. memoryless, det. 2-node, belief, MDP
+        gaps += list(np.diff(exact))
     grid = grid_beliefs_are_point_masses(small_paper_grid(), 4)
     return [
-        _check("Q5", "memoryless ≤ belief optimum ≤ MDP optimum, T·J_T and log P",
+        _check("Q5", "det. memoryless ≤ memoryless ≤ 2-node controller ≤ belief optimum ≤ MDP "
+                     "(T·J_T and log P; tiger, aliased rooms, random POMDP)",
                max(0.0, worst), 1e-10, detail),
+        _check("Q8", f"tiger (T = 8): memory matters — exact det. memoryless < det. 2-node < belief "
+                     f"< MDP for both objectives (smallest gap {min(gaps):.3f})",
+               max(0.0, 1e-10 - min(gaps)), 0.0, {"gaps": gaps}),
         _check("Q6", "small paper grid: beliefs are point masses; belief optima = MDP optima",
                max(grid.value_residual, grid.log_survival_residual)
                + (0.0 if grid.point_masses else np.inf), 1e-10),

@@ -9,11 +9,11 @@
 * :func:`noisy_grid_pomdp` — the same grid with a sensor that reports a and b
   swapped with probability q: the agent must remember which object was
   reported where, and memory matters.
-* :func:`pomdp_ordering` — the ordering
-  best memoryless ≤ belief-space (history-dependent) optimum ≤ fully observed
-  (MDP) optimum, for T·J_T and log P(Ā_T), each level computed exactly
-  (the memoryless level exactly by enumeration when A^O allows, else a lower
-  bound by coordinate ascent, flagged).
+* :func:`tiger_pomdp` — the tiger problem with survival: two observations and
+  three actions, small enough that the deterministic memoryless and 2-node
+  controller levels are enumerated, and memory matters for both objectives.
+
+The ordering of policy classes on these worlds is :mod:`survival_em.ordering`.
 """
 
 from __future__ import annotations
@@ -23,17 +23,10 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from . import _backups as bk
 from .belief import MAX_NODES, belief_space, belief_survival_dp, belief_value_iteration
 from .errors import ModelError
 from .grid import GridLayout, paper_grid
 from .inference import _check_horizon
-from .memoryless import (
-    MAX_MEMORYLESS_POLICIES,
-    best_deterministic_memoryless,
-    local_search_memoryless,
-    n_memoryless_policies,
-)
 from .model import SurvivalModel
 from .planning import survival_dp, value_iteration
 
@@ -44,8 +37,8 @@ __all__ = [
     "grid_beliefs_are_point_masses",
     "NOISY_GRID",
     "noisy_grid_pomdp",
-    "POMDPOrdering",
-    "pomdp_ordering",
+    "TIGER",
+    "tiger_pomdp",
 ]
 
 #: The small paper-grid instance whose belief space is enumerated in full.
@@ -155,85 +148,55 @@ def noisy_grid_pomdp(swap_probability: float = 0.25, **grid_params) -> SurvivalM
     )
 
 
-class POMDPOrdering(NamedTuple):
-    """best memoryless ≤ belief optimum ≤ MDP optimum, for both objectives.
+#: Defaults of :func:`tiger_pomdp`.
+TIGER = dict(accuracy=0.85, listen=0.9, tiger=0.4)
 
-    memoryless_expected_log_reward, memoryless_log_survival: the best
-        deterministic stationary memoryless value (exact when
-        ``memoryless_exact``; else a local optimum of coordinate ascent, a
-        lower bound).
-    belief_expected_log_reward, belief_log_survival: the optima over
-        history-dependent policies (belief-space VI and survival DP).
-    mdp_expected_log_reward, mdp_log_survival: value_iteration and survival_dp.
-    memoryless_exact: whether the memoryless level was enumerated.
-    n_memoryless_policies: A^O.
-    belief_nodes: (no-death, survival) total belief nodes.
+
+def tiger_pomdp(accuracy: float = TIGER["accuracy"], listen: float = TIGER["listen"],
+                tiger: float = TIGER["tiger"]) -> SurvivalModel:
+    """The tiger problem (Kaelbling, Littman & Cassandra 1998) as a survival POMDP.
+
+    Food lies behind one of two doors, a tiger behind the other; the state is the
+    food's side, s ∈ {LEFT, RIGHT}, uniform at the start. Every step the agent hears
+    a hint o ∈ {"left", "right"} that names the food's side with probability
+    ``accuracy`` (drawn from the state, so also right after a door is opened: unlike
+    the original, the hint does not need a LISTEN to be heard). Actions and
+    survival p(s, a):
+
+    ==========  =====================  ===========================================
+    action      p(s, a)                next state
+    ==========  =====================  ===========================================
+    LISTEN      ``listen`` (hunger)    the same side
+    OPEN-LEFT   1 if s = LEFT, else    uniform (the doors are reset)
+                ``tiger``
+    OPEN-RIGHT  the mirror image       uniform
+    ==========  =====================  ===========================================
+
+    A memoryless policy acts on the last hint only; a controller can count hints;
+    the belief is the posterior of the side given the hints since the last opening.
+    With the defaults (0.85, 0.9, 0.4) and T = 8 memory matters for both objectives:
+    the deterministic memoryless, deterministic 2-node controller, history-dependent
+    and fully observed optima are strictly ordered (tests/test_pomdp_worlds.py), and
+    O = 2, A = 3 keep both deterministic classes enumerable (3² and 6⁴ policies).
+
+    References
+    ----------
+    L. P. Kaelbling, M. L. Littman, A. R. Cassandra, "Planning and acting in partially
+    observable stochastic domains", Artificial Intelligence 101 (1998).
     """
-
-    memoryless_expected_log_reward: float
-    belief_expected_log_reward: float
-    mdp_expected_log_reward: float
-    memoryless_log_survival: float
-    belief_log_survival: float
-    mdp_log_survival: float
-    memoryless_exact: bool
-    n_memoryless_policies: int
-    belief_nodes: tuple
-
-
-def _qmdp_actions(model: SurvivalModel, horizon: int, log_space: bool) -> np.ndarray:
-    """a(o) = argmax_a Σ_s P(o|s) Q₀(s,a), Q₀ the MDP's first-step values (a start point)."""
-    if horizon > 1:
-        if log_space:
-            w = survival_dp(model, horizon - 1).state_log_survival
-            q = bk.log_q_values(model, w)
-            q = np.exp(q - q.max())
-        else:
-            q = bk.q_values(model, value_iteration(model, horizon - 1).state_values)
-    else:
-        q = np.exp(model.reward) if log_space else np.asarray(model.reward)
-    obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
-    return np.asarray(np.argmax(obs.T @ q, axis=1)).ravel()
-
-
-def _reachable_observations(space) -> np.ndarray:
-    found = [space.root_observation] + [layer.edge_observation for layer in space.layers]
-    return np.unique(np.concatenate(found))
-
-
-def pomdp_ordering(model: SurvivalModel, horizon: int, *,
-                   max_policies: int = MAX_MEMORYLESS_POLICIES, max_nodes: int = MAX_NODES,
-                   max_sweeps: int = 20) -> POMDPOrdering:
-    """The three levels of the ordering, for both objectives, computed exactly.
-
-    Memoryless: :func:`~survival_em.memoryless.best_deterministic_memoryless`
-    when A^O ≤ ``max_policies``; otherwise
-    :func:`~survival_em.memoryless.local_search_memoryless` from the
-    QMDP-style start a(o) = argmax_a Σ_s P(o|s) Q₀(s,a) over the observations
-    reachable before T (a lower bound; ``memoryless_exact`` is then False).
-    Belief: :func:`~survival_em.belief.belief_value_iteration` and
-    :func:`~survival_em.belief.belief_survival_dp`. MDP:
-    :func:`~survival_em.planning.value_iteration` and
-    :func:`~survival_em.planning.survival_dp` (the state observed).
-    """
-    horizon = _check_horizon(horizon)
-    nd = belief_space(model, horizon, process="no-death", max_nodes=max_nodes)
-    sv = belief_space(model, horizon, process="survival", max_nodes=max_nodes)
-    vi = belief_value_iteration(model, horizon, space=nd)
-    dp = belief_survival_dp(model, horizon, space=sv)
-    count = n_memoryless_policies(model)
-    if count <= max_policies:
-        best = best_deterministic_memoryless(model, horizon, max_policies=max_policies)
-        m_j, m_s, exact = best.expected_log_reward, best.log_survival, True
-    else:
-        reach = _reachable_observations(nd)
-        m_j = local_search_memoryless(model, horizon, objective="expected_log_reward",
-                                      initial=_qmdp_actions(model, horizon, False),
-                                      observations=reach, max_sweeps=max_sweeps).value
-        m_s = local_search_memoryless(model, horizon, objective="log_survival",
-                                      initial=_qmdp_actions(model, horizon, True),
-                                      observations=reach, max_sweeps=max_sweeps).value
-        exact = False
-    return POMDPOrdering(m_j, vi.value, value_iteration(model, horizon).value,
-                         m_s, dp.log_survival, survival_dp(model, horizon).log_survival,
-                         exact, count, (nd.total_nodes, sv.total_nodes))
+    for name, value in (("accuracy", accuracy), ("listen", listen), ("tiger", tiger)):
+        if isinstance(value, bool) or not isinstance(value, float | int) or not 0 < value <= 1:
+            raise ModelError(f"`{name}` is {value!r}: expected a probability in (0, 1]")
+    stay = np.eye(2)
+    reset = np.full((2, 2), 0.5)
+    survival = np.array([[listen, 1.0, tiger],
+                         [listen, tiger, 1.0]], dtype=np.float64)
+    hints = np.array([[accuracy, 1.0 - accuracy],
+                      [1.0 - accuracy, accuracy]], dtype=np.float64)
+    return SurvivalModel(
+        np.stack([stay, reset, reset]), survival, np.array([0.5, 0.5]), hints,
+        state_labels=["LEFT", "RIGHT"], action_labels=["LISTEN", "OPEN-LEFT", "OPEN-RIGHT"],
+        observation_labels=["left", "right"],
+        metadata={"name": "tiger", "builder": "tiger_pomdp",
+                  "params": {"accuracy": float(accuracy), "listen": float(listen), "tiger": float(tiger)}},
+    )

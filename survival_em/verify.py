@@ -48,7 +48,7 @@ def _parse_model(spec: str) -> tuple[str, dict]:
 
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 8)})
+              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 9)})
 
 
 def _policy_class(text: str) -> str:
@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--e-step", choices=sorted(E_STEPS), default="both",
                         help="which EM variants run on the model (default both)")
     parser.add_argument("--policy-class", type=_policy_class, default="memoryless",
-                        help="POMDP rows Q1-Q7: memoryless (default), fsc:N or belief")
+                        help="POMDP rows Q1-Q8: memoryless (default), fsc:N or belief")
     parser.add_argument("--claims", type=_claim_ids, metavar="IDS",
                         help="comma-separated ids to check, e.g. C1,C4,P3 (default all)")
     parser.add_argument("--plot", type=Path, metavar="DIR",

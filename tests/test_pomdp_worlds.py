@@ -10,12 +10,12 @@ from survival_em.belief import belief_space, belief_survival_dp, belief_value_it
 from survival_em.errors import ModelError
 from survival_em.grid import GridLayout, paper_grid
 from survival_em.memoryless import aliased_memoryless_optimum, aliased_pomdp, best_deterministic_memoryless
+from survival_em.ordering import policy_class_ordering
 from survival_em.planning import survival_dp, value_iteration
 from survival_em.pomdp_worlds import (
     NOISY_GRID,
     grid_beliefs_are_point_masses,
     noisy_grid_pomdp,
-    pomdp_ordering,
     small_paper_grid,
 )
 
@@ -86,15 +86,17 @@ def test_noisy_grid_observation_matrix_swaps_a_and_b_with_probability_q():
 
 def test_noisy_grid_ordering_is_strict_for_both_objectives():
     horizon = 6
-    order = pomdp_ordering(noisy_grid_pomdp(0.25), horizon)
-    assert not order.memoryless_exact  # 5^288 policies: a local optimum, a lower bound
-    # memoryless (lower bound) < belief optimum < MDP optimum, with room to spare
-    assert order.memoryless_expected_log_reward < order.belief_expected_log_reward - 0.3
-    assert order.belief_expected_log_reward < order.mdp_expected_log_reward - 0.5
-    assert order.memoryless_log_survival < order.belief_log_survival - 0.2
-    assert order.belief_log_survival < order.mdp_log_survival - 0.1
-    assert_allclose([order.belief_expected_log_reward, order.mdp_expected_log_reward,
-                     order.belief_log_survival, order.mdp_log_survival],
+    order = policy_class_ordering(noisy_grid_pomdp(0.25), horizon, seeds=(0,), em_iterations=5)
+    det, mem, ctl, belief, mdp = (order.level(c) for c in (
+        "deterministic memoryless", "memoryless", "controller", "history-dependent", "fully observed"))
+    assert det.exact == (False, False)  # 5^288 policies: a local optimum, a lower bound
+    assert order.residual <= 1e-10
+    for i in (1, 2):  # T·J_T, log P: every found level below the belief optimum, with room to spare
+        assert ctl[i] < belief[i] - 0.2 and mem[i] <= ctl[i] and det[i] <= mem[i]
+    assert belief.expected_log_reward < mdp.expected_log_reward - 0.5
+    assert belief.log_survival < mdp.log_survival - 0.1
+    assert_allclose([belief.expected_log_reward, mdp.expected_log_reward,
+                     belief.log_survival, mdp.log_survival],
                     [-1.3895512702918618, -0.625, -0.8510374597701742, -0.6010231660983096],
                     rtol=1e-10)
 
@@ -111,14 +113,6 @@ def test_noise_free_grid_has_no_gap_between_belief_and_mdp():
 def test_more_noise_never_helps_the_belief_optimum():
     values = [belief_value_iteration(noisy_grid_pomdp(q), 4).value for q in (0.0, 0.1, 0.25, 0.5)]
     assert np.all(np.diff(values) <= 1e-12)
-
-
-def test_aliased_ordering_is_exact_and_strict():
-    order = pomdp_ordering(aliased_pomdp(), 10)
-    assert order.memoryless_exact and order.n_memoryless_policies == 4
-    assert order.memoryless_expected_log_reward < order.belief_expected_log_reward \
-        < order.mdp_expected_log_reward
-    assert order.memoryless_log_survival < order.belief_log_survival < order.mdp_log_survival
 
 
 def test_gradient_levels_fit_the_ordering_in_the_aliased_rooms():

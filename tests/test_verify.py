@@ -70,7 +70,7 @@ def test_default_run_on_the_paper_grid_exits_zero():
 @pytest.mark.parametrize("policy_class", ["memoryless", "belief", "fsc:1"])
 def test_pomdp_rows_pass_for_each_policy_class(policy_class, capsys):
     code = main(["--model", "random:4:4,2", "--horizon", "4", "--random-models", "2",
-                 "--policy-class", policy_class, "--claims", "Q1,Q2,Q3,Q4,Q5,Q6,Q7", "--quiet"])
+                 "--policy-class", policy_class, "--claims", "Q1,Q2,Q3,Q4,Q5,Q6,Q7,Q8", "--quiet"])
     assert code == 0, capsys.readouterr().out
 
 
