@@ -21,7 +21,8 @@ Models: the noisy grid (``noisy_grid_pomdp()``, q = 0.25: 1 008 states, 288
 observations), the small paper grid (``small_paper_grid()``: point-mass beliefs,
 1 584 states) and a seeded random POMDP (``random_model(0, 5, 2, 3)``: dense
 random observation probabilities, so beliefs almost never merge and the tree
-grows as (A·O)^t). A horizon past ``--max-nodes`` is reported as such
+grows as (A·O)^t) and the tiger (``tiger_pomdp()``: a belief is the hint count
+since the last opening, so the space grows linearly in T). A horizon past ``--max-nodes`` is reported as such
 (``BeliefSpaceTooLarge``) and ends that model's rows. Public tools only: numpy,
 scipy and survival_em.
 """
@@ -49,13 +50,14 @@ from survival_em.belief import (  # noqa: E402
     belief_survival_dp,
     belief_value_iteration,
 )
-from survival_em.pomdp_worlds import noisy_grid_pomdp, small_paper_grid  # noqa: E402
+from survival_em.pomdp_worlds import noisy_grid_pomdp, small_paper_grid, tiger_pomdp  # noqa: E402
 from survival_em.random_models import random_model  # noqa: E402
 
 MODELS = {
     "noisy grid q=0.25": (lambda: noisy_grid_pomdp(0.25), (2, 4, 8, 12, 16, 24, 32)),
     "small paper grid": (small_paper_grid, (2, 4, 8, 12, 16, 24, 32)),
     "random S5 A2 O3": (lambda: random_model(0, 5, 2, 3), (2, 3, 4, 5, 6, 7, 8)),
+    "tiger": (tiger_pomdp, (4, 8, 16, 32, 64)),
 }
 
 

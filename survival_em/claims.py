@@ -63,6 +63,23 @@ CLAIMS: dict[str, Claim] = {c.id: c for c in [
           "proofs/C11_survival_not_monotone.md", 1e-12, finding=True),
     Claim("C12", "a reward MDP R is a survival problem with p = exp(R − max R)", "§II-C",
           "proofs/C12_reward_to_survival.md", 1e-10),
+    # The POMDP claims (rows of survival_em.pomdp_checks, with their own statements there).
+    Claim("Q1", "the exact ∂(−F)/∂φ equals finite differences", "§II-B algo2_1 (gradient methods)",
+          "proofs/Q1_exact_gradient.md", 1e-8),
+    Claim("Q2", "parametric C4: after θ^{k+1} = φ^k, −F = T·J_T(θ^{k+1})", "§II-B algo2_2",
+          "proofs/Q2_parametric_bound_equals_objective.md", 1e-10),
+    Claim("Q3", "parametric C5: −F non-decreasing when no inner ascent ends below its start",
+          "§II-B monotone chain", "proofs/Q3_parametric_monotone.md", 1e-10),
+    Claim("Q4", "aliased rooms: a stochastic memoryless policy beats every deterministic one",
+          "(Singh, Jaakkola & Jordan 1994)", "proofs/Q4_stochastic_beats_deterministic.md", 1e-10),
+    Claim("Q5", "det. memoryless ≤ memoryless ≤ N-node controller ≤ belief optimum ≤ MDP", "(issue)",
+          "proofs/Q5_policy_class_ordering.md", 1e-10),
+    Claim("Q6", "paper grid: reachable beliefs are point masses, belief optima = MDP optima",
+          "§III (the battery classes)", "proofs/Q6_grid_point_mass_beliefs.md", 1e-10),
+    Claim("Q7", "belief space: Algorithm 1 with history-dependent Q; o = s gives the MDP optima",
+          "§II-B Algorithm 1", "proofs/Q7_belief_space_algorithm1.md", 1e-10),
+    Claim("Q8", "tiger: det. memoryless < det. 2-node < belief < MDP, both objectives", "(issue)",
+          "proofs/Q8_tiger_memory_matters.md", 0.0),
 ]}
 
 

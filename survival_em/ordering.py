@@ -121,10 +121,11 @@ class Ordering(NamedTuple):
 
     def table(self) -> str:
         """The levels as a plain-text table."""
-        lines = [f"{'class':<30} {'T·J_T':>12} {'log P(Ā_T)':>12}  exact", "-" * 66]
+        width = max(len(lv.policy_class) for lv in self.levels)
+        lines = [f"{'class':<{width}} {'T·J_T':>12} {'log P(Ā_T)':>12}  exact", "-" * (width + 38)]
         for lv in self.levels:
             name = lv.policy_class
-            lines.append(f"{name:<30} {lv.expected_log_reward:>12.6f} {lv.log_survival:>12.6f}  "
+            lines.append(f"{name:<{width}} {lv.expected_log_reward:>12.6f} {lv.log_survival:>12.6f}  "
                          f"{'/'.join('yes' if e else 'bound' for e in lv.exact)}")
         return "\n".join(lines)
 

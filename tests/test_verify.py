@@ -88,3 +88,16 @@ def test_plot_writes_both_figures(tmp_path, capsys):
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert names == ["em_history.png", "survival_curves.png"]
     assert all((tmp_path / "figs" / n).stat().st_size > 1000 for n in names)
+
+
+def test_every_claim_of_the_ledger_has_its_proof_file_and_a_row():
+    from pathlib import Path
+
+    from survival_em.claims import CLAIMS
+    from survival_em.verify import KNOWN_IDS
+
+    root = Path(__file__).resolve().parents[1]
+    for claim in CLAIMS.values():
+        assert (root / claim.proof).is_file(), claim.proof
+        assert claim.id in KNOWN_IDS
+        assert claim.id in (root / "proofs" / "README.md").read_text()
