@@ -2,12 +2,35 @@
 
     python -m survival_em.groundtruth --model paper-grid|PATH.npz|random:SEED[:S,A[,O]]
                                       --horizon T [--discount 0.95] --out FILE [--quiet]
+                                      [--memoryless-em K [--memoryless-maxiter 100]
+                                       | --memoryless-policy POLICY.npy]
 
 writes ``FILE`` and ``FILE.json`` (the name ``FILE`` exactly as given, ``.json``
 appended), each atomically (a temporary file in the same folder, renamed).  Exit
 status 0 on success, 2 on bad usage (a bad option, a model that cannot be
-loaded, a missing output folder).  The library API is :func:`write_ground_truth`
-and :func:`read_ground_truth`.
+loaded, a missing output folder, a memoryless policy file that does not fit the
+model, both memoryless options at once).  The library API is
+:func:`write_ground_truth` and :func:`read_ground_truth`.
+
+The best memoryless policy (optional)
+-------------------------------------
+There is no exact optimiser over memoryless observation policies π(a|o) for a
+large POMDP (A^O deterministic policies, and the optimum may be stochastic), so
+the file can hold the best one *found*, with how it was found:
+
+* ``--memoryless-em K`` runs parametric Algorithm 1,
+  :func:`survival_em.gradient.gradient_em` with ``policy_class="memoryless"``, for
+  K iterations from the uniform policy (logits θ⁰ = 0), each inner L-BFGS-B ascent
+  capped at ``--memoryless-maxiter`` iterations (default 100).  It climbs to a local
+  optimum of T·J_T over softmax memoryless policies: its values are lower bounds on
+  the best memoryless ones.  On a fully observed model o = s, so it searches the
+  stationary Markov policies (whose best T·J_T can still be below finite-horizon
+  value iteration's time-varying optimum).
+* ``--memoryless-policy POLICY.npy`` stores a policy computed elsewhere (e.g. a
+  long offline run): an (O, A) float array of probabilities (rows sum to 1 within
+  1e-12) or an (O,) integer array of actions, read with ``allow_pickle=False``.
+
+Either way the policy is evaluated exactly, like the others.
 
 File layout (format ``survival-em-ground-truth``, version 1)
 -------------------------------------------------------------
@@ -26,9 +49,12 @@ key                                shape, dtype  content
 ``vi_discounted_state_values``     (S,) f8       V*(s), the discounted optimum per state
 ``survival_dp_policy``             (T, S) int8   the survival DP (max log P(Ā_T))
 ``survival_dp_state_log_survival`` (S,) f8       max log P(A₁..A_T = 1 | s₀ = s)
+``best_memoryless_policy``         (O, A) f8     only with a memoryless option: π(a | o),
+                                                 the best memoryless policy found
+                                                 (one-hot rows for a deterministic one)
 ``<name>_survival_curve``          (T+1,) f8     S(t) = P(A₁ = … = A_t = 1), t = 0 .. T, for
                                                  <name> in vi_finite, vi_discounted,
-                                                 survival_dp, uniform
+                                                 survival_dp, uniform (and best_memoryless)
 ``<name>_log_survival_curve``      (T+1,) f8     log S(t) (finite where S(t) underflows)
 =================================  ============  ==========================================
 
@@ -36,14 +62,15 @@ The policies are int8 whenever A ≤ 127 (int32 otherwise; the header gives ever
 array's dtype and shape).  Actions index the model's actions (the paper grid:
 0 UP, 1 DOWN, 2 RIGHT, 3 LEFT, 4 EAT); states index the model's states (the
 paper grid's encoding is in :mod:`survival_em.grid` and in the header's
-``model.metadata``).  The uniform policy, π(a|s) = 1/A, is not stored.  The key
-prefix ``best_memoryless_`` (``best_memoryless_policy``, (O,) or (O, A): the best
-memoryless observation policy) is reserved: it is absent until that optimum is
-computed, and ``policies.best_memoryless`` in the header is then null.
+``model.metadata``).  The uniform policy, π(a|s) = 1/A, is not stored.  The
+``best_memoryless_*`` arrays are absent, and ``policies.best_memoryless`` in the
+header is null, unless a memoryless option was given; the policy acts through
+P(o | s): π(a | s) = Σ_o P(o | s) π(a | o) (o = s for a fully observed model).
 
 ``FILE.json`` is the same header as a JSON file, plus ``"npz": {"file", "bytes",
-"sha256"}``, the name, size and SHA-256 of ``FILE``, so that a pair left
-inconsistent by an interrupted rewrite is detected (``FILE`` is replaced first).
+"sha256"}``, the name, size and SHA-256 of ``FILE`` (of the whole archive: every
+array, ``best_memoryless_*`` included), so that a pair left inconsistent by an
+interrupted rewrite is detected (``FILE`` is replaced first).
 
 The header (a JSON object; numbers are IEEE doubles written with Python's
 shortest round-trip ``repr``, so they read back bit for bit; -Infinity may
@@ -59,14 +86,16 @@ appear for a log-probability that is -inf; null for an absent value):
 * ``optimum``: ``max_expected_log_reward`` (max T·J_T), ``max_log_survival`` (max
   log P(Ā_T)), ``max_discounted_value`` and ``max_discounted_error_bound``;
 * ``policies``: for each of ``vi_finite``, ``vi_discounted``, ``survival_dp``,
-  ``uniform`` (and ``best_memoryless``: null), a ``description``, the ``arrays``
-  that hold it, and its exact ``values``: ``expected_log_reward`` (T·J_T),
+  ``uniform`` and ``best_memoryless`` (null when absent), a ``description``, the
+  ``arrays`` that hold it, and its exact ``values``: ``expected_log_reward`` (T·J_T),
   ``log_survival`` (log P(Ā_T) = log S(T)), ``survival_probability`` (S(T)),
   ``median_lifetime`` (smallest m with S(m+1) ≤ 1/2, null if S(T) > 1/2),
   ``mean_lifetime`` (Σ_{t=1}^{T} S(t)), ``discounted_value`` (E Σ γᵗ log p on the
   process without death), ``discounted_horizon`` (null: the infinite sum, for a
   stationary policy; T: the sum over t < T, for a time-varying one) and
-  ``discounted_error_bound``;
+  ``discounted_error_bound``; ``best_memoryless`` also has a ``method``: how it was
+  found ("gradient EM, K iterations from uniform, ... (a local optimum: a lower
+  bound on the best memoryless value)" or "supplied: POLICY.npy");
 * ``arrays``: for every key of ``FILE`` but ``header``, its ``shape``, ``dtype``
   (NumPy's ``dtype.str``, e.g. ``"|i1"``, ``"<f8"``) and ``description``.
 """
@@ -87,9 +116,17 @@ import numpy as np
 
 from . import __version__
 from ._atomic import write_atomic_file
-from .errors import ModelError, ModelFileError
+from .errors import ModelError, ModelFileError, PolicyError
 from .model import SurvivalModel
-from .scoring import DEFAULT_DISCOUNT, GroundTruth, Reference, _check_discount, ground_truth
+from .scoring import (
+    DEFAULT_DISCOUNT,
+    GroundTruth,
+    Reference,
+    _as_memoryless,
+    _check_discount,
+    ground_truth,
+    with_best_memoryless,
+)
 
 __all__ = [
     "FORMAT",
@@ -125,6 +162,9 @@ _POLICIES = {
     "survival_dp": "the survival dynamic program: maximises log P(Ā_T) = log S(T); "
                    "deterministic, time-varying (T, S), ties to the lowest action",
     "uniform": "the uniformly random policy π(a|s) = 1/A (not stored)",
+    "best_memoryless": "the best memoryless observation policy found (see method): stationary "
+                       "π(a|o), (O, A), acting through P(o|s); not a proven optimum: its values "
+                       "are lower bounds on the best memoryless values",
 }
 
 _CONVENTIONS = {
@@ -137,7 +177,8 @@ _CONVENTIONS = {
                         "death: t = 0 .. ∞ when discounted_horizon is null, t = 0 .. T-1 otherwise",
     "median_lifetime": "the smallest m with S(m+1) <= 1/2 (null when S(T) > 1/2)",
     "mean_lifetime": "E[min(L, T)] = sum_{t=1}^{T} S(t)",
-    "policy_arrays": "policy[t, s] (time-varying) or policy[s] (stationary): the action index",
+    "policy_arrays": "policy[t, s] (time-varying) or policy[s] (stationary): the action index; "
+                     "best_memoryless_policy[o, a] = π(a | o), probabilities",
 }
 
 
@@ -210,21 +251,38 @@ def _arrays(gt: GroundTruth) -> tuple[dict, dict]:
     put("survival_dp_policy", gt.survival_dp.policy.table,
         "action a = d_t(s) of the survival DP, [t, s]")
     put("survival_dp_state_log_survival", gt.state_log_survival, "max log P(A_1..A_T = 1 | s_0 = s)")
-    for name, ref in (("vi_finite", gt.value_iteration), ("vi_discounted", gt.discounted_value_iteration),
-                      ("survival_dp", gt.survival_dp), ("uniform", gt.uniform)):
+    if gt.best_memoryless is not None:
+        put("best_memoryless_policy", _probabilities(gt.best_memoryless.policy),
+            "pi(a | o) of the best memoryless policy found, [o, a] (see policies.best_memoryless)")
+    for name, ref in _references(gt).items():
         put(f"{name}_survival_curve", ref.survival_curve, f"S(t), t = 0 .. T, of {name}")
         put(f"{name}_log_survival_curve", ref.log_survival_curve, f"log S(t), t = 0 .. T, of {name}")
     return arrays, described
 
 
-def _header(model: SurvivalModel, gt: GroundTruth, described: dict, source: str | None) -> dict:
-    policies = {}
+def _references(gt: GroundTruth) -> dict[str, Reference]:
     refs = {"vi_finite": gt.value_iteration, "vi_discounted": gt.discounted_value_iteration,
             "survival_dp": gt.survival_dp, "uniform": gt.uniform}
-    for name, ref in refs.items():
+    if gt.best_memoryless is not None:
+        refs["best_memoryless"] = gt.best_memoryless
+    return refs
+
+
+def _probabilities(policy) -> np.ndarray:
+    """π(a | o) as an (O, A) float64 array (one-hot rows for integer actions)."""
+    table = policy.table
+    if policy.deterministic:
+        return np.eye(policy.n_actions)[table]
+    return np.asarray(table, dtype=np.float64)
+
+
+def _header(model: SurvivalModel, gt: GroundTruth, described: dict, source: str | None) -> dict:
+    policies = {"best_memoryless": None}
+    for name, ref in _references(gt).items():
         keys = [k for k in described if k.startswith(name + "_")]
         policies[name] = {"description": _POLICIES[name], "arrays": keys, "values": _values(ref)}
-    policies["best_memoryless"] = None  # reserved: the best memoryless observation policy
+    if gt.best_memoryless is not None:
+        policies["best_memoryless"]["method"] = gt.best_memoryless_method
     return {
         "format": FORMAT,
         "version": FORMAT_VERSION,
@@ -291,7 +349,10 @@ def write_ground_truth(model: SurvivalModel, horizon: int, path: str | os.PathLi
         How the model was specified (recorded in the header).
     truth : GroundTruth, optional
         A ground truth already computed by :func:`survival_em.scoring.ground_truth` for this
-        model, ``horizon`` and ``discount``.
+        model, ``horizon`` and ``discount``.  Its ``best_memoryless`` (set by
+        :func:`survival_em.scoring.with_best_memoryless`), when present, is written as the
+        ``best_memoryless_*`` arrays and ``policies.best_memoryless`` with its ``method``;
+        a ground truth computed here has none.
 
     Returns
     -------
@@ -302,7 +363,9 @@ def write_ground_truth(model: SurvivalModel, horizon: int, path: str | os.PathLi
     gamma = _check_discount(discount)
     if truth is None:
         truth = ground_truth(model, horizon, gamma)
-    elif truth.horizon != horizon or truth.discount != gamma or truth.n_states != model.n_states:
+    elif (truth.horizon != horizon or truth.discount != gamma
+          or (truth.n_states, truth.n_actions, truth.n_observations)
+          != (model.n_states, model.n_actions, model.n_observations)):
         raise ModelError("`truth` is for another horizon, discount or model")
     arrays, described = _arrays(truth)
     header = _header(model, truth, described, source)
@@ -372,14 +435,22 @@ def read_ground_truth(path: str | os.PathLike) -> dict:
 
 
 # -- the command line ----------------------------------------------------------------------------
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"`--horizon` {text!r}: expected an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"`--horizon` {value}: expected >= 1")
-    return value
+def _positive(flag: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"`{flag}` {text!r}: expected an integer") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"`{flag}` {value}: expected >= 1")
+        return value
+    return parse
+
+
+_positive_int = _positive("--horizon")
+
+#: ``--memoryless-maxiter``'s default: the inner L-BFGS-B iterations of each gradient-EM step.
+DEFAULT_MEMORYLESS_MAXITER = 100
 
 
 def _discount(text: str) -> float:
@@ -407,6 +478,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, metavar="FILE",
                         help="the .npz to write; FILE.json is written next to it")
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+    memoryless = parser.add_mutually_exclusive_group()
+    memoryless.add_argument(
+        "--memoryless-em", type=_positive("--memoryless-em"), metavar="K",
+        help="also store the best memoryless policy found by K iterations of gradient EM from the "
+             "uniform policy (a local optimum: a lower bound on the best memoryless value)")
+    memoryless.add_argument(
+        "--memoryless-policy", type=Path, metavar="POLICY.npy",
+        help="also store this memoryless policy: an (O, A) probability or (O,) action array")
+    parser.add_argument(
+        "--memoryless-maxiter", type=_positive("--memoryless-maxiter"), metavar="N",
+        help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
+             f"(default {DEFAULT_MEMORYLESS_MAXITER})")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     return parser
 
@@ -414,15 +497,48 @@ def build_parser() -> argparse.ArgumentParser:
 def _summary(header: dict, path: Path) -> str:
     lines = [f"{path}: T = {header['horizon']}, γ = {header['discount']}, "
              f"S = {header['model']['n_states']}, model hash {header['model']['hash']['value'][:16]}…",
-             f"{'policy':<14} {'T·J_T':>14} {'log P(Ā_T)':>14} {'discounted':>14} {'median':>7}"]
+             f"{'policy':<15} {'T·J_T':>14} {'log P(Ā_T)':>14} {'discounted':>14} {'median':>7}"]
     for name, entry in header["policies"].items():
         if entry is None:
             continue
         v = entry["values"]
         median = "-" if v["median_lifetime"] is None else str(v["median_lifetime"])
-        lines.append(f"{name:<14} {v['expected_log_reward']:>14.6f} {v['log_survival']:>14.6f} "
+        lines.append(f"{name:<15} {v['expected_log_reward']:>14.6f} {v['log_survival']:>14.6f} "
                      f"{v['discounted_value']:>14.6f} {median:>7}")
+        if entry.get("method"):
+            lines.append(f"  ({entry['method']})")
     return "\n".join(lines)
+
+
+def _load_memoryless_policy(parser: argparse.ArgumentParser, model: SurvivalModel, path: Path):
+    """Read and validate ``--memoryless-policy``; bad usage exits 2."""
+    try:
+        loaded = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        parser.error(f"`--memoryless-policy` {str(path)!r} is not a readable .npy array "
+                     f"({type(exc).__name__}: {exc})")
+    if not isinstance(loaded, np.ndarray):
+        loaded.close()
+        parser.error(f"`--memoryless-policy` {str(path)!r} is an .npz archive: expected one .npy array")
+    try:
+        return _as_memoryless(model, loaded, "--memoryless-policy")
+    except PolicyError as exc:
+        parser.error(str(exc))
+
+
+def _memoryless_em(model: SurvivalModel, horizon: int, iterations: int, maxiter: int, quiet: bool):
+    """Gradient EM from the uniform policy: the policy and how it was found, in words."""
+    from .gradient import gradient_em
+
+    result = gradient_em(model, horizon, iterations, policy_class="memoryless",
+                         inner={"maxiter": maxiter}, progress=False if quiet else None)
+    change = result.history[-1].max_policy_change if result.history else math.nan
+    certified = "certified" if result.c5_certified else "not certified"
+    method = (f"gradient EM, {iterations} iterations from uniform (a local optimum: a lower bound on "
+              f"the best memoryless value); survival_em.gradient.gradient_em over softmax memoryless "
+              f"policies, inner L-BFGS-B maxiter {maxiter}, last max policy change {change:.3g}, "
+              f"C5 chain {certified}")
+    return result.policy, method
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -441,10 +557,22 @@ def main(argv: list[str] | None = None) -> int:
         model = _load(kind, opts)
     except ModelError as exc:
         parser.error(str(exc))  # exits 2
+    if args.memoryless_maxiter is not None and args.memoryless_em is None:
+        parser.error("`--memoryless-maxiter` only applies with `--memoryless-em`")
+    memoryless = None
+    if args.memoryless_policy is not None:
+        memoryless = (_load_memoryless_policy(parser, model, args.memoryless_policy),
+                      f"supplied: {args.memoryless_policy}")
     source = {"paper-grid": "paper-grid", "file": opts.get("path")}.get(kind)
     if kind == "random":
         source = "random:" + str(opts["seed"]) + ":" + ",".join(map(str, opts["sizes"]))
-    write_ground_truth(model, args.horizon, out, args.discount, source=source)
+    truth = ground_truth(model, args.horizon, args.discount)
+    if args.memoryless_em is not None:
+        maxiter = args.memoryless_maxiter or DEFAULT_MEMORYLESS_MAXITER
+        memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet)
+    if memoryless is not None:
+        truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1])
+    write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
     if not args.quiet:
         print(_summary(read_ground_truth(out)["header"], out))
     return 0

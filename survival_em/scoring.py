@@ -8,8 +8,9 @@ own arrays (the same ones the simulator samples from):
 * :func:`score_policy`: S(t), the median and mean lifetime, log P(Ā_T | π),
   T·J_T(π), the discounted value, and the regrets against the ground truths
   (:func:`ground_truth`: the MDP optimum, the survival-DP optimum, the
-  discounted optimum, the uniform random policy; a slot for the best memoryless
-  policy, None until that optimum exists);
+  discounted optimum, the uniform random policy and, when one is supplied
+  (:func:`with_best_memoryless`), the best memoryless observation policy *found*
+  by some search, a lower bound on the memoryless class's optimum);
 * :func:`grid_lifetime_stats`: for the paper grid, the quantities the paper
   plots, from the absorbing chain: the battery at death and the numbers of A and
   B eaten (expectations, distributions and medians).
@@ -58,6 +59,7 @@ from .policy import (
     Policy,
     as_policy,
     check_horizon,
+    deterministic_policy,
     observation_policy,
     state_policy_at,
     uniform_policy,
@@ -76,6 +78,7 @@ __all__ = [
     "ground_truth",
     "q_table_policy",
     "score_policy",
+    "with_best_memoryless",
     "DEFAULT_DISCOUNT",
     "DEFAULT_MAX_COUNT",
     "DIRECT_SOLVE_MAX_STATES",
@@ -344,7 +347,15 @@ class GroundTruth(NamedTuple):
     discounted_value_iteration: the discounted VI policy (S,) and its values (its
         ``discounted_value`` is the exact value of that greedy policy).
     uniform: the uniformly random policy and its values.
-    best_memoryless: the best memoryless observation policy, None until computed.
+    best_memoryless: the best stationary memoryless observation policy π(a|o) *found* and
+        its exact values, or None (:func:`with_best_memoryless`).  There is no exact
+        optimiser over that class for large POMDPs (A^O deterministic policies, and the
+        optimum may be stochastic), so this is the best policy some search found, how is
+        in ``best_memoryless_method``: its values are lower bounds on the class's optima,
+        and a memoryless agent may beat it (a negative regret).  It is one policy, so its
+        T·J_T and log P(Ā_T) need not both be the class's best.
+    best_memoryless_method: how ``best_memoryless`` was found, in words (e.g. "gradient EM,
+        20 iterations from uniform"); None when ``best_memoryless`` is None.
     """
 
     horizon: int
@@ -364,6 +375,7 @@ class GroundTruth(NamedTuple):
     discounted_value_iteration: Reference
     uniform: Reference
     best_memoryless: Reference | None = None
+    best_memoryless_method: str | None = None
 
 
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,
@@ -376,14 +388,106 @@ def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float,
                      ev.mean_lifetime, dv.value, dv.error_bound, dv.horizon)
 
 
+def _as_memoryless(model: SurvivalModel, policy, name: str) -> Policy:
+    """Validate a stationary memoryless observation policy; errors name ``name``.
+
+    Accepts a :class:`Policy` with ``over == "observation"`` and a stationary table, an
+    (O, A) array of probabilities or an (O,) array of integer actions (for a fully
+    observed model O = S and o = s).
+    """
+    n_obs, n_act = model.n_observations, model.n_actions
+    if isinstance(policy, Policy):
+        if policy.over != "observation":
+            raise PolicyError(f"`{name}` is a policy over {policy.over}s: expected an observation "
+                              "policy π(a|o) (observation_policy, or an (O, A) / (O,) array)")
+        if policy.time_varying:
+            raise PolicyError(f"`{name}` is time-varying over T={policy.horizon} steps: expected a "
+                              "stationary memoryless policy, (O, A) or (O,)")
+        table = policy.table
+    else:
+        table = np.asarray(policy)
+    integer = np.issubdtype(table.dtype, np.integer)
+    if table.dtype == bool or not np.issubdtype(table.dtype, np.number) or np.iscomplexobj(table):
+        raise PolicyError(f"`{name}` has dtype {table.dtype}: expected float probabilities (O, A) "
+                          "or integer actions (O,)")
+    if table.shape != ((n_obs,) if integer else (n_obs, n_act)):
+        raise PolicyError(f"`{name}` has shape {table.shape} and dtype {table.dtype}: expected "
+                          f"({n_obs}, {n_act}) probabilities or ({n_obs},) integer actions")
+    try:
+        if integer:
+            return deterministic_policy(model, table, over="observation")
+        return observation_policy(model, table)
+    except PolicyError as exc:  # the value checks: name the argument as the caller knows it
+        message = str(exc)
+        for inner in ("`policy", "`actions"):
+            if message.startswith(inner):
+                raise PolicyError(f"`{name}" + message[len(inner):]) from None
+        raise PolicyError(f"`{name}`: {message}") from None
+
+
+def with_best_memoryless(gt: GroundTruth, model: SurvivalModel, policy, *, tol: float = 1e-10,
+                         found_by: str) -> GroundTruth:
+    """``gt`` with ``best_memoryless`` set to ``policy`` and its exact values (pure: a new tuple).
+
+    The reference is whatever stationary memoryless policy the caller *found*, e.g.
+    ``survival_em.gradient.gradient_em(model, T, K).policy`` (a local optimum of T·J_T over
+    softmax memoryless policies) or, for tiny POMDPs, a maximiser of
+    :func:`survival_em.memoryless.best_deterministic_memoryless` (exact over the A^O
+    deterministic policies, not over the stochastic ones).  No optimality is checked or
+    claimed: its values are lower bounds on max over memoryless π of T·J_T(π) (and of
+    log P(Ā_T | π)), so a memoryless agent can score a negative regret against it.  The
+    values are those of :func:`~survival_em.inference.evaluate` and :func:`discounted_value`,
+    the same recursions :func:`score_policy` runs, so the policy scored against itself (with
+    the same ``tol``) has regret exactly 0.
+
+    Parameters
+    ----------
+    gt : GroundTruth
+        From :func:`ground_truth` for ``model``.
+    model : SurvivalModel
+    policy : Policy or array
+        A stationary observation policy: a :class:`Policy` with ``over="observation"``, an
+        (O, A) float array π(a|o) or an (O,) integer array a = d(o).  For a fully observed
+        model O = S, o = s: memoryless policies are then the stationary Markov ones.
+    tol : float
+        Error target of its discounted value (default 1e-10; use :func:`score_policy`'s).
+    found_by : str
+        How the policy was found, stored as ``best_memoryless_method`` (required: a reader
+        must be able to tell a local optimum from an exhaustive one).
+
+    Raises
+    ------
+    PolicyError
+        ``policy`` is a state policy, time-varying, of the wrong shape or dtype, or not a
+        distribution (the message names `policy`); ``found_by`` is not a non-empty string;
+        ``gt`` is not a GroundTruth.
+    ModelError
+        ``gt`` is for a model of other sizes.
+    """
+    if not isinstance(gt, GroundTruth):
+        raise PolicyError(f"`gt` is a {type(gt).__name__}: expected a GroundTruth")
+    sizes = (model.n_states, model.n_actions, model.n_observations)
+    if (gt.n_states, gt.n_actions, gt.n_observations) != sizes:
+        raise ModelError(f"`gt` is for a model with (S, A, O) = "
+                         f"{(gt.n_states, gt.n_actions, gt.n_observations)}, this model has {sizes}")
+    if not isinstance(found_by, str) or not found_by.strip():
+        raise PolicyError(f"`found_by` is {found_by!r}: expected a non-empty description of the search")
+    pol = _as_memoryless(model, policy, "policy")
+    ref = _reference(model, pol, gt.horizon, gt.discount, tol)
+    return gt._replace(best_memoryless=ref, best_memoryless_method=found_by)
+
+
 def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_DISCOUNT, *,
-                 tol: float = 1e-10) -> GroundTruth:
+                 tol: float = 1e-10, best_memoryless=None,
+                 best_memoryless_method: str | None = None) -> GroundTruth:
     """Compute once the optima and baselines that :func:`score_policy` compares with.
 
     * ``value_iteration(model, horizon)``: max T·J_T and its (T, S) policy;
     * ``survival_dp(model, horizon)``: max log P(Ā_T) and its (T, S) policy;
     * ``value_iteration(model, discount=γ, tol=tol)``: the discounted optimum and its (S,) policy;
-    * the uniform random policy.
+    * the uniform random policy;
+    * optionally a memoryless observation policy found by the caller (see
+      :func:`with_best_memoryless`; not an optimum: a lower bound on the class's).
 
     Each policy is evaluated exactly (:func:`~survival_em.inference.evaluate` and
     :func:`discounted_value`).  Cost on the default paper grid: 2T backward sweeps,
@@ -402,9 +506,25 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         γ ∈ (0, 1) (default 0.95).
     tol : float
         Error target of the discounted optimum and of the discounted values.
+    best_memoryless : Policy or array, optional
+        A stationary observation policy (a :class:`Policy` with ``over="observation"``, an
+        (O, A) probability or (O,) action array) stored, with its exact values, as
+        ``best_memoryless``; validated before any planning.
+    best_memoryless_method : str, optional
+        How it was found (default "supplied to ground_truth; search not recorded").
+
+    Raises
+    ------
+    PolicyError
+        ``best_memoryless`` is not a stationary observation policy of this model (the
+        message names `best_memoryless`), or ``best_memoryless_method`` comes without it.
     """
     horizon = _check_horizon(horizon)
     gamma = _check_discount(discount)
+    if best_memoryless is None and best_memoryless_method is not None:
+        raise PolicyError("`best_memoryless_method` is given without `best_memoryless`")
+    memoryless = None if best_memoryless is None else _as_memoryless(model, best_memoryless,
+                                                                      "best_memoryless")
     vi = value_iteration(model, horizon)
     dp = survival_dp(model, horizon)
     vd = value_iteration(model, discount=gamma, tol=tol)
@@ -420,7 +540,10 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         discounted_value_iteration=_reference(model, vd.policy, horizon, gamma, tol,
                                               guess=vd.state_values),
         uniform=_reference(model, uniform_policy(model), horizon, gamma, tol),
-        best_memoryless=None,
+        best_memoryless=None if memoryless is None else _reference(model, memoryless, horizon,
+                                                                   gamma, tol),
+        best_memoryless_method=None if memoryless is None else (
+            best_memoryless_method or "supplied to ground_truth; search not recorded"),
     )
 
 
@@ -462,7 +585,10 @@ class Score(NamedTuple):
     regret: against the optima: max T·J_T (value iteration), max log P(Ā_T) (survival DP),
         max discounted value (discounted value iteration).
     regret_uniform: against the uniform random policy (negative: better than uniform).
-    regret_best_memoryless: against the best memoryless policy; None while the ground
+    regret_best_memoryless: against the ground truth's ``best_memoryless``, the best
+        memoryless observation policy *found* (how: ``ground_truth.best_memoryless_method``),
+        a lower bound on the class's optimum, not the optimum: a memoryless agent can have a
+        negative regret against it, and so can an agent with memory.  None when the ground
         truth has none.
     ground_truth: the :class:`GroundTruth` used.
     """
@@ -524,10 +650,15 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
         regret.survival_ratio      = P(Ā_T|π) / max_π' P(Ā_T|π')             ∈ (0, 1]
         regret.discounted_value    = max_π' V_γ(π') − V_γ(π)                 ≥ −2·tol
         regret_uniform.*           = the uniform policy's value − the agent's (< 0: better)
+        regret_best_memoryless.*   = the found memoryless policy's value − the agent's
 
     The optima are over Markov state policies, which include every memoryless
     observation policy, so the regrets against them are ≥ 0 for any agent (up to
-    rounding, and the discounted optimum's ``tol``).
+    rounding, and the discounted optimum's ``tol``).  ``regret_best_memoryless`` (when
+    the ground truth has a ``best_memoryless``, see :func:`with_best_memoryless`) has
+    no sign: its reference is the best memoryless policy some search found (a local
+    optimum of gradient EM, say), a lower bound on the memoryless optimum, so an agent
+    that beats it has a negative regret.
 
     Parameters
     ----------

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from survival_em import evaluate, survival_dp, value_iteration
+from survival_em import evaluate, observation_policy, survival_dp, value_iteration
+from survival_em.gradient import gradient_em
 from survival_em.grid import paper_grid
 from survival_em.groundtruth import (
     FORMAT,
@@ -24,8 +25,9 @@ from survival_em.groundtruth import (
     write_ground_truth,
 )
 from survival_em.io import load_model, save_model
+from survival_em.memoryless import best_deterministic_memoryless
 from survival_em.random_models import random_model
-from survival_em.scoring import ground_truth
+from survival_em.scoring import DEFAULT_DISCOUNT, discounted_value, ground_truth, with_best_memoryless
 
 POLICY_NAMES = ("vi_finite", "vi_discounted", "survival_dp", "uniform")
 
@@ -269,3 +271,130 @@ def test_header_numbers_round_trip_bit_for_bit(written):
         values = data["header"]["policies"][name]["values"]
         assert values["log_survival"] == float(data["arrays"][f"{name}_log_survival_curve"][-1])
         assert math.isfinite(values["discounted_value"])
+
+
+# -- the best memoryless policy found ------------------------------------------------------------
+MEMORYLESS_MODEL = ["--model", "random:3:4,2,3", "--horizon", "5", "--discount", "0.9"]
+
+
+@pytest.fixture(scope="module")
+def memoryless_em_file(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gt_memoryless") / "em.npz"
+    assert main([*MEMORYLESS_MODEL, "--memoryless-em", "2", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def _check_best_memoryless(path, model, horizon, gamma):
+    """The stored best memoryless policy read with numpy/json/hashlib; its values re-evaluated."""
+    header, arrays, sidecar, file_hash = _read_without_survival_em(path)
+    assert sidecar["npz"]["sha256"] == file_hash and sidecar["npz"]["bytes"] == path.stat().st_size
+    assert {k: v for k, v in sidecar.items() if k != "npz"} == header
+    assert header["model"]["hash"]["value"] == model_hash(model)
+    assert set(arrays) == set(header["arrays"])
+    entry = header["policies"]["best_memoryless"]
+    assert entry["arrays"] == ["best_memoryless_policy", "best_memoryless_survival_curve",
+                               "best_memoryless_log_survival_curve"]
+    assert set(entry["values"]) == set(header["policies"]["uniform"]["values"])
+    assert entry["description"] and entry["method"]
+    probs = arrays["best_memoryless_policy"]
+    assert probs.shape == (model.n_observations, model.n_actions) and probs.dtype == np.float64
+    assert header["arrays"]["best_memoryless_policy"]["dtype"] == "<f8"
+    policy = observation_policy(model, probs)
+    ev = evaluate(model, policy, horizon)
+    values = entry["values"]
+    assert_allclose(values["expected_log_reward"], ev.expected_log_reward, rtol=0, atol=1e-12)
+    assert_allclose(values["log_survival"], ev.log_survival, rtol=0, atol=1e-12)
+    assert_allclose(values["survival_probability"], math.exp(ev.log_survival), rtol=0, atol=1e-12)
+    assert_allclose(values["mean_lifetime"], ev.mean_lifetime, rtol=0, atol=1e-12)
+    assert values["median_lifetime"] == ev.median_lifetime
+    assert values["discounted_horizon"] is None
+    assert_allclose(values["discounted_value"], discounted_value(model, policy, gamma).value,
+                    rtol=0, atol=1e-12)
+    assert_allclose(arrays["best_memoryless_survival_curve"], ev.survival_curve, rtol=0, atol=1e-12)
+    assert_allclose(arrays["best_memoryless_log_survival_curve"], ev.log_survival_curve, rtol=0,
+                    atol=1e-12)
+    optimum = header["optimum"]
+    assert values["expected_log_reward"] <= optimum["max_expected_log_reward"] + 1e-12
+    assert values["log_survival"] <= optimum["max_log_survival"] + 1e-12
+    return header, arrays
+
+
+def test_cli_memoryless_em_writes_the_policy_its_values_and_how_it_was_found(memoryless_em_file):
+    model, horizon, gamma = random_model(3, 4, 2, 3), 5, 0.9
+    header, arrays = _check_best_memoryless(memoryless_em_file, model, horizon, gamma)
+    method = header["policies"]["best_memoryless"]["method"]
+    assert method.startswith("gradient EM, 2 iterations from uniform (a local optimum: a lower bound")
+    assert "maxiter 100" in method
+    em = gradient_em(model, horizon, 2, inner={"maxiter": 100}, progress=False)
+    assert_allclose(arrays["best_memoryless_policy"], em.policy.table, rtol=0, atol=1e-12)
+    read_ground_truth(memoryless_em_file)  # the library reader accepts it too
+
+
+def test_cli_memoryless_policy_round_trips_a_stored_policy(tmp_path, memoryless_em_file):
+    model, horizon, gamma = random_model(3, 4, 2, 3), 5, 0.9
+    with np.load(memoryless_em_file, allow_pickle=False) as npz:
+        stored = npz["best_memoryless_policy"]
+    src = tmp_path / "policy.npy"
+    np.save(src, stored)
+    out = tmp_path / "supplied.npz"
+    assert main([*MEMORYLESS_MODEL, "--memoryless-policy", str(src), "--out", str(out), "--quiet"]) == 0
+    header, arrays = _check_best_memoryless(out, model, horizon, gamma)
+    assert np.array_equal(arrays["best_memoryless_policy"], stored)
+    assert header["policies"]["best_memoryless"]["method"] == f"supplied: {src}"
+    first = read_ground_truth(memoryless_em_file)["header"]["policies"]["best_memoryless"]["values"]
+    assert header["policies"]["best_memoryless"]["values"] == first
+    # integer actions are stored as one-hot probabilities
+    actions = tmp_path / "actions.npy"
+    np.save(actions, np.array([1, 0, 1]))
+    assert main([*MEMORYLESS_MODEL, "--memoryless-policy", str(actions), "--out", str(out), "--quiet"]) == 0
+    _, arrays = _check_best_memoryless(out, model, horizon, gamma)
+    assert np.array_equal(arrays["best_memoryless_policy"], np.eye(2)[[1, 0, 1]])
+
+
+def test_cli_memoryless_em_on_a_fully_observed_model_searches_the_stationary_markov_policies(tmp_path):
+    out = tmp_path / "mdp.npz"
+    assert main(["--model", "random:4:3,2", "--horizon", "4", "--memoryless-em", "2",
+                 "--memoryless-maxiter", "20", "--out", str(out), "--quiet"]) == 0
+    header, arrays = _check_best_memoryless(out, random_model(4, 3, 2), 4, DEFAULT_DISCOUNT)
+    assert arrays["best_memoryless_policy"].shape == (3, 2)
+    assert "maxiter 20" in header["policies"]["best_memoryless"]["method"]
+
+
+def test_a_library_ground_truth_with_a_best_memoryless_policy_is_written(tmp_path):
+    model = random_model(6, 5, 3, 2)
+    best = best_deterministic_memoryless(model, 4).expected_log_reward_policy
+    truth = with_best_memoryless(ground_truth(model, 4, 0.8), model, best, found_by="exhaustive")
+    out = write_ground_truth(model, 4, tmp_path / "gt.npz", 0.8, truth=truth)
+    header, arrays = _check_best_memoryless(out, model, 4, 0.8)
+    assert header["policies"]["best_memoryless"]["method"] == "exhaustive"
+    assert np.array_equal(arrays["best_memoryless_policy"], np.eye(3)[best.table])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--memoryless-em", "2", "--memoryless-policy", "{d}/p.npy"], "not allowed with argument"),
+    (["--memoryless-maxiter", "5"], "only applies with `--memoryless-em`"),
+    (["--memoryless-em", "0"], "`--memoryless-em` 0: expected >= 1"),
+    (["--memoryless-em", "2", "--memoryless-maxiter", "x"], "`--memoryless-maxiter` 'x'"),
+    (["--memoryless-policy", "{d}/missing.npy"], "is not a readable .npy array"),
+    (["--memoryless-policy", "{d}/bad.npy"], r"`--memoryless-policy` has shape (4, 2)"),
+    (["--memoryless-policy", "{d}/rows.npy"], r"`--memoryless-policy[0]` sums to 0.5"),
+    (["--memoryless-policy", "{d}/archive.npz"], "is an .npz archive"),
+])
+def test_cli_bad_memoryless_options_exit_2(tmp_path, capsys, argv, message):
+    np.save(tmp_path / "p.npy", np.full((3, 2), 0.5))
+    np.save(tmp_path / "bad.npy", np.full((4, 2), 0.5))
+    np.save(tmp_path / "rows.npy", np.full((3, 2), 0.25))
+    np.savez(tmp_path / "archive.npz", p=np.full((3, 2), 0.5))
+    with pytest.raises(SystemExit) as exc:
+        main([*MEMORYLESS_MODEL, "--out", str(tmp_path / "a.npz"), *[a.format(d=tmp_path) for a in argv]])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "a.npz").exists()
+
+
+def test_cli_both_memoryless_options_exit_status_of_the_process(tmp_path):
+    np.save(tmp_path / "p.npy", np.full((3, 2), 0.5))
+    proc = subprocess.run([sys.executable, "-m", "survival_em.groundtruth", *MEMORYLESS_MODEL,
+                           "--memoryless-em", "2", "--memoryless-policy", str(tmp_path / "p.npy"),
+                           "--out", str(tmp_path / "a.npz")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not allowed with argument" in proc.stderr

@@ -17,6 +17,7 @@ from survival_em import (
     SurvivalModel,
     evaluate,
     forward_messages,
+    markov_policy,
     observation_policy,
     policy_table,
     state_marginals,
@@ -24,7 +25,9 @@ from survival_em import (
     uniform_policy,
     value_iteration,
 )
+from survival_em.gradient import gradient_em
 from survival_em.grid import paper_grid
+from survival_em.memoryless import best_deterministic_memoryless
 from survival_em.oracle import brute_force
 from survival_em.random_models import random_model, random_policy
 from survival_em.scoring import (
@@ -35,6 +38,7 @@ from survival_em.scoring import (
     ground_truth,
     q_table_policy,
     score_policy,
+    with_best_memoryless,
 )
 
 TOL = {"atol": 1e-10, "rtol": 1e-12}
@@ -255,6 +259,139 @@ def test_a_ground_truth_for_another_horizon_discount_or_model_is_rejected():
         score_policy(other, uniform_policy(other), 5, discount=0.9, ground_truth=gt)
     with pytest.raises(HorizonError, match="`discount` is 1.0"):
         score_policy(model, pol, 5, discount=1.0)
+
+
+# -- the best memoryless policy found ------------------------------------------------------------
+def _exact_best_deterministic_memoryless(model, horizon):
+    return best_deterministic_memoryless(model, horizon).expected_log_reward_policy
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_best_memoryless_policy_scored_against_itself_has_zero_regret(seed):
+    model = random_model(seed, 4, 2, 3, survival_per_action=seed == 1)
+    horizon, gamma = 5, 0.9
+    best = _exact_best_deterministic_memoryless(model, horizon)
+    gt = with_best_memoryless(ground_truth(model, horizon, gamma), model, best,
+                              found_by="best_deterministic_memoryless: all A^O deterministic policies")
+    assert gt.best_memoryless_method.startswith("best_deterministic_memoryless")
+    score = score_policy(model, best, horizon, discount=gamma, ground_truth=gt)
+    regret = score.regret_best_memoryless
+    assert_allclose([regret.expected_log_reward, regret.log_survival, regret.discounted_value], 0.0,
+                    atol=1e-12)
+    assert_allclose(regret.survival_ratio, 1.0, rtol=1e-12)
+    # the keyword of ground_truth stores the same reference
+    direct = ground_truth(model, horizon, gamma, best_memoryless=best.table, best_memoryless_method="x")
+    assert direct.best_memoryless_method == "x"
+    for field in ("expected_log_reward", "log_survival", "discounted_value", "mean_lifetime"):
+        assert getattr(direct.best_memoryless, field) == getattr(gt.best_memoryless, field)
+    assert ground_truth(model, horizon, gamma).best_memoryless_method is None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_uniform_policy_regret_against_the_best_memoryless_is_the_difference_of_exact_values(seed):
+    model = random_model(seed + 10, 4, 3, 2)
+    horizon, gamma = 6, 0.8
+    best = _exact_best_deterministic_memoryless(model, horizon)
+    gt = ground_truth(model, horizon, gamma, best_memoryless=best,
+                      best_memoryless_method="best_deterministic_memoryless")
+    score = score_policy(model, uniform_policy(model), horizon, discount=gamma, ground_truth=gt)
+    ev_best, ev_uniform = evaluate(model, best, horizon), evaluate(model, uniform_policy(model), horizon)
+    regret = score.regret_best_memoryless
+    assert_allclose(regret.expected_log_reward,
+                    ev_best.expected_log_reward - ev_uniform.expected_log_reward, rtol=0, atol=1e-12)
+    assert_allclose(regret.log_survival, ev_best.log_survival - ev_uniform.log_survival,
+                    rtol=0, atol=1e-12)
+    assert_allclose(regret.discounted_value,
+                    discounted_value(model, best, gamma).value
+                    - discounted_value(model, uniform_policy(model), gamma).value, rtol=0, atol=1e-12)
+    # the best deterministic memoryless policy is at least as good as uniform on T·J_T
+    assert regret.expected_log_reward >= -1e-12
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_best_memoryless_values_are_at_most_the_markov_optima(seed):
+    model = random_model(seed + 20, 4, 2, 2, survival_per_action=seed % 2 == 0)
+    horizon, gamma = 5, 0.9
+    for policy in (_exact_best_deterministic_memoryless(model, horizon),
+                   gradient_em(model, horizon, 3, inner={"maxiter": 50}, progress=False).policy):
+        gt = ground_truth(model, horizon, gamma, best_memoryless=policy)
+        ref = gt.best_memoryless
+        assert ref.expected_log_reward <= gt.max_expected_log_reward + 1e-12
+        assert ref.log_survival <= gt.max_log_survival + 1e-12
+        assert ref.discounted_value <= gt.max_discounted_value + gt.max_discounted_error_bound + 1e-12
+        assert gt.best_memoryless_method == "supplied to ground_truth; search not recorded"
+
+
+def test_a_memoryless_agent_can_beat_the_found_reference():
+    # the reference is whatever was found, not the class optimum: here a weak one (uniform)
+    model = random_model(12, 4, 3, 3)
+    horizon = 6
+    uniform_obs = observation_policy(model, np.full((3, 3), 1 / 3))
+    gt = with_best_memoryless(ground_truth(model, horizon), model, uniform_obs, found_by="no search")
+    best = _exact_best_deterministic_memoryless(model, horizon)
+    regret = score_policy(model, best, horizon, ground_truth=gt).regret_best_memoryless
+    assert regret.expected_log_reward < -1e-6
+    assert_allclose(regret.expected_log_reward,
+                    gt.uniform.expected_log_reward - evaluate(model, best, horizon).expected_log_reward,
+                    atol=1e-12)
+
+
+def test_a_fully_observed_model_takes_an_s_by_a_memoryless_table():
+    model = random_model(3, 4, 2)  # o = s: memoryless policies are the stationary Markov ones
+    table = np.array([[0.2, 0.8], [1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
+    gt = ground_truth(model, 4, best_memoryless=table)
+    ev = evaluate(model, markov_policy(model, table), 4)
+    assert gt.best_memoryless.policy.over == "observation"
+    assert_allclose(gt.best_memoryless.expected_log_reward, ev.expected_log_reward, rtol=0, atol=1e-14)
+    found = gradient_em(model, 4, 2, inner={"maxiter": 20}, progress=False).policy
+    stored = with_best_memoryless(gt, model, found, found_by="gradient EM").best_memoryless.policy
+    assert np.array_equal(stored.table, found.table) and stored.over == "observation"
+
+
+_OBS = np.full((3, 2), 0.5)
+BAD_MEMORYLESS = [  # (O, A) = (3, 2) and S = 4; {name} is the argument's name
+    ("state policy", lambda m: uniform_policy(m), "`{name}` is a policy over states"),
+    ("state table", lambda m: markov_policy(m, np.full((4, 2), 0.5)), "`{name}` is a policy over states"),
+    ("time-varying", lambda m: observation_policy(m, np.stack([_OBS] * 5)),
+     "`{name}` is time-varying over T=5"),
+    ("(S, A) floats", lambda m: np.full((4, 2), 0.5),
+     r"`{name}` has shape \(4, 2\) and dtype float64: expected \(3, 2\) probabilities"),
+    ("(S,) actions", lambda m: np.zeros(4, dtype=int), r"`{name}` has shape \(4,\)"),
+    ("(O, A) integers", lambda m: np.zeros((3, 2), dtype=int), r"`{name}` has shape \(3, 2\) and dtype int"),
+    ("action out of range", lambda m: np.array([0, 1, 2]),
+     r"`{name}\[2\]` is 2: expected an action in 0 .. 1"),
+    ("row sum", lambda m: np.array([[0.5, 0.5], [0.6, 0.6], [1.0, 0.0]]), r"`{name}\[1\]` sums to 1.2"),
+    ("negative", lambda m: np.array([[0.5, 0.5], [-0.5, 1.5], [1.0, 0.0]]), r"`{name}\[1, 0\]` is -0.5"),
+    ("bool", lambda m: np.ones(3, dtype=bool), "`{name}` has dtype bool"),
+    ("strings", lambda m: np.array(["a", "b", "c"]), "`{name}` has dtype <U1"),
+]
+
+
+@pytest.mark.parametrize("make, pattern", [c[1:] for c in BAD_MEMORYLESS],
+                         ids=[c[0] for c in BAD_MEMORYLESS])
+def test_a_bad_best_memoryless_policy_raises_naming_the_argument(make, pattern):
+    model = random_model(4, 4, 2, 3)
+    with pytest.raises(PolicyError, match=pattern.format(name="best_memoryless")):
+        ground_truth(model, 3, best_memoryless=make(model))
+    with pytest.raises(PolicyError, match=pattern.format(name="policy")):
+        with_best_memoryless(ground_truth(model, 3), model, make(model), found_by="x")
+
+
+def test_with_best_memoryless_rejects_a_missing_description_and_other_models():
+    model = random_model(4, 4, 2, 3)
+    gt = ground_truth(model, 3)
+    good = np.full((3, 2), 0.5)
+    for found_by in ("", "  ", None, 3):
+        with pytest.raises(PolicyError, match="`found_by` is"):
+            with_best_memoryless(gt, model, good, found_by=found_by)
+    with pytest.raises(PolicyError, match="`gt` is a dict"):
+        with_best_memoryless({}, model, good, found_by="x")
+    other = random_model(4, 4, 2, 2)
+    with pytest.raises(ModelError, match=r"`gt` is for a model with \(S, A, O\) = \(4, 2, 3\)"):
+        with_best_memoryless(gt, other, np.full((2, 2), 0.5), found_by="x")
+    assert gt.best_memoryless is None  # pure: the input is untouched
+    with pytest.raises(PolicyError, match="`best_memoryless_method` is given without"):
+        ground_truth(model, 3, best_memoryless_method="gradient EM")
 
 
 # -- the paper grid: battery at death and eaten objects ------------------------------------------
