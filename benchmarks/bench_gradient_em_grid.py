@@ -12,7 +12,8 @@ finds a local optimum).
 
     python benchmarks/bench_gradient_em_grid.py --horizon 50 --iterations 6 --maxiter 100 [--out F.npz]
 
-``--out`` saves the final logits θ^K and the history (numpy .npz).
+``--out`` saves the final logits θ^K and the history (numpy .npz); ``--initial F.npz``
+continues from such a file's logits.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--maxiter", type=int, default=100, help="L-BFGS-B iterations per E-step")
     parser.add_argument("--out", default=None)
+    parser.add_argument("--initial", default=None,
+                        help="continue from the logits of an earlier --out file (its k restarts at 0)")
     args = parser.parse_args()
     horizon = args.horizon
 
@@ -45,6 +48,8 @@ def main() -> None:
 
     rows = []
     theta = np.zeros((model.n_observations, model.n_actions))
+    if args.initial:
+        theta = np.load(args.initial)["logits"]
     header = (f"{'k':>3} {'wall s':>8} {'inner it':>8} {'evals':>6} {'−F(φ^k,θ^k)':>13} {'T·J_T(θ^k+1)':>13} "
               f"{'log P':>11} {'gap T·J_T':>10} {'gap log P':>10} {'below start':>11}")
     print(header)

@@ -137,5 +137,6 @@ def _belief_planner_row(horizon: int) -> CheckResult:
 def pomdp_checks(policy_class: str = "memoryless", horizon: int = 6,
                  iterations: int = 80) -> list[CheckResult]:
     """All POMDP rows for the chosen policy class."""
-    return ([_gradient_check()] + _em_rows(policy_class, horizon, iterations)
+    rows = ([_gradient_check()] + _em_rows(policy_class, horizon, iterations)
             + _ordering_rows(horizon) + [_belief_planner_row(horizon)])
+    return sorted(rows, key=lambda r: int(r.id[1:]))
