@@ -51,7 +51,7 @@ import scipy.sparse as sp
 
 from . import _backups as bk
 from .belief import MAX_NODES, belief_space, belief_survival_dp, belief_value_iteration
-from .fsc import controller, fsc_evaluate, product_chain
+from .fsc import fsc_evaluate, product_chain
 from .gradient import gradient_em
 from .inference import _check_horizon, evaluate
 from .memoryless import (
@@ -170,11 +170,10 @@ def _softened(actions: np.ndarray, n_actions: int) -> np.ndarray:
     return probs
 
 
-def _embedded(probs: np.ndarray, n_nodes: int, rng: np.random.Generator) -> np.ndarray:
-    """π(a, n'|n, o) = π(a|o) w(n'|n, o, a), w a Dirichlet(1) draw: acts as π(a|o) whatever n."""
-    n_obs, n_actions = probs.shape
-    w = rng.dirichlet(np.ones(n_nodes), size=(n_nodes, n_obs, n_actions))
-    return probs[None, :, :, None] * w
+def _node_choices(model: SurvivalModel, n_nodes: int, rng: np.random.Generator) -> np.ndarray:
+    """w(n'|n, o, a), Dirichlet(1) draws (N, O, A, N): π(a, n'|n, o) = π(a|o) w(n'|n, o, a) acts
+    as the memoryless π(a|o) whatever the node (the embedding of proofs/Q5, step 1)."""
+    return rng.dirichlet(np.ones(n_nodes), size=(n_nodes, model.n_observations, model.n_actions))
 
 
 def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 2,
@@ -216,7 +215,7 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
 
     # memoryless: gradient EM (T·J_T) and posterior EM (log P) from two starts each
     em: dict[str, tuple] = {}
-    mem_probs = []
+    mem_starts = []  # per start: (gradient EM's logits, posterior EM's probabilities)
     for start_name, probs in (("uniform", np.full((model.n_observations, n_a), 1.0 / n_a)),
                               ("softened deterministic", None)):
         p_j = probs if probs is not None else _softened(det_a[0], n_a)
@@ -227,13 +226,14 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
                                                            g.history[-1].log_survival)
         p_value = evaluate(model, observation_policy(model, p.probs), horizon).expected_log_reward
         em[f"memoryless posterior EM from {start_name}"] = (p_value, p.history[-1].log_survival)
-        mem_probs.append((np.asarray(g.policy.table), p.probs))
+        mem_starts.append((np.asarray(g.parameters), p.probs))
     j_runs = [em[k][0] for k in em if "gradient" in k]
     s_runs = [em[k][1] for k in em if "posterior" in k]
     i_j, i_s = int(np.argmax(j_runs)), int(np.argmax(s_runs))
     mem_v = (max(det_v[0], j_runs[i_j]), max(det_v[1], s_runs[i_s]))
-    best_mem = (mem_probs[i_j][0] if j_runs[i_j] >= det_v[0] else _softened(det_a[0], n_a),
-                mem_probs[i_s][1] if s_runs[i_s] >= det_v[1] else _softened(det_a[1], n_a))
+    # the memoryless policies the controllers start from: logits (T·J_T), probabilities (log P)
+    best_mem = (mem_starts[i_j][0] if j_runs[i_j] >= det_v[0] else np.log(_softened(det_a[0], n_a)),
+                mem_starts[i_s][1] if s_runs[i_s] >= det_v[1] else _softened(det_a[1], n_a))
 
     # deterministic controllers: deterministic memoryless policies of the product chain
     chain = product_chain(model, n_nodes)
@@ -245,14 +245,13 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
     fsc_j, fsc_s = [], []
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        embedded = (_embedded(best_mem[0], n_nodes, rng), _embedded(best_mem[1], n_nodes, rng))
-        for start_name, tables in (("embedded memoryless", embedded), ("random", (None, None))):
-            theta = None if tables[0] is None else np.log(tables[0])
+        w = (_node_choices(model, n_nodes, rng), _node_choices(model, n_nodes, rng))
+        embedded = (best_mem[0][None, :, :, None] + np.log(w[0]),  # logits of π(a|o) w(n'|n,o,a)
+                    best_mem[1][None, :, :, None] * w[1])          # its probabilities
+        for start_name, (theta, table) in (("embedded memoryless", embedded), ("random", (None, None))):
             g = gradient_em(model, horizon, em_iterations, policy_class=f"fsc:{n_nodes}",
                             initial=theta, seed=seed, inner=_INNER, progress=False)
-            c = controller_posterior_em(model, horizon, n_nodes, em_iterations,
-                                        initial=None if tables[1] is None else controller(
-                                            model, np.log(tables[1])), seed=seed)
+            c = controller_posterior_em(model, horizon, n_nodes, em_iterations, initial=table, seed=seed)
             fsc_j.append(g.history[-1].expected_log_reward)
             fsc_s.append(c.history[-1].log_survival)
             em[f"{n_nodes}-node gradient EM from {start_name} (seed {seed})"] = (
