@@ -110,8 +110,8 @@ def _ordering_rows(horizon: int) -> list[CheckResult]:
         gaps += list(np.diff(exact))
     grid = grid_beliefs_are_point_masses(small_paper_grid(), 4)
     return [
-        _check("Q5", "det. memoryless ≤ memoryless ≤ 2-node controller ≤ belief optimum ≤ MDP "
-                     "(T·J_T and log P; tiger, aliased rooms, random POMDP)",
+        _check("Q5", "every level found (memoryless, 2-node controller) ≤ belief optimum ≤ MDP; "
+                     "exact det. memoryless ≤ exact det. 2-node (T·J_T, log P; 3 POMDPs)",
                max(0.0, worst), 1e-10, detail),
         _check("Q8", f"tiger (T = 8): memory matters — exact det. memoryless < det. 2-node < belief "
                      f"< MDP for both objectives (smallest gap {min(gaps):.3f})",
