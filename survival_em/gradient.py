@@ -179,7 +179,8 @@ class GradientEStep(NamedTuple):
 
 
 class InnerRecord(NamedTuple):
-    """What the inner ascent of EM iteration k did (see :class:`GradientEStep`)."""
+    """What the inner ascent of EM iteration k did: the fields of :class:`GradientEStep`
+    of the same names (without φ and the trace), copied by name."""
 
     iteration: int
     value: float
@@ -585,7 +586,7 @@ def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         neg_f, reward, log_surv, kl_post = family.record(new)
         change = float(np.max(np.abs(family.probs(new) - family.probs(theta))))
         history.append(EMRecord(k, est.value, neg_f, reward, log_surv, kl_post, change))
-        records.append(InnerRecord(k, *est[1:-1]))
+        records.append(InnerRecord(k, **{f: getattr(est, f) for f in InnerRecord._fields[1:]}))
         theta = new
         if bar is not None:
             bar.update(1)

@@ -109,7 +109,6 @@ import json
 import math
 import os
 import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -117,6 +116,7 @@ import numpy as np
 from . import __version__
 from ._atomic import write_atomic_file
 from .errors import ModelError, ModelFileError, PolicyError
+from .io import read_npz_with_header
 from .model import SurvivalModel
 from .scoring import (
     DEFAULT_DISCOUNT,
@@ -394,26 +394,8 @@ def read_ground_truth(path: str | os.PathLike) -> dict:
         inconsistent with its header or its ``.json``.
     """
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except FileNotFoundError as exc:
-        raise GroundTruthFileError(f"`path` {str(path)!r} does not exist") from exc
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise GroundTruthFileError(
-            f"`path` {str(path)!r} is not a readable .npz ({type(exc).__name__}: {exc})") from exc
-    if "header" not in arrays:
-        raise GroundTruthFileError(f"`path` {str(path)!r} has no `header`: not a ground-truth file")
-    try:
-        header = json.loads(arrays.pop("header").tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise GroundTruthFileError(f"`path` {str(path)!r} has a corrupt JSON `header`: {exc}") from exc
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise GroundTruthFileError(f"`path` {str(path)!r}: header `format` is not {FORMAT!r}")
-    if header.get("version") != FORMAT_VERSION:
-        raise GroundTruthFileError(
-            f"`path` {str(path)!r}: header `version` is {header.get('version')!r}; this survival-em "
-            f"reads version {FORMAT_VERSION}")
+    header, arrays = read_npz_with_header(path, error=GroundTruthFileError, fmt=FORMAT,
+                                          version=FORMAT_VERSION, what="ground-truth file")
     for key, spec in header.get("arrays", {}).items():
         if key not in arrays:
             raise GroundTruthFileError(f"`path` {str(path)!r} lacks the array `{key}`")

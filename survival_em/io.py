@@ -79,31 +79,39 @@ def save_model(model: SurvivalModel, path: str | os.PathLike) -> Path:
     return path
 
 
-def _read(path: Path) -> tuple[dict, dict]:
+def read_npz_with_header(path: Path, *, error: type[Exception], fmt: str, version: int,
+                         what: str) -> tuple[dict, dict]:
+    """(header, arrays) of an ``.npz`` whose ``header`` array is UTF-8 JSON of format ``fmt``.
+
+    Shared by the model files (here) and the ground-truth files (survival_em.groundtruth):
+    a missing, truncated or corrupt file, a missing or corrupt header, another format or
+    another version raise ``error`` naming `path` (``what`` names the kind of file).
+    """
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
     except FileNotFoundError as exc:
-        raise ModelFileError(f"`path` {str(path)!r} does not exist") from exc
+        raise error(f"`path` {str(path)!r} does not exist") from exc
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise ModelFileError(
-            f"`path` {str(path)!r} is not a readable survival-em model file "
-            f"(truncated or corrupt .npz: {type(exc).__name__}: {exc})"
-        ) from exc
+        raise error(f"`path` {str(path)!r} is not a readable {what} "
+                    f"(truncated or corrupt .npz: {type(exc).__name__}: {exc})") from exc
     if "header" not in arrays:
-        raise ModelFileError(f"`path` {str(path)!r} has no `header`: not a survival-em model")
+        raise error(f"`path` {str(path)!r} has no `header`: not a {what}")
     try:
         header = json.loads(arrays.pop("header").tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"`path` {str(path)!r} has a corrupt JSON `header`: {exc}") from exc
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise ModelFileError(f"`path` {str(path)!r}: header `format` is not {FORMAT!r}")
-    if header.get("version") != FORMAT_VERSION:
-        raise ModelFileError(
-            f"`path` {str(path)!r}: header `version` is {header.get('version')!r}; this "
-            f"survival-em reads version {FORMAT_VERSION}"
-        )
+        raise error(f"`path` {str(path)!r} has a corrupt JSON `header`: {exc}") from exc
+    if not isinstance(header, dict) or header.get("format") != fmt:
+        raise error(f"`path` {str(path)!r}: header `format` is not {fmt!r}")
+    if header.get("version") != version:
+        raise error(f"`path` {str(path)!r}: header `version` is {header.get('version')!r}; this "
+                    f"survival-em reads version {version}")
     return header, arrays
+
+
+def _read(path: Path) -> tuple[dict, dict]:
+    return read_npz_with_header(path, error=ModelFileError, fmt=FORMAT, version=FORMAT_VERSION,
+                                what="survival-em model file")
 
 
 def load_model(path: str | os.PathLike) -> SurvivalModel:

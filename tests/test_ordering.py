@@ -57,13 +57,13 @@ def test_tiger_memory_matters_for_both_objectives(tiger_order, objective):
 
 def test_levels_are_in_class_order_and_the_checked_inequalities_hold(tiger_order):
     assert [lv.policy_class.split(" (")[0] for lv in tiger_order.levels] == list(CLASSES)
-    # the inclusions (a partial order: a stochastic memoryless policy may beat every
-    # deterministic controller): det. memoryless ⊂ memoryless ⊂ controller,
-    # det. memoryless ⊂ det. controller ⊂ controller ⊂ history-dependent ⊂ fully observed
+    # The inclusions that are checks (the "best of" levels memoryless and controller are
+    # ordered by their construction, so asserting that would test nothing): every level
+    # ≤ history-dependent ≤ fully observed, and the two enumerations det. memoryless ≤ det. controller.
     for objective in ("expected_log_reward", "log_survival"):
         v = _values(tiger_order, objective)
-        for lo, hi in ((0, 1), (1, 3), (0, 2), (2, 3), (3, 4), (4, 5)):
-            assert v[lo] <= v[hi] + 1e-12
+        assert np.all(v[:4] <= v[4] + 1e-12) and v[4] <= v[5] + 1e-12
+        assert v[0] <= v[2] + 1e-12
     # every raw EM value is the value of a policy of a class below the belief optimum
     belief = tiger_order.level("history-dependent")
     for j, s in tiger_order.em_values.values():
