@@ -4,7 +4,7 @@ Run from the repository root::
 
     python benchmarks/bench_belief.py [--repeats 3] [--max-nodes 250000]
 
-For each model and horizon T, both belief processes of ``survival_em.belief``
+For each model and horizon T, both belief processes of ``survival_em.pomdp.belief_space``
 are enumerated (``belief_space(model, T, process=...)``): "no-death" (the
 belief of the process without death, for T·J_T) and "survival" (the belief
 conditioned on having survived, for log P(Ā_T)). Reported per row:
@@ -44,14 +44,10 @@ try:
 except ImportError:  # running from a checkout that is not installed
     sys.path.insert(0, str(ROOT))
 
-from survival_em.belief import (  # noqa: E402
-    BeliefSpaceTooLarge,
-    belief_space,
-    belief_survival_dp,
-    belief_value_iteration,
-)
-from survival_em.pomdp_worlds import noisy_grid_pomdp, small_paper_grid, tiger_pomdp  # noqa: E402
-from survival_em.random_models import random_model  # noqa: E402
+from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration  # noqa: E402
+from survival_em.pomdp.belief_space import BeliefSpaceTooLarge, belief_space  # noqa: E402
+from survival_em.worlds.pomdps import noisy_grid_pomdp, small_paper_grid, tiger_pomdp  # noqa: E402
+from survival_em.worlds.random_models import random_model  # noqa: E402
 
 MODELS = {
     "noisy grid q=0.25": (lambda: noisy_grid_pomdp(0.25), (2, 4, 8, 12, 16, 24, 32)),

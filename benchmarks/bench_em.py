@@ -20,9 +20,9 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 from survival_em import evaluate
-from survival_em.policy import Policy
-from survival_em.em import posterior_e_step, soft_bellman_e_step
-from survival_em.grid import paper_grid
+from survival_em.core.policy import Policy
+from survival_em.mdp.em import posterior_e_step, soft_bellman_e_step
+from survival_em.worlds.grid import paper_grid
 
 horizon, kind = int(sys.argv[1]), sys.argv[2]
 model = paper_grid()

@@ -27,8 +27,8 @@ import time
 import gymnasium
 import numpy as np
 
-import survival_em.env as senv
-from survival_em.random_models import random_model
+import survival_em.rl.env as senv
+from survival_em.worlds.random_models import random_model
 
 
 def steps_per_second(env, n_steps: int, seed: int) -> tuple[float, float]:

@@ -13,7 +13,7 @@ Rows:
 * gradient E-step: ``gradient_e_step`` from θ = 0 (warm start φ = θ), L-BFGS-B in
   preconditioned rounds with the stated stopping rule: converged when
   max_i |∂(−F)/∂φ_i| ≤ gtol or when a round improves −F by at most ftol·max(|−F|, 1), not
-  converged after maxiter iterations (survival_em.gradient.DEFAULT_INNER); its iterations,
+  converged after maxiter iterations (survival_em.pomdp.gradient.DEFAULT_INNER); its iterations,
   evaluations, wall time, the gain −F(φ, θ) − T·J_T(θ) and −F after k iterations.
 """
 
@@ -25,9 +25,10 @@ import time
 
 import numpy as np
 
-from survival_em.fsc import fsc_neg_free_energy_and_grad
-from survival_em.gradient import DEFAULT_INNER, gradient_e_step, neg_free_energy_and_grad
-from survival_em.grid import paper_grid
+from survival_em.pomdp.fsc import fsc_neg_free_energy_and_grad
+from survival_em.pomdp.gradient import DEFAULT_INNER, neg_free_energy_and_grad
+from survival_em.pomdp.gradient_em import gradient_e_step
+from survival_em.worlds.grid import paper_grid
 
 
 def _median_time(fn, repeats: int) -> tuple[float, object]:

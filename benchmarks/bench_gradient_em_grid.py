@@ -23,9 +23,9 @@ import time
 
 import numpy as np
 
-from survival_em.gradient import gradient_em
-from survival_em.grid import paper_grid
-from survival_em.planning import survival_dp, value_iteration
+from survival_em.mdp.planning import survival_dp, value_iteration
+from survival_em.pomdp.gradient_em import gradient_em
+from survival_em.worlds.grid import paper_grid
 
 
 def main() -> None:

@@ -33,8 +33,8 @@ try:
 except ImportError:  # running from a checkout that is not installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from survival_em.grid import ACTION_LABELS, EAT, GridLayout, paper_grid  # noqa: E402
-from survival_em.model import SurvivalModel  # noqa: E402
+from survival_em.core.model import SurvivalModel  # noqa: E402
+from survival_em.worlds.grid import ACTION_LABELS, EAT, GridLayout, paper_grid  # noqa: E402
 
 MOVES = {0: (-1, 0), 1: (1, 0), 2: (0, 1), 3: (0, -1)}
 

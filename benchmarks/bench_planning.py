@@ -14,7 +14,7 @@ On ``paper_grid()`` (196,344 states, 5 actions) with horizon T, it times
   state-action reward log p (value-iteration analogue; Storm accepts negative
   rewards for step-bounded cumulative rewards), and ``Pmin=? [F<=T "dead"]``
   (complement) and ``Pmax=? [F[T,T] !"dead"]`` (direct) on the MDP with an
-  absorbing dead state (survival-DP analogues), via ``survival_em.storm``.
+  absorbing dead state (survival-DP analogues), via ``survival_em.formats.drn``.
 
 Each method runs in a fresh subprocess that imports its libraries, builds the
 model, then resets the peak RSS to the current RSS (Linux ``/proc/self/clear_refs``,
@@ -130,13 +130,13 @@ def _runner(name: str, model, horizon: int):
             # policy[:, n] is stage n; transposed to (T, S) like survival_em's.
             return float(model.initial @ v0), v0, None, fh.policy.T.copy(), fh.time
     elif name == "storm_reward":
-        from survival_em.storm import storm_expected_log_reward
+        from survival_em.verify.storm import storm_expected_log_reward
 
         def run():
             r = storm_expected_log_reward(model, horizon)
             return r.value, r.state_values, None, None, r.check_seconds
     elif name in ("storm_complement", "storm_direct"):
-        from survival_em.storm import storm_max_survival
+        from survival_em.verify.storm import storm_max_survival
 
         method = "complement" if name == "storm_complement" else "direct"
 
@@ -153,7 +153,7 @@ def _runner(name: str, model, horizon: int):
 def child(name: str, horizon: int, repeats: int, out: Path) -> None:
     import stormpy  # noqa: F401 - imported by every child so library loading is not counted
 
-    from survival_em.grid import paper_grid
+    from survival_em.worlds.grid import paper_grid
 
     model = paper_grid()
     run = _runner(name, model, horizon)
@@ -217,7 +217,7 @@ def main(argv=None) -> None:
     import mdptoolbox
     import stormpy
 
-    from survival_em.grid import paper_grid
+    from survival_em.worlds.grid import paper_grid
 
     print(f"paper_grid(), horizon T = {args.horizon}, best of {args.repeats} runs")
     print(f"python {platform.python_version()}, numpy {np.__version__}, stormpy "
@@ -284,7 +284,7 @@ def main(argv=None) -> None:
 
 def _explain_policy_differences(model, horizon: int, vi, fh) -> None:
     """Whether the differing actions are ties of survival_em's Q-values within 1e-12."""
-    from survival_em._backups import q_values
+    from survival_em.core._backups import q_values
 
     v = np.zeros(model.n_states)
     worst = 0.0

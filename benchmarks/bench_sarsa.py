@@ -4,8 +4,8 @@
 
 Rows: the learner (``train_episode``) and the frozen agent (``run_episode_frozen``) with the
 default sampler, which reads the model's arrays directly; the same learner driving a
-``SurvivalEnv`` (every draw through ``survival_em.simulate``, one step per ``env.step``); and
-the learner calling ``survival_em.simulate``'s sampling functions one draw at a time (the
+``SurvivalEnv`` (every draw through ``survival_em.rl.simulate``, one step per ``env.step``); and
+the learner calling ``survival_em.rl.simulate``'s sampling functions one draw at a time (the
 reference the default sampler equals draw for draw). "fresh" starts from Q = 0 (episodes of
 about 13 steps); "trained" continues after ``--train-episodes`` episodes of training, whose
 episodes are longer. A step is one survival draw (L + 1 per episode that ends in death).
@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from survival_em.env import SurvivalEnv
-from survival_em.grid import paper_grid
-from survival_em.sarsa import SarsaConfig, SarsaState, init_state, run_episode_frozen, train_episode
+from survival_em.rl.env import SurvivalEnv
+from survival_em.rl.sarsa import SarsaConfig, SarsaState, init_state, run_episode_frozen, train_episode
+from survival_em.worlds.grid import paper_grid
 
 
 def _copy(state: SarsaState) -> SarsaState:

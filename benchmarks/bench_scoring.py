@@ -31,8 +31,9 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 from survival_em import uniform_policy
-from survival_em.grid import paper_grid
-from survival_em.scoring import grid_lifetime_stats, q_table_policy, score_policy
+from survival_em.worlds.grid import paper_grid
+from survival_em.rl.lifetime import grid_lifetime_stats
+from survival_em.rl.scoring import q_table_policy, score_policy
 
 horizon, agent, task, max_count, epsilon = (int(sys.argv[1]), sys.argv[2], sys.argv[3],
                                             int(sys.argv[4]), float(sys.argv[5]))

@@ -3,19 +3,30 @@
 The public API; everything not listed in ``__all__`` is private.
 """
 
-from .em import (
+from survival_em._version import __version__
+from survival_em.algorithm1 import run_em
+from survival_em.core.errors import HorizonError, ModelError, ModelFileError, PolicyError
+from survival_em.core.model import SurvivalModel
+from survival_em.core.policy import (
+    Policy,
+    as_policy,
+    deterministic_policy,
+    markov_policy,
+    observation_policy,
+    policy_table,
+    uniform_policy,
+)
+from survival_em.formats.npz import load_model, save_model
+from survival_em.mdp.em import (
     EMRecord,
     EMResult,
     EStep,
     m_step,
     posterior_e_step,
-    run_em,
     soft_bellman_e_step,
     soft_bellman_e_step_discounted,
 )
-from .errors import HorizonError, ModelError, ModelFileError, PolicyError
-from .grid import GridLayout, paper_grid
-from .inference import (
+from survival_em.mdp.inference import (
     Evaluation,
     ForwardMessages,
     FreeEnergy,
@@ -26,20 +37,8 @@ from .inference import (
     posterior_marginals,
     state_marginals,
 )
-from .io import load_model, save_model
-from .model import SurvivalModel
-from .planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
-from .policy import (
-    Policy,
-    as_policy,
-    deterministic_policy,
-    markov_policy,
-    observation_policy,
-    policy_table,
-    uniform_policy,
-)
-
-__version__ = "0.1.0"
+from survival_em.mdp.planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
+from survival_em.worlds.grid import GridLayout, paper_grid
 
 __all__ = [
     "__version__",

@@ -1,0 +1,206 @@
+"""Policies: validated action tables, kept apart from models and solvers.
+
+A :class:`Policy` is ``π(a | x)`` with ``x`` a state (a Markov policy) or an
+observation (a memoryless policy acting through ``P(o | s)``), either
+stationary or time-varying over a fixed horizon, and stored either as
+probabilities or as deterministic action indices:
+
+==========================  =============================================
+``table`` shape / dtype      meaning
+==========================  =============================================
+``(X, A)`` float             stationary π(a | x)
+``(T, X, A)`` float          time-varying π_t(a | x), t = 0 .. T-1
+``(X,)`` int                 stationary deterministic, action index per x
+``(T, X)`` int               time-varying deterministic
+==========================  =============================================
+
+``X`` is ``S`` when ``over == "state"`` and ``O`` when ``over == "observation"``.
+An observation policy acts on states as ``π_t(a | s) = Σ_o P(o | s) π_t(a | o)``;
+that is exact for every quantity of a trajectory's states and actions.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from survival_em.core.errors import PolicyError
+from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
+
+__all__ = [
+    "Policy",
+    "as_policy",
+    "markov_policy",
+    "deterministic_policy",
+    "observation_policy",
+    "uniform_policy",
+    "state_policy_at",
+    "policy_table",
+]
+
+Over = Literal["state", "observation"]
+
+
+class Policy(NamedTuple):
+    """A validated policy.
+
+    table: π as probabilities ``(T?, X, A)`` (float64) or actions ``(T?, X)`` (int).
+    over: ``"state"`` (x = s) or ``"observation"`` (x = o).
+    n_actions: A.
+    """
+
+    table: np.ndarray
+    over: Over
+    n_actions: int
+
+    @property
+    def deterministic(self) -> bool:
+        return np.issubdtype(self.table.dtype, np.integer)
+
+    @property
+    def time_varying(self) -> bool:
+        return self.table.ndim == (2 if self.deterministic else 3)
+
+    @property
+    def horizon(self) -> int | None:
+        """T for a time-varying policy, None for a stationary one."""
+        return int(self.table.shape[0]) if self.time_varying else None
+
+
+def _n_x(model: SurvivalModel, over: Over) -> int:
+    if over == "state":
+        return model.n_states
+    if over == "observation":
+        return model.n_observations
+    raise PolicyError(f"`over` is {over!r}: expected 'state' or 'observation'")
+
+
+def _readonly(x: np.ndarray) -> np.ndarray:
+    x = np.array(x, copy=True)
+    x.flags.writeable = False
+    return x
+
+
+def _validate_probs(probs, n_x: int, n_actions: int, atol: float) -> np.ndarray:
+    p = np.asarray(probs, dtype=np.float64)
+    if p.ndim not in (2, 3) or p.shape[-2:] != (n_x, n_actions):
+        raise PolicyError(
+            f"`policy` has shape {p.shape}: expected ({n_x}, {n_actions}) or "
+            f"(T, {n_x}, {n_actions})"
+        )
+    if p.ndim == 3 and p.shape[0] == 0:
+        raise PolicyError("`policy` has horizon 0: a time-varying policy needs T >= 1")
+    flat = p.ravel()
+    bad = ~np.isfinite(flat) | (flat < 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        idx = ", ".join(map(str, np.unravel_index(k, p.shape)))
+        raise PolicyError(f"`policy[{idx}]` is {float(flat[k])!r}: probabilities are finite and >= 0")
+    err = np.abs(p.sum(axis=-1) - 1.0)
+    worst = np.unravel_index(int(np.argmax(err)), err.shape)
+    if err[worst] > atol:
+        idx = ", ".join(map(str, worst))
+        raise PolicyError(
+            f"`policy[{idx}]` sums to {float(p.sum(axis=-1)[worst])!r}, not 1 "
+            f"(|error| {err[worst]:.3g} > atol {atol:g}; nothing is renormalised)"
+        )
+    return _readonly(p)
+
+
+def markov_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
+    """A state-based policy from probabilities ``(S, A)`` or ``(T, S, A)``."""
+    return Policy(_validate_probs(probs, model.n_states, model.n_actions, atol), "state",
+                  model.n_actions)
+
+
+def observation_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
+    """A memoryless observation-based policy from ``(O, A)`` or ``(T, O, A)``."""
+    return Policy(_validate_probs(probs, model.n_observations, model.n_actions, atol),
+                  "observation", model.n_actions)
+
+
+def deterministic_policy(model: SurvivalModel, actions, *, over: Over = "state") -> Policy:
+    """A deterministic policy from action indices ``(X,)`` or ``(T, X)``."""
+    n_x = _n_x(model, over)
+    raw = np.asarray(actions)
+    if raw.ndim not in (1, 2) or raw.shape[-1] != n_x or (raw.ndim == 2 and raw.shape[0] == 0):
+        raise PolicyError(f"`actions` has shape {raw.shape}: expected ({n_x},) or (T, {n_x})")
+    if not np.issubdtype(raw.dtype, np.integer):
+        raise PolicyError(f"`actions` has dtype {raw.dtype}: expected integer action indices")
+    flat = raw.ravel()
+    bad = (flat < 0) | (flat >= model.n_actions)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        idx = ", ".join(map(str, np.unravel_index(k, raw.shape)))
+        raise PolicyError(
+            f"`actions[{idx}]` is {int(flat[k])!r}: expected an action in 0 .. {model.n_actions - 1}"
+        )
+    dtype = np.int8 if model.n_actions <= 127 else np.int32
+    return Policy(_readonly(raw.astype(dtype)), over, model.n_actions)
+
+
+def uniform_policy(model: SurvivalModel) -> Policy:
+    """The stationary uniformly random policy π(a | s) = 1/A."""
+    probs = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+    probs.flags.writeable = False
+    return Policy(probs, "state", model.n_actions)
+
+
+def as_policy(model: SurvivalModel, policy) -> Policy:
+    """Validate ``policy`` against ``model``.
+
+    A :class:`Policy` is checked for fit; a raw float array is read as a Markov
+    (state-based) policy, a raw integer array as deterministic actions per
+    state. Observation-based policies must be built with
+    :func:`observation_policy` (an ``(S, A)`` and an ``(O, A)`` table cannot be
+    told apart when ``S == O``).
+    """
+    if isinstance(policy, Policy):
+        n_x = _n_x(model, policy.over)
+        shape = policy.table.shape
+        x_axis = -1 if policy.deterministic else -2
+        if policy.n_actions != model.n_actions or shape[x_axis] != n_x:
+            raise PolicyError(
+                f"`policy` has table shape {shape} over {policy.over}s with "
+                f"{policy.n_actions} actions; the model has {n_x} {policy.over}s and "
+                f"{model.n_actions} actions"
+            )
+        return policy
+    raw = np.asarray(policy)
+    if np.issubdtype(raw.dtype, np.integer):
+        return deterministic_policy(model, raw)
+    return markov_policy(model, raw)
+
+
+def check_horizon(policy: Policy, horizon: int) -> None:
+    """Raise unless a time-varying ``policy`` covers exactly ``horizon`` steps."""
+    if policy.time_varying and policy.horizon != horizon:
+        raise PolicyError(
+            f"`policy` is time-varying over T={policy.horizon} steps but `horizon` is "
+            f"{horizon}: they must agree"
+        )
+
+
+def _x_probs_at(policy: Policy, t: int) -> np.ndarray:
+    table = policy.table[t] if policy.time_varying else policy.table
+    if not policy.deterministic:
+        return table
+    probs = np.zeros((table.shape[0], policy.n_actions))
+    probs[np.arange(table.shape[0]), table] = 1.0
+    return probs
+
+
+def state_policy_at(model: SurvivalModel, policy: Policy, t: int) -> np.ndarray:
+    """π_t(a | s) as an ``(S, A)`` array (through P(o | s) for observation policies)."""
+    probs = _x_probs_at(policy, t)
+    if policy.over == "state" or model.observations is None:
+        return probs
+    return np.asarray(model.observations @ probs)
+
+
+def policy_table(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
+    """The dense ``(T, S, A)`` table π_t(a | s); for small models and tests."""
+    pol = as_policy(model, policy)
+    check_horizon(pol, horizon)
+    return np.stack([state_policy_at(model, pol, t) for t in range(horizon)])

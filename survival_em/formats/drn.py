@@ -1,0 +1,155 @@
+"""Storm's explicit DRN format: the survival MDP with death as an absorbing state.
+
+The survival problem of a :class:`~survival_em.core.model.SurvivalModel` is a bounded
+reachability problem of an MDP with one extra absorbing state ``dead`` (index ``S``):
+
+    P⁺(s' | s, a)   = p(s, a) · P(s' | s, a)     for s' < S,
+    P⁺(dead | s, a) = 1 − p(s, a),               P⁺(dead | dead, ·) = 1.
+
+:func:`to_drn` writes it; Storm itself is used for checking in :mod:`survival_em.verify.storm`.
+``stormpy`` is optional and imported inside the functions (:func:`_stormpy`).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from survival_em.core.model import SurvivalModel
+
+__all__ = [
+    "DEAD_LABEL",
+    "INIT_LABEL",
+    "REWARD_MODEL",
+    "to_drn",
+]
+
+
+#: Label of the absorbing state ``S`` entered when the agent dies.
+DEAD_LABEL = "dead"
+#: Label of the states with ``initial[s] > 0``.
+INIT_LABEL = "init"
+#: Name of the state-action reward model r(s, a) = log p(s, a).
+REWARD_MODEL = "reward"
+
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def _stormpy():
+    try:
+        import stormpy
+        import stormpy.datastructures
+        import stormpy.models
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "survival_em.formats.drn needs stormpy (the Storm model checker's Python API); "
+            "install it with `pip install stormpy` (or `pip install survival-em[test]`)"
+        ) from err
+    return stormpy
+
+
+def _row_survival(model: SurvivalModel) -> np.ndarray:
+    """p(s, a) for row ``s*A + a`` of the transition matrix, shape (S*A,)."""
+    p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
+    return np.broadcast_to(p, (model.n_states, model.n_actions)).reshape(-1)
+
+
+def _survival_matrix(model: SurvivalModel) -> sp.csr_array:
+    """The ``(S*A + 1, S + 1)`` matrix P⁺ with the dead state ``S``, CSR, sorted.
+
+    Row ``s*A + a`` holds p(s,a)·P(·|s,a) in columns ``< S`` and 1 − p(s,a) in
+    column ``S`` (absent when p = 1); the last row is the dead self-loop.
+    """
+    m = model.transition_matrix
+    n_s, n_rows = model.n_states, m.shape[0]
+    p = _row_survival(model)
+    alive = sp.csr_array((m.data * np.repeat(p, np.diff(m.indptr)), m.indices, m.indptr),
+                         shape=m.shape)
+    die = 1.0 - p
+    dying = np.flatnonzero(die > 0)
+    to_dead = sp.csr_array((die[dying], (dying, np.zeros_like(dying))), shape=(n_rows, 1))
+    loop = sp.csr_array((np.ones(1), (np.zeros(1, int), np.full(1, n_s))), shape=(1, n_s + 1))
+    out = sp.vstack([sp.hstack([alive, to_dead], format="csr"), loop], format="csr")
+    out.sort_indices()
+    return out
+
+
+def _action_names(model: SurvivalModel) -> list[str]:
+    labels = model.action_labels
+    if labels is not None:
+        names = [str(x) for x in labels]
+        if all(_TOKEN.match(n) for n in names) and len(set(names)) == len(names):
+            return names
+    return [str(a) for a in range(model.n_actions)]
+
+
+def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
+    """The survival MDP (with the absorbing ``dead`` state) in Storm's DRN format.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        Its observations, if any, are ignored (the fully observed MDP is written).
+    path : str or path-like, optional
+        Where to write the text as well (UTF-8); the text is returned either way.
+
+    Returns
+    -------
+    str
+        The DRN text, ``@type: MDP`` with ``@nr_states`` = S + 1 and
+        ``@nr_choices`` = S·A + 1: states ``0 .. S−1`` in model order, each with
+        its A actions in order (named by ``model.action_labels`` when these are
+        distinct identifiers, else ``0 .. A−1``), and the dead state ``S`` with
+        one ``__NOLABEL__`` self-loop. The label ``init`` marks the states with
+        ``initial[s] > 0`` and ``dead`` the dead state; Storm computes a value
+        for every state and :func:`storm_max_survival` weights them by
+        ``initial``. There are no reward models.
+
+    Notes
+    -----
+    Row ``s·A + a`` lists ``s' : p(s,a)·P(s'|s,a)`` for the support of
+    P(·|s,a) in increasing ``s'``, then ``S : 1 − p(s,a)`` when p(s,a) < 1.
+    Each probability is one float64 (the product is rounded once) written with
+    ``repr``, which round-trips exactly through Storm's parser
+    (``boost::lexical_cast<double>``), so the DRN route builds the same matrix
+    as :func:`storm_model`.
+    """
+    matrix = _survival_matrix(model)
+    n_s, n_a = model.n_states, model.n_actions
+    names = _action_names(model)
+    indptr, cols, vals = matrix.indptr.tolist(), matrix.indices.tolist(), matrix.data.tolist()
+    initial = model.initial
+    lines = [
+        "// survival_em.formats.drn.to_drn: the survival MDP of a SurvivalModel",
+        f"// state {n_s} is the absorbing dead state; P(dead | s, a) = 1 - p(s, a)",
+        "@type: MDP",
+        "@parameters",
+        "",
+        "@nr_states",
+        str(n_s + 1),
+        "@nr_choices",
+        str(n_s * n_a + 1),
+        "@model",
+    ]
+    append = lines.append
+    row = 0
+    for s in range(n_s):
+        append(f"state {s} {INIT_LABEL}" if initial[s] > 0 else f"state {s}")
+        for a in range(n_a):
+            append(f"\taction {names[a]}")
+            for k in range(indptr[row], indptr[row + 1]):
+                append(f"\t\t{cols[k]} : {vals[k]!r}")
+            row += 1
+    append(f"state {n_s} {DEAD_LABEL}")
+    append("\taction __NOLABEL__")
+    append(f"\t\t{n_s} : 1.0")
+    text = "\n".join(lines) + "\n"
+    if path is not None:
+        Path(path).write_text(text, encoding="utf-8")
+    return text
+
+

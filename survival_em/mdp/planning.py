@@ -1,0 +1,155 @@
+"""Optimal-planning baselines: value iteration on r = log p, and the survival DP.
+
+* :func:`value_iteration` maximises T·J_T(π) = E_π[Σ_{t<T} log p(sₜ, aₜ)] (finite
+  horizon) or the discounted E_π[Σ γᵗ log p(sₜ, aₜ)] (infinite horizon).
+* :func:`survival_dp` maximises the true objective log P(Ā_T | π) by the
+  multiplicative dynamic program, in log space.
+
+Both return deterministic policies, ties broken to the lowest action index.
+Derivations: proofs/recursions.md §6–7.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from survival_em.core import _backups as bk
+from survival_em.core.errors import HorizonError
+from survival_em.core.model import SurvivalModel
+from survival_em.core.policy import Policy, deterministic_policy
+from survival_em.mdp.inference import _check_horizon, _Sum
+
+__all__ = ["ValueIteration", "SurvivalDP", "value_iteration", "survival_dp"]
+
+
+class ValueIteration(NamedTuple):
+    """Result of value iteration on the reward r(s,a) = log p(s,a).
+
+    value: Σ_s P(s₀=s) V₀(s): max_π T·J_T(π) (finite horizon) or the optimal
+        discounted value (discounted).
+    state_values: V₀(s), shape (S,).
+    policy: deterministic; time-varying (T, S) for a horizon, stationary (S,)
+        for a discount.
+    horizon: T, or None when discounted.
+    discount: γ, or None for a finite horizon.
+    iterations: sweeps performed (T for a finite horizon).
+    error_bound: a bound on ‖V − V*‖_∞ (0 for a finite horizon).
+    """
+
+    value: float
+    state_values: np.ndarray
+    policy: Policy
+    horizon: int | None
+    discount: float | None
+    iterations: int
+    error_bound: float
+
+
+class SurvivalDP(NamedTuple):
+    """Result of the survival dynamic program.
+
+    log_survival: max_π log P(Ā_T | π) = log Σ_s P(s₀=s) W₀(s).
+    state_log_survival: log W₀(s) = max_π log P(A₁..A_T = 1 | s₀ = s), shape (S,).
+    policy: deterministic time-varying (T, S) optimal policy.
+    """
+
+    log_survival: float
+    state_log_survival: np.ndarray
+    policy: Policy
+
+
+def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
+                    discount: float | None = None, tol: float = 1e-10,
+                    max_iterations: int = 1_000_000) -> ValueIteration:
+    """Finite-horizon or discounted value iteration with reward log p.
+
+    Finite horizon T (backwards from V_T = 0):
+
+        Qₜ(s,a) = r(s,a) + Σ_{s'} P(s'|s,a) Vₜ₊₁(s'),   Vₜ(s) = max_a Qₜ(s,a).
+
+    Discounted (γ < 1): V ← max_a r + γ P V until ‖ΔV‖_∞ ≤ tol (1−γ)/γ, so that
+    ‖V − V*‖_∞ ≤ tol (the returned ``error_bound`` is γ‖ΔV‖_∞/(1−γ)); the policy
+    is greedy with respect to the final V.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    horizon : int, optional
+        T ≥ 1; give exactly one of ``horizon`` and ``discount``.
+    discount : float, optional
+        γ in (0, 1).
+    tol : float
+        Target sup-norm error of the discounted value (default 1e-10).
+    max_iterations : int
+        Discounted sweeps allowed before a ``HorizonError``.
+    """
+    if (horizon is None) == (discount is None):
+        raise HorizonError("give exactly one of `horizon` and `discount`")
+    if discount is not None:
+        return _discounted(model, discount, tol, max_iterations)
+    horizon = _check_horizon(horizon)
+    v = np.zeros(model.n_states)
+    actions = np.empty((horizon, model.n_states), dtype=np.int32)
+    for t in range(horizon - 1, -1, -1):
+        v, actions[t] = bk.greedy_backup(model, v)
+    return ValueIteration(
+        value=float(model.initial @ v), state_values=v,
+        policy=deterministic_policy(model, actions), horizon=horizon, discount=None,
+        iterations=horizon, error_bound=0.0,
+    )
+
+
+def _discounted(model: SurvivalModel, discount: float, tol: float,
+                max_iterations: int) -> ValueIteration:
+    if not (isinstance(discount, float | int) and 0 < discount < 1):
+        raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")
+    if not tol > 0:
+        raise HorizonError(f"`tol` is {tol!r}: expected > 0")
+    gamma = float(discount)
+    v = np.zeros(model.n_states)
+    stop = tol * (1 - gamma) / gamma
+    for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
+        v_new, _ = bk.greedy_backup(model, v, gamma)
+        delta = float(np.max(np.abs(v_new - v)))
+        v = v_new
+        if delta <= stop:
+            break
+    else:
+        raise HorizonError(
+            f"`max_iterations` ({max_iterations}) reached with ‖ΔV‖ = {delta:.3g} > "
+            f"{stop:.3g}; raise it or `tol`"
+        )
+    _, actions = bk.greedy_backup(model, v, gamma)
+    return ValueIteration(
+        value=float(model.initial @ v), state_values=v,
+        policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
+        iterations=it, error_bound=gamma * delta / (1 - gamma),
+    )
+
+
+def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
+    """max over Markov policies of log P(Ā_T | π), by the multiplicative DP in log space.
+
+        log W_T = 0,
+        log Wₜ(s) = max_a [ r(s,a) + log Σ_{s'} P(s'|s,a) Wₜ₊₁(s') ],
+        max_π log P(Ā_T | π) = log Σ_s P(s₀ = s) W₀(s).
+
+    In an MDP a deterministic Markov policy attains the optimum over all
+    history-dependent policies, so this is the optimum of the survival problem.
+    """
+    horizon = _check_horizon(horizon)
+    # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
+    z, shift = np.zeros(model.n_states), _Sum()
+    actions = np.empty((horizon, model.n_states), dtype=np.int32)
+    for t in range(horizon - 1, -1, -1):
+        z, actions[t] = bk.max_actions(bk.log_q_values(model, z))
+        top = float(np.max(z))
+        z -= top
+        shift.add(top)
+    return SurvivalDP(
+        log_survival=bk.log_total(model.log_initial + z) + shift.value,
+        state_log_survival=z + shift.value,
+        policy=deterministic_policy(model, actions),
+    )

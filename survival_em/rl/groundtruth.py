@@ -1,0 +1,181 @@
+"""``python -m survival_em.rl.groundtruth``: write a model's ground truth to a file.
+
+The command line over :func:`~survival_em.rl.groundtruth_file.write_ground_truth`; its
+options and the file layout are in the docstring of :mod:`survival_em.rl.groundtruth_file`.
+Exit status 0 on success, 2 on bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from survival_em._version import __version__
+from survival_em.core.errors import ModelError, PolicyError
+from survival_em.core.model import SurvivalModel
+from survival_em.mdp.discounted import DEFAULT_DISCOUNT
+from survival_em.rl.groundtruth_file import read_ground_truth, write_ground_truth
+from survival_em.rl.reference import (
+    _as_memoryless,
+    ground_truth,
+    with_best_memoryless,
+)
+from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+
+__all__ = [
+    "main",
+]
+
+# -- the command line ----------------------------------------------------------------------------
+def _positive(flag: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"`{flag}` {text!r}: expected an integer") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"`{flag}` {value}: expected >= 1")
+        return value
+    return parse
+
+
+_positive_int = _positive("--horizon")
+
+#: ``--memoryless-maxiter``'s default: the inner L-BFGS-B iterations of each gradient-EM step.
+DEFAULT_MEMORYLESS_MAXITER = 100
+
+
+def _discount(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"`--discount` {text!r}: expected a number") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"`--discount` {value!r}: expected 0 < γ < 1")
+    return value
+
+
+def _model_spec(spec: str) -> tuple[str, dict]:
+    try:
+        return parse_model_spec(spec)
+    except ModelSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m survival_em.rl.groundtruth",
+        description="Write the exact optimal policies of a survival model, with their values and "
+                    "survival curves, as FILE (.npz) and FILE.json (layout: the module docstring).")
+    parser.add_argument("--model", type=_model_spec, default=("paper-grid", {}),
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved model .npz")
+    parser.add_argument("--horizon", type=_positive_int, required=True, help="horizon T >= 1")
+    parser.add_argument("--discount", type=_discount, default=DEFAULT_DISCOUNT,
+                        help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE",
+                        help="the .npz to write; FILE.json is written next to it")
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+    memoryless = parser.add_mutually_exclusive_group()
+    memoryless.add_argument(
+        "--memoryless-em", type=_positive("--memoryless-em"), metavar="K",
+        help="also store the best memoryless policy found by K iterations of gradient EM from the "
+             "uniform policy (a local optimum: a lower bound on the best memoryless value)")
+    memoryless.add_argument(
+        "--memoryless-policy", type=Path, metavar="POLICY.npy",
+        help="also store this memoryless policy: an (O, A) probability or (O,) action array")
+    parser.add_argument(
+        "--memoryless-maxiter", type=_positive("--memoryless-maxiter"), metavar="N",
+        help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
+             f"(default {DEFAULT_MEMORYLESS_MAXITER})")
+    parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    return parser
+
+
+def _summary(header: dict, path: Path) -> str:
+    lines = [f"{path}: T = {header['horizon']}, γ = {header['discount']}, "
+             f"S = {header['model']['n_states']}, model hash {header['model']['hash']['value'][:16]}…",
+             f"{'policy':<15} {'T·J_T':>14} {'log P(Ā_T)':>14} {'discounted':>14} {'median':>7}"]
+    for name, entry in header["policies"].items():
+        if entry is None:
+            continue
+        v = entry["values"]
+        median = "-" if v["median_lifetime"] is None else str(v["median_lifetime"])
+        lines.append(f"{name:<15} {v['expected_log_reward']:>14.6f} {v['log_survival']:>14.6f} "
+                     f"{v['discounted_value']:>14.6f} {median:>7}")
+        if entry.get("method"):
+            lines.append(f"  ({entry['method']})")
+    return "\n".join(lines)
+
+
+def _load_memoryless_policy(parser: argparse.ArgumentParser, model: SurvivalModel, path: Path):
+    """Read and validate ``--memoryless-policy``; bad usage exits 2."""
+    try:
+        loaded = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        parser.error(f"`--memoryless-policy` {str(path)!r} is not a readable .npy array "
+                     f"({type(exc).__name__}: {exc})")
+    if not isinstance(loaded, np.ndarray):
+        loaded.close()
+        parser.error(f"`--memoryless-policy` {str(path)!r} is an .npz archive: expected one .npy array")
+    try:
+        return _as_memoryless(model, loaded, "--memoryless-policy")
+    except PolicyError as exc:
+        parser.error(str(exc))
+
+
+def _memoryless_em(model: SurvivalModel, horizon: int, iterations: int, maxiter: int, quiet: bool):
+    """Gradient EM from the uniform policy: the policy and how it was found, in words."""
+    from survival_em.pomdp.gradient_em import gradient_em
+
+    result = gradient_em(model, horizon, iterations, policy_class="memoryless",
+                         inner={"maxiter": maxiter}, progress=False if quiet else None)
+    change = result.history[-1].max_policy_change if result.history else math.nan
+    certified = "certified" if result.c5_certified else "not certified"
+    method = (f"gradient EM, {iterations} iterations from uniform (a local optimum: a lower bound on "
+              f"the best memoryless value); survival_em.pomdp.gradient_em.gradient_em over softmax "
+              f"memoryless policies, inner L-BFGS-B maxiter {maxiter}, last max policy change {change:.3g}, "
+              f"C5 chain {certified}")
+    return result.policy, method
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit status (argparse exits 2 on bad usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    out: Path = args.out
+    if out.exists() and out.is_dir():
+        parser.error(f"`--out` {str(out)!r} is a folder: expected a file name")
+    if not out.parent.is_dir():
+        parser.error(f"`--out` {str(out)!r}: the folder {str(out.parent)!r} does not exist")
+    kind, opts = args.model
+    try:
+        model = load_model_spec(kind, opts)
+    except ModelError as exc:
+        parser.error(str(exc))  # exits 2
+    if args.memoryless_maxiter is not None and args.memoryless_em is None:
+        parser.error("`--memoryless-maxiter` only applies with `--memoryless-em`")
+    memoryless = None
+    if args.memoryless_policy is not None:
+        memoryless = (_load_memoryless_policy(parser, model, args.memoryless_policy),
+                      f"supplied: {args.memoryless_policy}")
+    source = {"paper-grid": "paper-grid", "file": opts.get("path")}.get(kind)
+    if kind == "random":
+        source = "random:" + str(opts["seed"]) + ":" + ",".join(map(str, opts["sizes"]))
+    truth = ground_truth(model, args.horizon, args.discount)
+    if args.memoryless_em is not None:
+        maxiter = args.memoryless_maxiter or DEFAULT_MEMORYLESS_MAXITER
+        memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet)
+    if memoryless is not None:
+        truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1])
+    write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
+    if not args.quiet:
+        print(_summary(read_ground_truth(out)["header"], out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,355 @@
+"""The claims ledger: each claim of the paper (and of the issue) with its check.
+
+Every claim has an id, a statement, the paper's place, a derivation in
+``proofs/`` and a check that computes a residual against a stated tolerance.
+Claims the paper asserts fail the verifier when their residual exceeds the
+tolerance; *findings* (C9, C11) are measured and reported, never failed.
+
+The checks read precomputed runs (:class:`MainRun` on the model under study,
+:class:`TinyRun` on seeded tiny models), so no expensive pass runs twice.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from survival_em.core.model import SurvivalModel
+from survival_em.core.policy import markov_policy, uniform_policy
+from survival_em.mdp.em import EMResult, run_em, soft_bellman_e_step
+from survival_em.mdp.inference import evaluate, free_energy
+from survival_em.mdp.planning import survival_dp, value_iteration
+from survival_em.verify.checks import CheckResult, ModelRun
+from survival_em.verify.oracle import brute_force
+from survival_em.worlds.random_models import random_model, random_policy
+
+__all__ = ["Claim", "CLAIMS", "MainRun", "TinyRun", "main_run", "tiny_runs", "check_claims"]
+
+
+class Claim(NamedTuple):
+    """id, statement, paper location, proof file, tolerance, and whether it is a finding."""
+
+    id: str
+    statement: str
+    paper: str
+    proof: str
+    tolerance: float
+    finding: bool = False
+
+
+CLAIMS: dict[str, Claim] = {c.id: c for c in [
+    Claim("C1", "log P(Ā_T|π) = −F(Q,P_π) + KL(Q‖P(·|Ā_T,π))", "§II-B eq:log_fe",
+          "proofs/C1_decomposition.md", 1e-10),
+    Claim("C2", "−F(Q,P_π) ≤ log P(Ā_T|π)", "§II-B after eq:log_fe",
+          "proofs/C2_lower_bound.md", 1e-10),
+    Claim("C3", "M-step: −F(Q_{π_Q},P_π) is maximised at π = π_Q", "§II-B Algorithm 1 l.3",
+          "proofs/C3_m_step.md", 1e-12),
+    Claim("C4", "after the M-step −F = T·J_T(π^{k+1})", "§II-B last display",
+          "proofs/C4_bound_equals_rl_objective.md", 1e-10),
+    Claim("C5", "−F after the M-step is non-decreasing in k", "§II-B monotone chain",
+          "proofs/C5_monotone_bound.md", 1e-10),
+    Claim("C6", "soft-Bellman π_Q maximises −F over Markov π_Q (cvxpy, perturbations)",
+          "§II-B Rawlik et al.", "proofs/C6_soft_bellman.md", 1e-6),
+    Claim("C7", "soft-Bellman EM → max T·J_T; gap_k ≤ KL(P_π*‖P_π⁰)/k", "(issue; proximal point)",
+          "proofs/C7_convergence_rate.md", 1e-10),
+    Claim("C8", "log P(Ā_T|π) − T·J_T(π) = KL(P_π‖P(·|Ā_T,π)) ≥ 0", "(Jensen gap)",
+          "proofs/C8_jensen_gap.md", 1e-10),
+    Claim("C9", "max T·J_T ≤ log P(Ā_T|π_VI) ≤ max log P(Ā_T|π): the gap", "§II-B conclusion",
+          "proofs/C9_objective_gap.md", 1e-10, finding=True),
+    Claim("C10", "posterior EM: log P(Ā_T|π^k) ↑ and ≤ survival DP", "(Toussaint & Storkey)",
+          "proofs/C10_posterior_em.md", 1e-10),
+    Claim("C11", "does soft-Bellman EM increase log P(Ā_T|π^k) monotonically?", "§II-B; errata E4",
+          "proofs/C11_survival_not_monotone.md", 1e-12, finding=True),
+    Claim("C12", "a reward MDP R is a survival problem with p = exp(R − max R)", "§II-C",
+          "proofs/C12_reward_to_survival.md", 1e-10),
+    # The POMDP claims (rows of survival_em.verify.pomdp_checks, with their own statements there).
+    Claim("Q1", "the exact ∂(−F)/∂φ equals finite differences", "§II-B algo2_1 (gradient methods)",
+          "proofs/Q1_exact_gradient.md", 1e-8),
+    Claim("Q2", "parametric C4: after θ^{k+1} = φ^k, −F = T·J_T(θ^{k+1})", "§II-B algo2_2",
+          "proofs/Q2_parametric_bound_equals_objective.md", 1e-10),
+    Claim("Q3", "parametric C5: −F non-decreasing when no inner ascent ends below its start",
+          "§II-B monotone chain", "proofs/Q3_parametric_monotone.md", 1e-10),
+    Claim("Q4", "aliased rooms: a stochastic memoryless policy beats every deterministic one",
+          "(Singh, Jaakkola & Jordan 1994)", "proofs/Q4_stochastic_beats_deterministic.md", 1e-10),
+    Claim("Q5", "policy classes: every level found ≤ belief optimum ≤ MDP; det. memoryless ≤ det. N-node",
+          "(issue)",
+          "proofs/Q5_policy_class_ordering.md", 1e-10),
+    Claim("Q6", "paper grid: reachable beliefs are point masses, belief optima = MDP optima",
+          "§III (the battery classes)", "proofs/Q6_grid_point_mass_beliefs.md", 1e-10),
+    Claim("Q7", "belief space: Algorithm 1 with history-dependent Q; o = s gives the MDP optima",
+          "§II-B Algorithm 1", "proofs/Q7_belief_space_algorithm1.md", 1e-10),
+    Claim("Q8", "tiger: det. memoryless < det. 2-node < belief < MDP, both objectives", "(issue)",
+          "proofs/Q8_tiger_memory_matters.md", 0.0),
+]}
+
+
+class MainRun(NamedTuple):
+    """EM on the model under study, with the planners' results (a variant not run is None)."""
+
+    base: ModelRun
+    soft: EMResult | None
+    posterior: EMResult | None
+    soft_initial_log_survival: float
+
+
+class TinyRun(NamedTuple):
+    """EM and the oracle on one seeded tiny model."""
+
+    seed: int
+    model: SurvivalModel
+    horizon: int
+    soft: EMResult
+    posterior: EMResult
+
+
+def main_run(base: ModelRun, iterations: int, variants=("soft-bellman", "posterior"),
+             progress: bool | None = None) -> MainRun:
+    """Run the EM variants on ``base.model`` for ``iterations`` iterations."""
+    model, horizon = base.model, base.horizon
+    runs = {v: run_em(model, horizon, iterations, e_step=v, progress=progress) for v in variants}
+    return MainRun(base, runs.get("soft-bellman"), runs.get("posterior"),
+                   base.uniform.log_survival)
+
+
+#: The EM variant of the main model each claim reads (claims not listed read none).
+NEEDS = {"C1": "soft-bellman", "C4": "soft-bellman", "C5": "soft-bellman",
+         "C7": "soft-bellman", "C8": "soft-bellman", "C10": "posterior", "C11": "soft-bellman"}
+
+
+def tiny_runs(seeds, horizon: int = 3, iterations: int = 12) -> list[TinyRun]:
+    """Seeded tiny MDPs (S = 3, A = 2), both EM variants."""
+    out = []
+    for seed in seeds:
+        model = random_model(seed, 3, 2, survival_per_action=seed % 3 == 0,
+                             sparse=seed % 4 == 1)
+        out.append(TinyRun(seed, model, horizon, run_em(model, horizon, iterations, progress=False),
+                           run_em(model, horizon, iterations, e_step="posterior", progress=False)))
+    return out
+
+
+def _result(claim_id: str, residual: float, detail: dict | None = None,
+            statement: str | None = None) -> CheckResult:
+    claim = CLAIMS[claim_id]
+    residual = float(residual)
+    passed = True if claim.finding else bool(residual <= claim.tolerance)
+    return CheckResult(claim.id, statement or claim.statement, residual, claim.tolerance,
+                       passed, claim.finding, detail)
+
+
+def _history(result: EMResult, field: str) -> np.ndarray:
+    return np.array([getattr(r, field) for r in result.history])
+
+
+# -- one function per claim ------------------------------------------------------------
+
+def check_c1_c2(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
+    worst_eq, worst_le = 0.0, 0.0
+    pairs = []
+    model, horizon = main.base.model, main.base.horizon
+    pairs.append((model, main.soft.policy, uniform_policy(model), horizon,
+                  main.base.uniform.log_survival))
+    for run in tiny:
+        rng = np.random.default_rng(run.seed)
+        pairs.append((run.model, random_policy(rng, run.model, run.horizon),
+                      random_policy(rng, run.model, run.horizon), run.horizon, None))
+    for m, q, p, h, known_log_p in pairs:
+        fe = free_energy(m, q, p, h)
+        # log P(Ā_T|π) by the forward filter (evaluate), not the backward pass of free_energy.
+        log_p = evaluate(m, p, h).log_survival if known_log_p is None else known_log_p
+        worst_eq = max(worst_eq, abs(log_p - fe.neg_free_energy - fe.kl_posterior))
+        worst_le = max(worst_le, fe.neg_free_energy - log_p)
+        if known_log_p is None:  # a tiny model: the trajectory sums too
+            bf = brute_force(m, p, h, q_policy=q)
+            worst_eq = max(worst_eq, abs(bf.log_survival - bf.neg_free_energy - bf.kl_posterior),
+                           abs(fe.neg_free_energy - bf.neg_free_energy),
+                           abs(fe.kl_posterior - bf.kl_posterior))
+    return [_result("C1", worst_eq, {"pairs": len(pairs)}),
+            _result("C2", max(0.0, worst_le), {"max_neg_f_minus_log_p": worst_le})]
+
+
+def check_c3(tiny: list[TinyRun], n_perturb: int = 30) -> CheckResult:
+    worst = -np.inf
+    for run in tiny:
+        rng = np.random.default_rng(1000 + run.seed)
+        q = run.soft.policy
+        at_q = free_energy(run.model, q, q, run.horizon).neg_free_energy
+        for _ in range(n_perturb):
+            noise = np.exp(rng.normal(scale=rng.choice([1e-3, 0.1, 1.0]), size=q.table.shape))
+            pert = q.table * noise
+            pert /= pert.sum(axis=-1, keepdims=True)
+            other = free_energy(run.model, q, markov_policy(run.model, pert, atol=1e-9),
+                                run.horizon).neg_free_energy
+            worst = max(worst, other - at_q)
+    return _result("C3", max(0.0, worst), {"max_improvement": worst,
+                                            "perturbations": n_perturb * len(tiny)})
+
+
+def check_c4(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
+    worst = 0.0
+    for res in [main.soft] + [r.soft for r in tiny]:
+        neg_f = _history(res, "neg_free_energy")
+        jt = _history(res, "expected_log_reward")
+        worst = max(worst, float(np.max(np.abs(neg_f - jt) / np.maximum(1.0, np.abs(jt)))))
+    for run in tiny:  # the trajectory sums at the final policy
+        pol = run.soft.policy
+        bf = brute_force(run.model, pol, run.horizon, q_policy=pol)
+        worst = max(worst, abs(bf.neg_free_energy - run.soft.history[-1].neg_free_energy),
+                    abs(bf.expected_log_reward - run.soft.history[-1].expected_log_reward))
+    return _result("C4", worst)
+
+
+def check_c5(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
+    worst = 0.0
+    for res in [main.soft] + [r.soft for r in tiny]:
+        neg_f = _history(res, "neg_free_energy")
+        e_val = _history(res, "e_step_value")
+        # e_step_k ≤ −F_k (the M-step drops a KL ≥ 0) ≤ e_step_{k+1} ≤ −F_{k+1}
+        chain = np.empty(2 * len(neg_f))
+        chain[0::2], chain[1::2] = e_val, neg_f
+        drops = chain[:-1] - chain[1:]
+        worst = max(worst, float(np.max(drops / np.maximum(1.0, np.abs(chain[1:])))))
+    return _result("C5", max(0.0, worst))
+
+
+def check_c6(tiny: list[TinyRun]) -> CheckResult:
+    from survival_em.mdp.convex import convex_e_step
+
+    worst = 0.0
+    for run in tiny[:4]:
+        prior = random_policy(np.random.default_rng(run.seed), run.model, run.horizon)
+        analytic = soft_bellman_e_step(run.model, prior, run.horizon)
+        exact_f = free_energy(run.model, analytic.policy, prior, run.horizon).neg_free_energy
+        convex = convex_e_step(run.model, prior, run.horizon)
+        worst = max(worst, abs(convex.value - analytic.value), abs(exact_f - analytic.value))
+    return _result("C6", worst, {"models": min(4, len(tiny))})
+
+
+def check_c7(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
+    """gap_k = max T·J_T − T·J_T(π^k) ≤ KL(P_π*‖P_π⁰)/k = T log A / k for uniform π⁰."""
+    worst = -np.inf
+    final_gaps = []
+    for model, horizon, res in ([(main.base.model, main.base.horizon, main.soft)]
+                                + [(r.model, r.horizon, r.soft) for r in tiny]):
+        best = (main.base.vi.value if model is main.base.model
+                else value_iteration(model, horizon).value)
+        jt = _history(res, "expected_log_reward")
+        k = np.arange(1, len(jt) + 1)
+        bound = horizon * np.log(model.n_actions) / k
+        gaps = best - jt
+        worst = max(worst, float(np.max(gaps - bound)))
+        final_gaps.append(float(gaps[-1]))
+    return _result("C7", max(0.0, worst), {"max_gap_minus_bound": worst,
+                                            "final_gap_main": final_gaps[0],
+                                            "final_gap_tiny_max": max(final_gaps[1:] or [0.0])})
+
+
+def check_c8(main: MainRun) -> CheckResult:
+    worst = 0.0
+    for res in (r for r in (main.soft, main.posterior) if r is not None):
+        gap = _history(res, "log_survival") - _history(res, "expected_log_reward")
+        kl = _history(res, "kl_to_posterior")
+        worst = max(worst, float(np.max(np.abs(gap - kl) / np.maximum(1.0, np.abs(gap)))),
+                    float(np.max(-kl)))
+    return _result("C8", worst)
+
+
+def check_c9(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
+    base = main.base
+    gap = base.dp.log_survival - base.vi_eval.log_survival
+    tiny_gaps = []
+    for run in tiny:
+        vi = value_iteration(run.model, run.horizon)
+        tiny_gaps.append(survival_dp(run.model, run.horizon).log_survival
+                         - evaluate(run.model, vi.policy, run.horizon).log_survival)
+    from survival_em.worlds.counterexamples import c9_gap_example
+
+    ex = c9_gap_example()
+    ex_gap = (survival_dp(ex.model, ex.horizon).log_survival
+              - evaluate(ex.model, value_iteration(ex.model, ex.horizon).policy,
+                         ex.horizon).log_survival)
+    detail = {"gap_nats_main": gap, "ratio_main": float(np.exp(gap)),
+              "gap_nats_tiny_max": max(tiny_gaps), "gap_nats_example": ex_gap,
+              "ratio_example": float(np.exp(ex_gap))}
+    return [_result("C9", max(gap, max(tiny_gaps), ex_gap), detail,
+                    f"gap log P(π_DP) − log P(π_VI): model {gap:.2e}, example {ex_gap:.3g} nats "
+                    f"(×{np.exp(ex_gap):.3g})")]
+
+
+def check_c10(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
+    worst = 0.0
+    for model, horizon, res, init in (
+            [(main.base.model, main.base.horizon, main.posterior, main.soft_initial_log_survival)]
+            + [(r.model, r.horizon, r.posterior, None) for r in tiny]):
+        log_p = _history(res, "log_survival")
+        if init is None:
+            init = evaluate(model, uniform_policy(model), horizon).log_survival
+        seq = np.concatenate([[init], log_p])
+        best = (main.base.dp.log_survival if model is main.base.model
+                else survival_dp(model, horizon).log_survival)
+        scale = np.maximum(1.0, np.abs(seq))
+        worst = max(worst, float(np.max((seq[:-1] - seq[1:]) / scale[1:])),
+                    float(np.max((seq - best) / scale)))
+    return _result("C10", max(0.0, worst))
+
+
+def check_c11(main: MainRun) -> CheckResult:
+    from survival_em.worlds.counterexamples import c11_counterexample
+
+    seq = np.concatenate([[main.soft_initial_log_survival], _history(main.soft, "log_survival")])
+    main_drop = float(np.max(seq[:-1] - seq[1:]))
+    ex = c11_counterexample()
+    res = run_em(ex.model, ex.horizon, ex.iterations, progress=False)
+    ex_seq = np.concatenate([[evaluate(ex.model, uniform_policy(ex.model), ex.horizon).log_survival],
+                             _history(res, "log_survival")])
+    ex_drop = float(np.max(ex_seq[:-1] - ex_seq[1:]))
+    verdict = "no: counterexample" if ex_drop > 1e-12 else "no counterexample found"
+    return _result("C11", ex_drop, {"max_drop_main": main_drop, "max_drop_example": ex_drop,
+                                    "example_log_survival": ex_seq.tolist()},
+                   f"soft-Bellman EM monotone in log P? {verdict} (drop {ex_drop:.3g} nats)")
+
+
+def check_c12(seeds) -> CheckResult:
+    from survival_em.mdp.reward_mdp import from_reward_mdp
+
+    worst = 0.0
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        base = random_model(rng, 4, 3)
+        rewards = rng.uniform(-5, 3, size=(4, 3))
+        conv = from_reward_mdp(base.dense_transitions(), rewards, base.initial)
+        horizon = 5
+        vi = value_iteration(conv.model, horizon)
+        # Plain backward recursion on R, independent of the survival model.
+        dense = base.dense_transitions()
+        v = np.zeros(4)
+        for _ in range(horizon):
+            v = (rewards + np.einsum("ast,t->sa", dense, v)).max(axis=1)
+        worst = max(worst, abs(vi.value - (base.initial @ v - horizon * conv.offset)))
+    return _result("C12", worst)
+
+
+def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = None
+                 ) -> list[CheckResult]:
+    """Run the ledger (or the claims in ``only``)."""
+    have = {"soft-bellman": main.soft is not None, "posterior": main.posterior is not None}
+
+    def want(cid):
+        return (only is None or cid in only) and have.get(NEEDS.get(cid, ""), True)
+
+    out: list[CheckResult] = []
+    if want("C1") or want("C2"):
+        out += [r for r in check_c1_c2(main, tiny) if want(r.id)]
+    steps = [("C3", lambda: check_c3(tiny)), ("C4", lambda: check_c4(main, tiny)),
+             ("C5", lambda: check_c5(main, tiny)), ("C6", lambda: check_c6(tiny)),
+             ("C7", lambda: check_c7(main, tiny)), ("C8", lambda: check_c8(main))]
+    for cid, fn in steps:
+        if want(cid):
+            out.append(fn())
+    if want("C9"):
+        out += check_c9(main, tiny)
+    for cid, fn in [("C10", lambda: check_c10(main, tiny)), ("C11", lambda: check_c11(main)),
+                    ("C12", lambda: check_c12(range(4)))]:
+        if want(cid):
+            out.append(fn())
+    return out

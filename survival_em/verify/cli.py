@@ -1,0 +1,274 @@
+"""``python -m survival_em.verify``: check the paper's claims numerically, print a table.
+
+Exit status: 0 when every check passes, 1 when one fails, 2 on bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from survival_em._version import __version__
+from survival_em.core._atomic import write_atomic_file
+from survival_em.core.errors import ModelError
+from survival_em.core.model import SurvivalModel
+from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
+from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+
+DEFAULT_HORIZON = 50
+DEFAULT_ITERATIONS = 3
+DEFAULT_RANDOM_MODELS = 8
+E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
+           "both": ("soft-bellman", "posterior")}
+
+
+def _parse_model(spec: str) -> tuple[str, dict]:
+    """``--model``: :func:`~survival_em.worlds.catalog.parse_model_spec`; bad specs exit 2."""
+    try:
+        return parse_model_spec(spec)
+    except ModelSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
+              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 9)})
+
+
+def _policy_class(text: str) -> str:
+    if text in ("memoryless", "belief"):
+        return text
+    if text.startswith("fsc:"):
+        try:
+            if int(text[4:]) >= 1:
+                return text
+        except ValueError:
+            pass
+    raise argparse.ArgumentTypeError(
+        f"`--policy-class` {text!r}: expected memoryless, fsc:N (N >= 1) or belief")
+
+
+def _claim_ids(text: str) -> set[str]:
+    ids = {x.strip().upper() for x in text.split(",") if x.strip()}
+    unknown = sorted(ids - KNOWN_IDS)
+    if not ids or unknown:
+        raise argparse.ArgumentTypeError(
+            f"`--claims` {text!r}: unknown ids {unknown}; known: {', '.join(sorted(KNOWN_IDS))}")
+    return ids
+
+
+def _positive(name):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"`{name}` {text!r}: expected an integer") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"`{name}` {value}: expected >= 1")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m survival_em.verify",
+        description="Check the claims of 'On Reward Function for Survival' numerically.",
+    )
+    parser.add_argument("--model", type=_parse_model, default=("paper-grid", {}),
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved .npz")
+    parser.add_argument("--horizon", type=_positive("--horizon"), default=DEFAULT_HORIZON,
+                        help=f"horizon T (default {DEFAULT_HORIZON})")
+    parser.add_argument("--random-models", type=_positive("--random-models"),
+                        default=DEFAULT_RANDOM_MODELS,
+                        help="seeded tiny models checked against brute force "
+                             f"(default {DEFAULT_RANDOM_MODELS})")
+    parser.add_argument("--iterations", type=_positive("--iterations"),
+                        default=DEFAULT_ITERATIONS,
+                        help=f"EM iterations on the model (default {DEFAULT_ITERATIONS})")
+    parser.add_argument("--e-step", choices=sorted(E_STEPS), default="both",
+                        help="which EM variants run on the model (default both)")
+    parser.add_argument("--policy-class", type=_policy_class, default="memoryless",
+                        help="POMDP rows Q1-Q8: memoryless (default), fsc:N or belief")
+    parser.add_argument("--claims", type=_claim_ids, metavar="IDS",
+                        help="comma-separated ids to check, e.g. C1,C4,P3 (default all)")
+    parser.add_argument("--plot", type=Path, metavar="DIR",
+                        help="write PNG figures (needs matplotlib)")
+    parser.add_argument("--json", type=Path, metavar="PATH",
+                        help="write a machine-readable report (atomically)")
+    parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
+    parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    return parser
+
+
+_load = load_model_spec
+
+
+def grid_checks(model: SurvivalModel, run) -> list[CheckResult]:
+    """The spec's facts about the default paper grid."""
+    from survival_em.verify.checks import _check
+
+    out = []
+    if model.metadata.get("name") == "paper-grid" and model.n_states == 196_344:
+        n_start = int((model.initial > 0).sum())
+        out.append(_check("F1", "grid: 196,344 states, 38,880 observations, 648 starts",
+                          abs(model.n_states - 196_344) + abs(model.n_observations - 38_880)
+                          + abs(n_start - 648), 0))
+        # S(1) = Σ_s P(s₀=s) f(60) = 1 in exact arithmetic; log S(1) is a logsumexp
+        # over 3,240 equal terms, exact to a few ulp.
+        out.append(_check("F2", "grid: S(1) = 1 (f(60) = 1; to rounding)",
+                          abs(run.uniform.survival_curve[1] - 1.0), 1e-14))
+        median = run.uniform.median_lifetime
+        out.append(_check("F3", f"grid: uniform π median lifetime = 13 (got {median})",
+                          math.inf if median is None else abs(median - 13), 0,
+                          {"median_lifetime": median,
+                           "survival_at_26": float(run.uniform.survival_curve[26])
+                           if run.horizon >= 26 else None}))
+    return out
+
+
+def storm_checks(seeds, horizon: int = 5) -> list[CheckResult]:
+    """survival_dp against Storm's Pmin=? [F<=T "dead"], when stormpy is installed."""
+    try:
+        from survival_em.verify.storm import storm_max_survival
+    except ImportError:  # pragma: no cover - storm.py itself imports stormpy lazily
+        return []
+    import numpy as np
+
+    from survival_em.mdp.planning import survival_dp
+    from survival_em.worlds.random_models import random_model
+
+    worst = 0.0
+    try:
+        for seed in seeds:
+            model = random_model(seed, 5, 3, survival_per_action=seed % 2 == 1)
+            storm = storm_max_survival(model, horizon)
+            ours = survival_dp(model, horizon)
+            worst = max(worst, abs(math.exp(ours.log_survival) - math.exp(storm.log_survival)),
+                        float(np.max(np.abs(np.exp(ours.state_log_survival)
+                                            - storm.state_survival))))
+    except ImportError:
+        return [CheckResult("S1", "survival DP = Storm (stormpy not installed: skipped)",
+                            0.0, 1e-12, True, True)]
+    from survival_em.verify.checks import _check
+
+    return [_check("S1", "survival DP = 1 − Storm Pmin[F≤T dead]", worst, 1e-12)]
+
+
+def format_table(results: list[CheckResult]) -> str:
+    width = max(len(r.statement) for r in results)
+    lines = [f"{'id':<4} {'check':<{width}} {'residual':>10} {'tol':>8}  verdict",
+             "-" * (width + 36)]
+    for r in results:
+        verdict = "finding" if r.finding else ("pass" if r.passed else "FAIL")
+        tol = "-" if r.finding or math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
+        lines.append(f"{r.id:<4} {r.statement:<{width}} {r.residual:>10.2e} {tol:>8}  {verdict}")
+    return "\n".join(lines)
+
+
+def _write_json_atomic(path: Path, payload: dict) -> None:
+    write_atomic_file(path, lambda fh: json.dump(payload, fh, indent=2, allow_nan=True), mode="w")
+
+
+def _run(args, model) -> tuple[list[CheckResult], object]:
+    from survival_em.verify.claims import check_claims, main_run, tiny_runs
+
+    only = args.claims
+    run = run_model(model, args.horizon)
+    results = grid_checks(model, run) + model_checks(run)
+    results += random_model_checks(range(args.random_models))
+    results += storm_checks(range(min(3, args.random_models)))
+    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=not args.quiet and None)
+    tiny = tiny_runs(range(args.random_models))
+    results += check_claims(main, tiny, only)
+    if only is None or any(i.startswith("Q") for i in only):
+        from survival_em.verify.pomdp_checks import pomdp_checks
+
+        results += pomdp_checks(args.policy_class)
+    if only is not None:
+        results = [r for r in results if r.id in only]
+    return results, main
+
+
+def _plots(directory: Path, main) -> list[str]:
+    from survival_em.mdp.inference import evaluate
+    from survival_em.verify.plots import plot_em_history, plot_survival_curves
+
+    base = main.base
+    histories = {name: res.history for name, res in
+                 (("soft-bellman", main.soft), ("posterior", main.posterior)) if res is not None}
+    curves = {"uniform": base.uniform.survival_curve, "value iteration": base.vi_eval.survival_curve,
+              "survival DP": base.dp_eval.survival_curve}
+    for name, res in (("soft-bellman EM", main.soft), ("posterior EM", main.posterior)):
+        if res is not None:
+            curves[name] = evaluate(base.model, res.policy, base.horizon).survival_curve
+    return [str(plot_em_history(histories, base.vi.value, base.dp.log_survival,
+                                directory / "em_history.png")),
+            str(plot_survival_curves(curves, directory / "survival_curves.png"))]
+
+
+def _history_json(main) -> dict:
+    return {name: [r._asdict() for r in res.history] for name, res in
+            (("soft-bellman", main.soft), ("posterior", main.posterior)) if res is not None}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    kind, opts = args.model
+    start = time.perf_counter()
+    try:
+        model = _load(kind, opts)
+    except ModelError as exc:
+        parser.error(str(exc))  # exits 2
+    if args.plot is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            parser.error("`--plot` needs matplotlib: pip install 'survival-em[plot]'")
+    results, main_run_ = _run(args, model)
+    figures = _plots(args.plot, main_run_) if args.plot is not None else []
+    elapsed = time.perf_counter() - start
+    failed = [r for r in results if not r.passed]
+    base = main_run_.base
+    if not args.quiet:
+        print(f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
+              f"EM iterations = {args.iterations}")
+        print(f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
+              f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
+              f"median lifetime = {base.uniform.median_lifetime}")
+        print(f"value iteration: max T·J_T = {base.vi.value:.10g}, "
+              f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}")
+        print(f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}")
+        for name, res in (("soft-bellman EM", main_run_.soft), ("posterior EM", main_run_.posterior)):
+            if res is not None:
+                last = res.history[-1]
+                print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
+                      f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
+        print()
+        print(format_table(results))
+        for path in figures:
+            print(f"figure: {path}")
+        print()
+    print(f"{len(results) - len(failed)} passed, {len(failed)} failed "
+          f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
+    if args.json is not None:
+        _write_json_atomic(args.json, {
+            "version": __version__,
+            "model": {"repr": repr(model), "n_states": model.n_states,
+                      "n_actions": model.n_actions, "n_observations": model.n_observations,
+                      "metadata": model.metadata},
+            "horizon": args.horizon,
+            "iterations": args.iterations,
+            "checks": [r._asdict() for r in results],
+            "em_history": _history_json(main_run_),
+            "figures": figures,
+            "elapsed_s": elapsed,
+        })
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

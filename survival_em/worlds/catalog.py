@@ -1,0 +1,59 @@
+"""Models by name: the specs that ``--model`` of every command line takes.
+
+* ``paper-grid``: the paper's grid world with the defaults
+  (:func:`~survival_em.worlds.grid.paper_grid`);
+* ``random:SEED[:S,A[,O]]``: the seeded model of
+  :func:`~survival_em.worlds.random_models.random_model` (S = 5, A = 3 by default);
+* a path: a saved model file (:func:`survival_em.formats.npz.load_model`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from survival_em.core.model import SurvivalModel
+
+__all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec"]
+
+
+class ModelSpecError(ValueError):
+    """A model spec that names no model."""
+
+
+def parse_model_spec(spec: str) -> tuple[str, dict]:
+    """``(kind, options)`` of a spec: ``("paper-grid", {})``, ``("random", {"seed", "sizes"})``
+    or ``("file", {"path"})``; :class:`ModelSpecError` names what is wrong."""
+    if spec == "paper-grid":
+        return "paper-grid", {}
+    if spec.startswith("random:"):
+        parts = spec.split(":")
+        try:
+            seed = int(parts[1])
+            sizes = [int(x) for x in parts[2].split(",")] if len(parts) > 2 else [5, 3]
+        except (ValueError, IndexError):
+            raise ModelSpecError(
+                f"`--model` {spec!r}: expected random:SEED or random:SEED:S,A[,O]") from None
+        if len(sizes) not in (2, 3) or min(sizes) < 1 or len(parts) > 3:
+            raise ModelSpecError(f"`--model` {spec!r}: sizes must be S,A or S,A,O, each >= 1")
+        return "random", {"seed": seed, "sizes": sizes}
+    if not Path(spec).is_file():
+        raise ModelSpecError(
+            f"`--model` {spec!r}: not 'paper-grid', 'random:SEED' or an existing .npz file")
+    return "file", {"path": spec}
+
+
+def load_model_spec(kind: str, opts: dict) -> SurvivalModel:
+    """The model that :func:`parse_model_spec` described."""
+    if kind == "paper-grid":
+        from survival_em.worlds.grid import paper_grid
+
+        return paper_grid()
+    if kind == "random":
+        from survival_em.worlds.random_models import random_model
+
+        sizes = opts["sizes"]
+        return random_model(opts["seed"], sizes[0], sizes[1],
+                            sizes[2] if len(sizes) == 3 else None)
+    from survival_em.formats.npz import load_model
+
+    return load_model(opts["path"])

@@ -1,0 +1,103 @@
+"""The verify CLI: exit codes, JSON report, usage errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from survival_em.formats.npz import save_model
+from survival_em.verify.cli import main
+from survival_em.worlds.random_models import random_model
+
+
+def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
+    report = tmp_path / "out" / "report.json"
+    code = main(["--model", "random:3:6,3", "--horizon", "8", "--random-models", "3",
+                 "--json", str(report)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "0 failed" in out
+    data = json.loads(report.read_text())
+    assert data["horizon"] == 8 and data["model"]["n_states"] == 6
+    ids = [c["id"] for c in data["checks"]]
+    assert {"P1", "P2", "P3", "C9", "R1", "R7"} <= set(ids)
+    for check in data["checks"]:
+        assert set(check) >= {"id", "statement", "residual", "tolerance", "passed", "finding"}
+        assert check["passed"] is True
+    assert sorted(p.name for p in report.parent.iterdir()) == ["report.json"]
+
+
+def test_saved_model_is_accepted(tmp_path, capsys):
+    path = save_model(random_model(5, 4, 2, 3), tmp_path / "m.npz")
+    assert main(["--model", str(path), "--horizon", "5", "--random-models", "2", "--quiet"]) == 0
+    assert "passed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv", [
+    ["--horizon", "0"],
+    ["--horizon", "ten"],
+    ["--model", "random:x"],
+    ["--model", "random:1:0,2"],
+    ["--model", "/no/such/file.npz"],
+    ["--random-models", "-1"],
+    ["--no-such-option"],
+])
+def test_bad_arguments_are_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "usage:" in capsys.readouterr().err
+
+
+def test_corrupt_model_file_is_a_usage_error(tmp_path, capsys):
+    path = tmp_path / "bad.npz"
+    path.write_bytes(b"not a model")
+    with pytest.raises(SystemExit) as exc:
+        main(["--model", str(path)])
+    assert exc.value.code == 2
+    assert "not a readable survival-em model" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_default_run_on_the_paper_grid_exits_zero():
+    proc = subprocess.run([sys.executable, "-m", "survival_em.verify", "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert " 0 failed" in proc.stdout
+
+
+@pytest.mark.parametrize("policy_class", ["memoryless", "belief", "fsc:1"])
+def test_pomdp_rows_pass_for_each_policy_class(policy_class, capsys):
+    code = main(["--model", "random:4:4,2", "--horizon", "4", "--random-models", "2",
+                 "--policy-class", policy_class, "--claims", "Q1,Q2,Q3,Q4,Q5,Q6,Q7,Q8", "--quiet"])
+    assert code == 0, capsys.readouterr().out
+
+
+def test_bad_policy_class_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--policy-class", "fsc:0"])
+    assert exc.value.code == 2
+
+
+def test_plot_writes_both_figures(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    code = main(["--model", "random:2:5,2", "--horizon", "6", "--random-models", "2",
+                 "--claims", "C4,C5", "--plot", str(tmp_path / "figs"), "--quiet"])
+    assert code == 0
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == ["em_history.png", "survival_curves.png"]
+    assert all((tmp_path / "figs" / n).stat().st_size > 1000 for n in names)
+
+
+def test_every_claim_of_the_ledger_has_its_proof_file_and_a_row():
+    from pathlib import Path
+
+    from survival_em.verify.claims import CLAIMS
+    from survival_em.verify.cli import KNOWN_IDS
+
+    root = Path(__file__).resolve().parents[2]
+    for claim in CLAIMS.values():
+        assert (root / claim.proof).is_file(), claim.proof
+        assert claim.id in KNOWN_IDS
+        assert claim.id in (root / "proofs" / "README.md").read_text()
