@@ -22,6 +22,7 @@ within ``atol`` raises :class:`~survival_em.core.errors.ModelError`.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from functools import cached_property
 from typing import Any
@@ -30,6 +31,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from survival_em.core import _sparse
+from survival_em.core._checks import check_tolerance, real_array
+from survival_em.core._csr import canonical_csr as _canonical_csr
+from survival_em.core._csr import safe_sparse as _safe_sparse
 from survival_em.core.errors import ModelError
 
 __all__ = ["SurvivalModel", "ROW_SUM_ATOL"]
@@ -65,17 +69,6 @@ def _check_rows_sum_to_one(name: str, sums: np.ndarray, index_of, atol: float) -
         )
 
 
-def _canonical_csr(matrix, shape: tuple[int, int]) -> sp.csr_array:
-    m = sp.csr_array(matrix, dtype=np.float64, copy=True)  # never modify the caller's arrays
-    m.sum_duplicates()
-    m.sort_indices()
-    m.eliminate_zeros()
-    index_dtype = np.int32 if max(m.nnz, *shape) < np.iinfo(np.int32).max else np.int64
-    return sp.csr_array(
-        (m.data, m.indices.astype(index_dtype), m.indptr.astype(index_dtype)), shape=shape
-    )
-
-
 def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int]:
     """Validate ``transitions`` and stack it into the ``(S*A, S)`` CSR matrix.
 
@@ -90,7 +83,7 @@ def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int
                 f"`transitions` has shape {transitions.shape}: a stacked matrix must be (S*A, S)"
             )
         n_actions = rows_total // n_states
-        stacked = _canonical_csr(transitions, (rows_total, n_states))
+        stacked = _safe_sparse("transitions", transitions)
     else:
         stacked, n_states, n_actions = _stack(transitions)
     row = np.repeat(np.arange(stacked.shape[0]), np.diff(stacked.indptr))
@@ -106,18 +99,20 @@ def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int
 
 
 def _stack(transitions) -> tuple[sp.csr_array, int, int]:
+    if isinstance(transitions, str | bytes):
+        raise ModelError(f"`transitions` is a {type(transitions).__name__}: expected numbers")
     if isinstance(transitions, np.ndarray) or not isinstance(transitions, Sequence):
-        dense = np.asarray(transitions)
+        dense = real_array("transitions", transitions, ModelError)
         if dense.ndim != 3 or dense.shape[1] != dense.shape[2]:
             raise ModelError(
                 f"`transitions` has shape {dense.shape}: expected (A, S, S), a sequence "
                 "of A sparse (S, S) matrices, or a stacked sparse (S*A, S) matrix"
             )
-        if not np.issubdtype(dense.dtype, np.number) or np.iscomplexobj(dense):
-            raise ModelError(f"`transitions` has dtype {dense.dtype}: expected real numbers")
         mats = [dense[a] for a in range(dense.shape[0])]
     else:
-        mats = [m if sp.issparse(m) else np.asarray(m) for m in transitions]
+        mats = [_safe_sparse(f"transitions[{a}]", m) if sp.issparse(m)
+                else real_array(f"transitions[{a}]", m, ModelError)
+                for a, m in enumerate(transitions)]
     if not mats:
         raise ModelError("`transitions` is empty: need at least one action")
     n_actions = len(mats)
@@ -158,12 +153,30 @@ def _readonly(x: np.ndarray) -> np.ndarray:
 def _labels(name: str, labels, n: int) -> np.ndarray | None:
     if labels is None:
         return None
-    arr = np.asarray(labels)
-    if arr.dtype == object:
-        arr = np.asarray([str(x) for x in labels])
+    try:
+        arr = np.asarray(labels)
+        if arr.dtype == object:
+            arr = np.asarray([str(x) for x in labels])
+    except (ValueError, TypeError) as exc:
+        raise ModelError(f"`{name}` is not a rectangular array ({exc})") from None
+    if arr.dtype.hasobject:  # a structured dtype with an object field: pickled, unreadable
+        raise ModelError(f"`{name}` has dtype {arr.dtype} with an object field: use strings or "
+                         "numbers (a saved model is read with allow_pickle=False)")
     if arr.shape[:1] != (n,):
         raise ModelError(f"`{name}` has {arr.shape[:1] or 'no'} entries: expected {n}")
     return _readonly(arr)
+
+
+def _metadata(metadata) -> dict:
+    if metadata is None:
+        return {}
+    if not isinstance(metadata, Mapping):
+        raise ModelError(f"`metadata` is a {type(metadata).__name__}: expected a mapping")
+    try:
+        json.dumps(metadata)
+    except (TypeError, ValueError) as exc:  # ValueError: a circular reference
+        raise ModelError(f"`metadata` is not JSON-serialisable: {exc}") from None
+    return dict(metadata)
 
 
 class SurvivalModel:
@@ -183,11 +196,18 @@ class SurvivalModel:
         and the observation of ``s`` is ``s``).
     state_labels, action_labels, observation_labels : array-like, optional
         One entry per state / action / observation (any non-object dtype, e.g.
-        a structured array whose fields decode a state).
+        a structured array whose fields decode a state); an object field is refused.
     metadata : mapping, optional
-        JSON-serialisable facts about the model (builder parameters, ...).
+        JSON-serialisable facts about the model (builder parameters, ...): checked here, so
+        :func:`~survival_em.formats.npz.save_model` can always write it.
     atol : float
-        Tolerance on every row sum (default :data:`ROW_SUM_ATOL` = 1e-12).
+        Tolerance on every row sum (default :data:`ROW_SUM_ATOL` = 1e-12): finite and >= 0.
+
+    Every numeric argument must hold real numbers: integer or float dtypes (converted to
+    float64). Booleans, complex numbers, strings, objects and ragged nesting raise
+    :class:`ModelError`. A sparse argument's raw arrays are checked before scipy touches them:
+    integer ``indices``/``indptr``, ``indptr`` of length rows + 1, from 0, non-decreasing,
+    ending at ``nnz``, and every index inside the shape.
 
     Raises
     ------
@@ -208,6 +228,8 @@ class SurvivalModel:
         metadata: Mapping[str, Any] | None = None,
         atol: float = ROW_SUM_ATOL,
     ):
+        atol = check_tolerance("atol", atol, ModelError)
+        metadata = _metadata(metadata)
         matrix, n_states, n_actions = _transition_matrix(transitions, atol)
         survival = self._validate_survival(survival, n_states, n_actions)
         initial = self._validate_initial(initial, n_states, atol)
@@ -223,14 +245,14 @@ class SurvivalModel:
         self._observation_labels = _labels(
             "observation_labels", observation_labels, self._n_observations
         )
-        self._metadata = dict(metadata or {})
+        self._metadata = metadata
         for arr in (matrix.data, matrix.indices, matrix.indptr):
             arr.flags.writeable = False
 
     # -- validation -----------------------------------------------------------------
     @staticmethod
     def _validate_survival(survival, n_states: int, n_actions: int) -> np.ndarray:
-        p = np.asarray(survival, dtype=np.float64)
+        p = real_array("survival", survival, ModelError)
         if p.shape not in ((n_states,), (n_states, n_actions)):
             raise ModelError(
                 f"`survival` has shape {p.shape}: expected ({n_states},) or "
@@ -249,7 +271,7 @@ class SurvivalModel:
 
     @staticmethod
     def _validate_initial(initial, n_states: int, atol: float) -> np.ndarray:
-        x = np.asarray(initial, dtype=np.float64)
+        x = real_array("initial", initial, ModelError)
         if x.shape != (n_states,):
             raise ModelError(f"`initial` has shape {x.shape}: expected ({n_states},)")
         _check_finite_nonneg("initial", x, lambda k: (k,))
@@ -265,10 +287,13 @@ class SurvivalModel:
     def _validate_observations(observations, n_states: int, atol: float):
         if observations is None:
             return None
-        shape = observations.shape if hasattr(observations, "shape") else np.shape(observations)
+        if not sp.issparse(observations):
+            observations = real_array("observations", observations, ModelError)
+        shape = observations.shape
         if len(shape) != 2 or shape[0] != n_states or shape[1] == 0:
             raise ModelError(f"`observations` has shape {shape}: expected ({n_states}, O)")
-        obs = _canonical_csr(observations, tuple(shape))
+        obs = (_safe_sparse("observations", observations) if sp.issparse(observations)
+               else _canonical_csr(observations, tuple(shape)))
         rows = np.repeat(np.arange(n_states), np.diff(obs.indptr))
         _check_finite_nonneg("observations", obs.data, lambda k: (rows[k], obs.indices[k]))
         sums = np.asarray(obs.sum(axis=1)).ravel()
@@ -307,7 +332,8 @@ class SurvivalModel:
 
     def transitions(self, action: int) -> sp.csr_array:
         """P(s' | s, a) for one action as a CSR ``(S, S)`` matrix (a copy)."""
-        if not 0 <= action < self._n_actions:
+        if isinstance(action, bool) or not isinstance(action, int | np.integer) or not (
+                0 <= action < self._n_actions):
             raise ModelError(f"`action` is {action!r}: expected 0 .. {self._n_actions - 1}")
         return sp.csr_array(self._matrix[action :: self._n_actions])
 
