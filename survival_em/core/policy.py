@@ -25,6 +25,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from survival_em.core._checks import check_real_dtype, check_tolerance
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
 
@@ -42,17 +43,38 @@ __all__ = [
 Over = Literal["state", "observation"]
 
 
-class Policy(NamedTuple):
-    """A validated policy.
+class _PolicyFields(NamedTuple):
+    table: np.ndarray
+    over: Over
+    n_actions: int
+
+
+class Policy(_PolicyFields):
+    """A validated policy (a named tuple: ``table``, ``over``, ``n_actions``).
 
     table: π as probabilities ``(T?, X, A)`` (float64) or actions ``(T?, X)`` (int).
     over: ``"state"`` (x = s) or ``"observation"`` (x = o).
     n_actions: A.
+
+    ``Policy(table, over, n_actions)`` validates what it is given (``atol`` on the row sums,
+    default :data:`~survival_em.core.model.ROW_SUM_ATOL`): a float table must hold finite
+    probabilities ``>= 0`` whose rows sum to 1, an integer table actions in ``0 .. A-1``; bool,
+    complex, string and object tables raise :class:`PolicyError`. So do ``_make`` and
+    ``_replace``. The table is stored read-only (copied unless it already is). The fit to a
+    model (X = S or O) is checked by :func:`as_policy` and every function taking a policy.
     """
 
-    table: np.ndarray
-    over: Over
-    n_actions: int
+    __slots__ = ()
+
+    def __new__(cls, table, over: Over, n_actions: int, *, atol: float = ROW_SUM_ATOL):
+        return _PolicyFields.__new__(cls, *_validate_fields(table, over, n_actions, atol))
+
+    @classmethod
+    def _make(cls, iterable):
+        return cls(*iterable)
+
+    def __reduce__(self):  # pickle/copy rebuild the validated tuple without re-checking
+        return (_trusted, tuple(self))
 
     @property
     def deterministic(self) -> bool:
@@ -66,6 +88,51 @@ class Policy(NamedTuple):
     def horizon(self) -> int | None:
         """T for a time-varying policy, None for a stationary one."""
         return int(self.table.shape[0]) if self.time_varying else None
+
+
+def _trusted(table: np.ndarray, over: Over, n_actions: int) -> Policy:
+    """A Policy from fields already validated here (private)."""
+    if table.flags.writeable:
+        table = _readonly(table)
+    return _PolicyFields.__new__(Policy, table, over, n_actions)
+
+
+def _validate_fields(table, over, n_actions, atol) -> tuple[np.ndarray, str, int]:
+    if over not in ("state", "observation"):
+        raise PolicyError(f"`over` is {over!r}: expected 'state' or 'observation'")
+    if isinstance(n_actions, bool) or not isinstance(n_actions, int | np.integer) or n_actions < 1:
+        raise PolicyError(f"`n_actions` is {n_actions!r}: expected an integer >= 1")
+    n_actions = int(n_actions)
+    raw = _raw_array("table", table)
+    if raw.dtype.kind in "iu":
+        if raw.ndim not in (1, 2) or (raw.ndim == 2 and raw.shape[0] == 0):
+            raise PolicyError(f"`table` has shape {raw.shape}: an action table is (X,) or (T, X)")
+        _check_actions("table", raw, n_actions)
+        dtype = np.int8 if n_actions <= 127 else np.int32
+        table = raw if raw.dtype == dtype and not raw.flags.writeable else _readonly(raw.astype(dtype))
+        return table, over, n_actions
+    probs = _check_probs("table", raw, raw.shape[-2] if raw.ndim >= 2 else 0, n_actions, atol)
+    return probs, over, n_actions
+
+
+def _raw_array(name: str, value) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as exc:
+        raise PolicyError(f"`{name}` is not a rectangular array ({exc})") from None
+    check_real_dtype(name, arr.dtype, PolicyError)
+    return arr
+
+
+def _check_actions(name: str, raw: np.ndarray, n_actions: int) -> None:
+    flat = raw.ravel()
+    bad = (flat < 0) | (flat >= n_actions)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        idx = ", ".join(map(str, np.unravel_index(k, raw.shape)))
+        raise PolicyError(
+            f"`{name}[{idx}]` is {int(flat[k])!r}: expected an action in 0 .. {n_actions - 1}"
+        )
 
 
 def _n_x(model: SurvivalModel, over: Over) -> int:
@@ -83,68 +150,70 @@ def _readonly(x: np.ndarray) -> np.ndarray:
 
 
 def _validate_probs(probs, n_x: int, n_actions: int, atol: float) -> np.ndarray:
-    p = np.asarray(probs, dtype=np.float64)
-    if p.ndim not in (2, 3) or p.shape[-2:] != (n_x, n_actions):
+    return _check_probs("policy", _raw_array("policy", probs), n_x, n_actions, atol)
+
+
+def _check_probs(name: str, raw: np.ndarray, n_x: int, n_actions: int, atol) -> np.ndarray:
+    atol = check_tolerance("atol", atol, PolicyError)
+    p = raw.astype(np.float64, copy=False)
+    if p.ndim not in (2, 3) or p.shape[-2:] != (n_x, n_actions) or n_x == 0:
         raise PolicyError(
-            f"`policy` has shape {p.shape}: expected ({n_x}, {n_actions}) or "
+            f"`{name}` has shape {p.shape}: expected ({n_x}, {n_actions}) or "
             f"(T, {n_x}, {n_actions})"
         )
     if p.ndim == 3 and p.shape[0] == 0:
-        raise PolicyError("`policy` has horizon 0: a time-varying policy needs T >= 1")
+        raise PolicyError(f"`{name}` has horizon 0: a time-varying policy needs T >= 1")
     flat = p.ravel()
     bad = ~np.isfinite(flat) | (flat < 0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         idx = ", ".join(map(str, np.unravel_index(k, p.shape)))
-        raise PolicyError(f"`policy[{idx}]` is {float(flat[k])!r}: probabilities are finite and >= 0")
-    err = np.abs(p.sum(axis=-1) - 1.0)
+        raise PolicyError(f"`{name}[{idx}]` is {float(flat[k])!r}: probabilities are finite and >= 0")
+    sums = p.sum(axis=-1)
+    err = np.abs(sums - 1.0)
     worst = np.unravel_index(int(np.argmax(err)), err.shape)
     if err[worst] > atol:
         idx = ", ".join(map(str, worst))
         raise PolicyError(
-            f"`policy[{idx}]` sums to {float(p.sum(axis=-1)[worst])!r}, not 1 "
+            f"`{name}[{idx}]` sums to {float(sums[worst])!r}, not 1 "
             f"(|error| {err[worst]:.3g} > atol {atol:g}; nothing is renormalised)"
         )
-    return _readonly(p)
+    return p if p is raw and not p.flags.writeable else _readonly(p)
 
 
 def markov_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
     """A state-based policy from probabilities ``(S, A)`` or ``(T, S, A)``."""
-    return Policy(_validate_probs(probs, model.n_states, model.n_actions, atol), "state",
-                  model.n_actions)
+    return _trusted(_validate_probs(probs, model.n_states, model.n_actions, atol), "state",
+                    model.n_actions)
 
 
 def observation_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
     """A memoryless observation-based policy from ``(O, A)`` or ``(T, O, A)``."""
-    return Policy(_validate_probs(probs, model.n_observations, model.n_actions, atol),
-                  "observation", model.n_actions)
+    return _trusted(_validate_probs(probs, model.n_observations, model.n_actions, atol),
+                    "observation", model.n_actions)
 
 
 def deterministic_policy(model: SurvivalModel, actions, *, over: Over = "state") -> Policy:
     """A deterministic policy from action indices ``(X,)`` or ``(T, X)``."""
     n_x = _n_x(model, over)
-    raw = np.asarray(actions)
+    try:
+        raw = np.asarray(actions)
+    except (ValueError, TypeError) as exc:
+        raise PolicyError(f"`actions` is not a rectangular array ({exc})") from None
     if raw.ndim not in (1, 2) or raw.shape[-1] != n_x or (raw.ndim == 2 and raw.shape[0] == 0):
         raise PolicyError(f"`actions` has shape {raw.shape}: expected ({n_x},) or (T, {n_x})")
-    if not np.issubdtype(raw.dtype, np.integer):
+    if raw.dtype.kind not in "iu":
         raise PolicyError(f"`actions` has dtype {raw.dtype}: expected integer action indices")
-    flat = raw.ravel()
-    bad = (flat < 0) | (flat >= model.n_actions)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        idx = ", ".join(map(str, np.unravel_index(k, raw.shape)))
-        raise PolicyError(
-            f"`actions[{idx}]` is {int(flat[k])!r}: expected an action in 0 .. {model.n_actions - 1}"
-        )
+    _check_actions("actions", raw, model.n_actions)
     dtype = np.int8 if model.n_actions <= 127 else np.int32
-    return Policy(_readonly(raw.astype(dtype)), over, model.n_actions)
+    return _trusted(_readonly(raw.astype(dtype)), over, model.n_actions)
 
 
 def uniform_policy(model: SurvivalModel) -> Policy:
     """The stationary uniformly random policy π(a | s) = 1/A."""
     probs = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
     probs.flags.writeable = False
-    return Policy(probs, "state", model.n_actions)
+    return _trusted(probs, "state", model.n_actions)
 
 
 def as_policy(model: SurvivalModel, policy) -> Policy:
@@ -167,8 +236,8 @@ def as_policy(model: SurvivalModel, policy) -> Policy:
                 f"{model.n_actions} actions"
             )
         return policy
-    raw = np.asarray(policy)
-    if np.issubdtype(raw.dtype, np.integer):
+    raw = _raw_array("policy", policy)
+    if raw.dtype.kind in "iu":
         return deterministic_policy(model, raw)
     return markov_policy(model, raw)
 
