@@ -27,6 +27,7 @@ import numpy as np
 
 from survival_em.core import _backups as bk
 from survival_em.core import _sparse
+from survival_em.core._checks import check_discount, check_tolerance
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
@@ -180,8 +181,7 @@ def soft_bellman_e_step_discounted(model: SurvivalModel, prior, discount: float,
     the maximiser of E_Q Σₜ γᵗ [r(sₜ,aₜ) − log π_Q(aₜ|sₜ)/π(aₜ|sₜ)]. The fixed point
     is found by iterating the γ-contraction until ‖ΔV‖_∞ ≤ tol (1−γ)/γ.
     """
-    if not (isinstance(discount, float | int) and 0 < discount < 1):
-        raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")
+    discount = check_discount(discount, HorizonError)
     pol = as_policy(model, prior)
     if pol.time_varying:
         raise PolicyError("`prior` is time-varying: the discounted E-step needs a stationary one")
@@ -280,6 +280,7 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         the E-step's backward pass, :func:`free_energy`, :func:`evaluate`.
     """
     horizon = _check_horizon(horizon)
+    tol = check_tolerance("tol", tol, HorizonError)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
     if e_step not in ("soft-bellman", "posterior"):

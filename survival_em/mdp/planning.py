@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from survival_em.core import _backups as bk
+from survival_em.core._checks import check_discount, check_tolerance
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, deterministic_policy
@@ -103,11 +104,8 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
 
 def _discounted(model: SurvivalModel, discount: float, tol: float,
                 max_iterations: int) -> ValueIteration:
-    if not (isinstance(discount, float | int) and 0 < discount < 1):
-        raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")
-    if not tol > 0:
-        raise HorizonError(f"`tol` is {tol!r}: expected > 0")
-    gamma = float(discount)
+    gamma = check_discount(discount, HorizonError)
+    tol = check_tolerance("tol", tol, HorizonError, allow_zero=False)
     v = np.zeros(model.n_states)
     stop = tol * (1 - gamma) / gamma
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
