@@ -1,37 +1,103 @@
-"""Atomic file writes (private): a crash or Ctrl-C never leaves a half-written file."""
+"""Atomic file writes (private): a crash, Ctrl-C or ``kill -9`` never leaves a half-written file.
+
+``write(tmp)`` fills a temporary file beside the target, which is fsync'ed, given the target's
+permission bits (an existing file's, else those of a plain ``open`` under the umask), renamed
+over the target, and the folder fsync'ed, so the new content survives a power cut once the call
+returns. A symlink is followed: its target is replaced and the link stays a link. Temporary files
+are named ``.NAME.PID.XXXX.tmp``; one left by a process that no longer runs (``kill -9``) is
+removed by the next write of the same file.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["write_atomic", "write_atomic_file"]
+__all__ = ["write_atomic", "write_atomic_file", "resolve_target"]
+
+
+def resolve_target(path: str | os.PathLike) -> Path:
+    """The file a write to ``path`` replaces: symlinks followed (dangling ones to their target)."""
+    return Path(os.path.realpath(path))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _remove_stale(target: Path) -> None:
+    prefix = f".{target.name}."
+    try:
+        candidates = [p for p in target.parent.iterdir()
+                      if p.name.startswith(prefix) and p.name.endswith(".tmp")]
+    except OSError:
+        return
+    for p in candidates:
+        pid_text = p.name[len(prefix):].split(".", 1)[0]
+        if pid_text.isdigit() and int(pid_text) != os.getpid() and not _pid_alive(int(pid_text)):
+            with contextlib.suppress(OSError):
+                p.unlink()
+
+
+def _fsync_path(path: Path, directory: bool = False) -> None:
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:  # pragma: no cover - e.g. folders that cannot be opened on this platform
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - file systems without fsync on folders
+        if not directory:
+            raise
+    finally:
+        os.close(fd)
+
+
+def _mode_for(target: Path) -> int:
+    try:
+        return stat.S_IMODE(os.stat(target).st_mode)
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[Path], object], *,
                  mkdir: bool = True) -> Path:
-    """``write(tmp)`` on a temporary file beside ``path``, then rename it over ``path``.
+    """``write(tmp)`` on a temporary file beside ``path``'s target, then rename it over the target.
 
-    The temporary file is removed on any error (``BaseException`` included). The
-    result gets the permissions of a plain ``open`` (mkstemp's are 0600).
+    The temporary file is removed on any error (``BaseException`` included). Returns ``path``
+    as given (a symlink stays the path returned; its target holds the data).
     """
-    path = Path(path)
+    given = Path(path)
+    target = resolve_target(given)
     if mkdir:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        target.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale(target)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp",
+                               dir=target.parent)
     os.close(fd)
     try:
         write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        _fsync_path(Path(tmp))
+        os.chmod(tmp, _mode_for(target))
+        os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+    _fsync_path(target.parent, directory=True)
+    return given
 
 
 def write_atomic_file(path: str | os.PathLike, write: Callable, *, mode: str = "wb",
@@ -40,5 +106,7 @@ def write_atomic_file(path: str | os.PathLike, write: Callable, *, mode: str = "
     def through_handle(tmp: Path) -> None:
         with open(tmp, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as fh:
             write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
 
     return write_atomic(path, through_handle, mkdir=mkdir)
