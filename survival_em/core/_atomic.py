@@ -17,7 +17,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["write_atomic", "write_atomic_file", "resolve_target"]
+__all__ = ["write_atomic", "write_atomic_file", "resolve_target", "output_problem"]
 
 
 def resolve_target(path: str | os.PathLike) -> Path:
@@ -110,3 +110,36 @@ def write_atomic_file(path: str | os.PathLike, write: Callable, *, mode: str = "
             os.fsync(fh.fileno())
 
     return write_atomic(path, through_handle, mkdir=mkdir)
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def output_problem(path: str | os.PathLike, *, folder: bool = False,
+                   mkdir: bool = False) -> str | None:
+    """Why ``path`` cannot be written (a file, or a folder created as needed), or None.
+
+    For command lines to check every output before any work: the target (symlinks followed) must
+    not be a folder (a file) / must be a folder or not exist (a folder); the folder that will
+    hold it must exist, or (a folder, or ``mkdir``) be creatable under an existing, writable one.
+    """
+    target = resolve_target(path)
+    if target.exists() and target.is_dir() != folder:
+        return (f"{str(path)!r} is a file, not a folder" if folder
+                else f"{str(path)!r} is a folder: expected a file name")
+    if folder or mkdir:
+        base = _nearest_existing(target if folder else target.parent)
+        if not base.is_dir():
+            return f"{str(path)!r}: {str(base)!r} is a file, so the folder cannot be made"
+    else:
+        base = target.parent
+        if not base.is_dir():
+            return f"{str(path)!r}: the folder {str(base)!r} does not exist"
+    if not os.access(base, os.W_OK | os.X_OK):
+        return f"{str(path)!r}: cannot write in the folder {str(base)!r} (permission denied)"
+    if target.exists() and not folder and not os.access(target, os.W_OK):
+        return f"{str(path)!r} exists and is read-only"
+    return None

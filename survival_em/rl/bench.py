@@ -8,7 +8,9 @@ Writes ``DIR/sarsa.csv`` (one row per checkpoint: the simulated statistics of th
 and the exact values of the same quantities), ``DIR/sarsa.json`` (the same rows, the uniform
 random agent, the exact optima, the settings and the versions) and the figures
 ``DIR/sarsa_lifetime.png`` (the paper's Figure 4) and ``DIR/sarsa_battery.png`` (Figure 5),
-every file written atomically. Exit status 0 on success, 2 on bad usage.
+every file written atomically. Exit status 0 on success, 2 on bad usage or bad input: ``--out``
+must be a folder that can be made and written, and the exact scoring's memory estimate must fit
+``--max-memory`` (default: the memory available), both checked before training starts.
 """
 
 from __future__ import annotations
@@ -26,10 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from survival_em._version import __version__
-from survival_em.core._atomic import write_atomic
-from survival_em.core.errors import ModelError, PolicyError
+from survival_em.core._atomic import output_problem, write_atomic
+from survival_em.core.errors import HorizonError, ModelError, PolicyError
+from survival_em.core.resources import check_memory, estimate_run_memory
 from survival_em.rl.experiment import ExperimentResult, run_experiment
 from survival_em.rl.sarsa import DEFAULT_EXACT_HORIZON, SarsaConfig
+from survival_em.worlds.cli_args import MAX_MEMORY_HELP, max_memory_arg
 
 __all__ = ["main", "result_rows", "summary_lines", "CSV_COLUMNS"]
 
@@ -387,6 +391,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-episode-steps", type=_positive, default=SarsaConfig().max_episode_steps)
     p.add_argument("--grid", type=_grid_params, default={},
                    help="paper_grid keywords, e.g. width=2,height=2,battery_max=20")
+    p.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress bar, print only the summary")
     return parser
 
@@ -394,10 +399,21 @@ def _parser() -> argparse.ArgumentParser:
 def _run_sarsa(args, argv: list[str]) -> int:
     from survival_em.worlds.grid import paper_grid
 
+    problem = output_problem(args.out, folder=True)
+    if problem:
+        print(f"python -m survival_em.rl.bench: error: `--out` {problem}", file=sys.stderr)
+        return 2
     try:
         model = paper_grid(**args.grid)
     except (TypeError, ModelError) as exc:
         print(f"python -m survival_em.rl.bench: error: `--grid`: {exc}", file=sys.stderr)
+        return 2
+    estimate = estimate_run_memory(model.n_states, model.n_actions, args.exact_horizon,
+                                   model.transition_matrix.nnz, model.observations.nnz)
+    try:
+        check_memory(estimate, args.max_memory, f"`--exact-horizon` {args.exact_horizon} on {model!r}")
+    except HorizonError as exc:
+        print(f"python -m survival_em.rl.bench: error: {exc}", file=sys.stderr)
         return 2
     config = SarsaConfig(trace=args.trace, max_episode_steps=args.max_episode_steps)
     started = time.perf_counter()
@@ -411,11 +427,16 @@ def _run_sarsa(args, argv: list[str]) -> int:
         return 2
     out = args.out
     report = _report(result, model, argv)
-    _write_text(out / "sarsa.csv", _csv_text(report["rows"]))
-    _write_text(out / "sarsa.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
     optimum = (model.metadata.get("params") or {}).get("optimum")
-    plot_lifetime(result, out / "sarsa_lifetime.png")
-    plot_battery(result, out / "sarsa_battery.png", optimum)
+    try:  # the CSV and JSON first: a figure that fails to write loses no numbers
+        _write_text(out / "sarsa.csv", _csv_text(report["rows"]))
+        _write_text(out / "sarsa.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
+        plot_lifetime(result, out / "sarsa_lifetime.png")
+        plot_battery(result, out / "sarsa_battery.png", optimum)
+    except OSError as exc:
+        print(f"python -m survival_em.rl.bench: error: `--out` {str(out)!r}: "
+              f"{type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     if not args.quiet:
         print(_table_text(report["rows"]))
         print()

@@ -2,7 +2,9 @@
 
 The command line over :func:`~survival_em.rl.groundtruth_file.write_ground_truth`; its
 options and the file layout are in the docstring of :mod:`survival_em.rl.groundtruth_file`.
-Exit status 0 on success, 2 on bad usage.
+Exit status 0 on success, 2 on bad usage or bad input: a model that cannot be read, an output
+path that cannot be written (``--out`` and ``FILE.json``), a run whose memory estimate exceeds
+``--max-memory`` (default: the memory available), all checked before any work starts.
 """
 
 from __future__ import annotations
@@ -15,16 +17,23 @@ from pathlib import Path
 import numpy as np
 
 from survival_em._version import __version__
-from survival_em.core.errors import ModelError, PolicyError
+from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.discounted import DEFAULT_DISCOUNT
-from survival_em.rl.groundtruth_file import read_ground_truth, write_ground_truth
+from survival_em.rl.groundtruth_file import read_ground_truth, sidecar_path, write_ground_truth
 from survival_em.rl.reference import (
     _as_memoryless,
     ground_truth,
     with_best_memoryless,
 )
-from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+from survival_em.worlds.catalog import ModelSpecError, parse_model_spec
+from survival_em.worlds.cli_args import (
+    MAX_MEMORY_HELP,
+    check_run_memory,
+    load_checked,
+    max_memory_arg,
+    preflight,
+)
 
 __all__ = [
     "main",
@@ -78,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
     parser.add_argument("--out", type=Path, required=True, metavar="FILE",
                         help="the .npz to write; FILE.json is written next to it")
+    parser.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
     memoryless = parser.add_mutually_exclusive_group()
     memoryless.add_argument(
@@ -147,17 +157,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     out: Path = args.out
-    if out.exists() and out.is_dir():
-        parser.error(f"`--out` {str(out)!r} is a folder: expected a file name")
-    if not out.parent.is_dir():
-        parser.error(f"`--out` {str(out)!r}: the folder {str(out.parent)!r} does not exist")
-    kind, opts = args.model
-    try:
-        model = load_model_spec(kind, opts)
-    except ModelError as exc:
-        parser.error(str(exc))  # exits 2
     if args.memoryless_maxiter is not None and args.memoryless_em is None:
         parser.error("`--memoryless-maxiter` only applies with `--memoryless-em`")
+    preflight(parser, files=[("--out", out), ("--out", sidecar_path(out))])
+    kind, opts = args.model
+    model = load_checked(parser, kind, opts, args.max_memory)  # exits 2 on bad input
+    check_run_memory(parser, model, args.horizon, args.max_memory,
+                     f"`--horizon` {args.horizon} on {model!r}")
     memoryless = None
     if args.memoryless_policy is not None:
         memoryless = (_load_memoryless_policy(parser, model, args.memoryless_policy),
@@ -171,7 +177,12 @@ def main(argv: list[str] | None = None) -> int:
         memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet)
     if memoryless is not None:
         truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1])
-    write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
+    try:
+        write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
+    except OSError as exc:
+        print(f"{parser.prog}: error: `--out` {str(out)!r}: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+        return 2
     if not args.quiet:
         print(_summary(read_ground_truth(out)["header"], out))
     return 0

@@ -1,6 +1,9 @@
 """``python -m survival_em.verify``: check the paper's claims numerically, print a table.
 
-Exit status: 0 when every check passes, 1 when one fails, 2 on bad usage.
+Exit status: 0 when every check passes, 1 when a claim fails, 2 on bad usage or bad input (a
+model that cannot be read, an output path that cannot be written, a run that would not fit in
+memory), never 1 for a bad path. Every output path and the memory estimate are checked before
+any work starts.
 """
 
 from __future__ import annotations
@@ -14,10 +17,16 @@ from pathlib import Path
 
 from survival_em._version import __version__
 from survival_em.core._atomic import write_atomic_file
-from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
-from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+from survival_em.worlds.catalog import ModelSpecError, parse_model_spec
+from survival_em.worlds.cli_args import (
+    MAX_MEMORY_HELP,
+    check_run_memory,
+    load_checked,
+    max_memory_arg,
+    preflight,
+)
 
 DEFAULT_HORIZON = 50
 DEFAULT_ITERATIONS = 3
@@ -98,12 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="write PNG figures (needs matplotlib)")
     parser.add_argument("--json", type=Path, metavar="PATH",
                         help="write a machine-readable report (atomically)")
+    parser.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
     parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     return parser
-
-
-_load = load_model_spec
 
 
 def grid_checks(model: SurvivalModel, run) -> list[CheckResult]:
@@ -219,55 +226,76 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     kind, opts = args.model
     start = time.perf_counter()
-    try:
-        model = _load(kind, opts)
-    except ModelError as exc:
-        parser.error(str(exc))  # exits 2
+    preflight(parser, files=[("--json", args.json)], folders=[("--plot", args.plot)], mkdir=True)
     if args.plot is not None:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
             parser.error("`--plot` needs matplotlib: pip install 'survival-em[plot]'")
-    results, main_run_ = _run(args, model)
-    figures = _plots(args.plot, main_run_) if args.plot is not None else []
+    model = load_checked(parser, kind, opts, args.max_memory)
+    check_run_memory(parser, model, args.horizon, args.max_memory,
+                     f"`--horizon` {args.horizon} on {model!r}")
+    try:
+        results, main_run_ = _run(args, model)
+    except MemoryError:
+        parser.error("the run ran out of memory (the estimate was too low: lower `--horizon`)")
+    output_errors = []
+    figures = []
+    if args.plot is not None:
+        try:
+            figures = _plots(args.plot, main_run_)
+        except (OSError, RuntimeError, ValueError) as exc:
+            output_errors.append(f"`--plot` {str(args.plot)!r}: {type(exc).__name__}: {exc}")
     elapsed = time.perf_counter() - start
     failed = [r for r in results if not r.passed]
-    base = main_run_.base
     if not args.quiet:
-        print(f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
-              f"EM iterations = {args.iterations}")
-        print(f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
-              f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
-              f"median lifetime = {base.uniform.median_lifetime}")
-        print(f"value iteration: max T·J_T = {base.vi.value:.10g}, "
-              f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}")
-        print(f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}")
-        for name, res in (("soft-bellman EM", main_run_.soft), ("posterior EM", main_run_.posterior)):
-            if res is not None:
-                last = res.history[-1]
-                print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
-                      f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
-        print()
-        print(format_table(results))
-        for path in figures:
-            print(f"figure: {path}")
-        print()
+        _print_summary(args, model, main_run_, results, figures)
     print(f"{len(results) - len(failed)} passed, {len(failed)} failed "
           f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
     if args.json is not None:
-        _write_json_atomic(args.json, {
-            "version": __version__,
-            "model": {"repr": repr(model), "n_states": model.n_states,
-                      "n_actions": model.n_actions, "n_observations": model.n_observations,
-                      "metadata": model.metadata},
-            "horizon": args.horizon,
-            "iterations": args.iterations,
-            "checks": [r._asdict() for r in results],
-            "em_history": _history_json(main_run_),
-            "figures": figures,
-            "elapsed_s": elapsed,
-        })
-    return 1 if failed else 0
+        try:
+            _write_json_atomic(args.json, {
+                "version": __version__,
+                "model": {"repr": repr(model), "n_states": model.n_states,
+                          "n_actions": model.n_actions, "n_observations": model.n_observations,
+                          "metadata": model.metadata},
+                "horizon": args.horizon,
+                "iterations": args.iterations,
+                "checks": [r._asdict() for r in results],
+                "em_history": _history_json(main_run_),
+                "figures": figures,
+                "output_errors": output_errors,
+                "elapsed_s": elapsed,
+            })
+        except OSError as exc:
+            output_errors.append(f"`--json` {str(args.json)!r}: {type(exc).__name__}: {exc}")
+    for line in output_errors:
+        print(f"{parser.prog}: error: {line}", file=sys.stderr)
+    if failed:
+        return 1
+    return 2 if output_errors else 0
+
+
+def _print_summary(args, model, main_run_, results, figures) -> None:
+    base = main_run_.base
+    print(f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
+          f"EM iterations = {args.iterations}")
+    print(f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
+          f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
+          f"median lifetime = {base.uniform.median_lifetime}")
+    print(f"value iteration: max T·J_T = {base.vi.value:.10g}, "
+          f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}")
+    print(f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}")
+    for name, res in (("soft-bellman EM", main_run_.soft), ("posterior EM", main_run_.posterior)):
+        if res is not None:
+            last = res.history[-1]
+            print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
+                  f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
+    print()
+    print(format_table(results))
+    for path in figures:
+        print(f"figure: {path}")
+    print()
 
 
 if __name__ == "__main__":  # pragma: no cover

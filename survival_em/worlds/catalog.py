@@ -3,7 +3,9 @@
 * ``paper-grid``: the paper's grid world with the defaults
   (:func:`~survival_em.worlds.grid.paper_grid`);
 * ``random:SEED[:S,A[,O]]``: the seeded model of
-  :func:`~survival_em.worlds.random_models.random_model` (S = 5, A = 3 by default);
+  :func:`~survival_em.worlds.random_models.random_model` (S = 5, A = 3 by default; SEED >= 0,
+  each size >= 1; it is built dense, so :func:`load_model_spec` first checks that the
+  ``(A, S, S)`` draw fits in memory);
 * a path: a saved model file (:func:`survival_em.formats.npz.load_model`).
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from survival_em.core.model import SurvivalModel
+from survival_em.core.resources import check_memory, estimate_dense_build
 
 __all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec"]
 
@@ -35,6 +38,8 @@ def parse_model_spec(spec: str) -> tuple[str, dict]:
                 f"`--model` {spec!r}: expected random:SEED or random:SEED:S,A[,O]") from None
         if len(sizes) not in (2, 3) or min(sizes) < 1 or len(parts) > 3:
             raise ModelSpecError(f"`--model` {spec!r}: sizes must be S,A or S,A,O, each >= 1")
+        if seed < 0:
+            raise ModelSpecError(f"`--model` {spec!r}: the seed is {seed}; expected SEED >= 0")
         return "random", {"seed": seed, "sizes": sizes}
     if not Path(spec).is_file():
         raise ModelSpecError(
@@ -42,8 +47,14 @@ def parse_model_spec(spec: str) -> tuple[str, dict]:
     return "file", {"path": spec}
 
 
-def load_model_spec(kind: str, opts: dict) -> SurvivalModel:
-    """The model that :func:`parse_model_spec` described."""
+def load_model_spec(kind: str, opts: dict, *, max_memory: float | None = None) -> SurvivalModel:
+    """The model that :func:`parse_model_spec` described.
+
+    ``max_memory`` bounds the bytes a random model's dense build or a file's arrays may take
+    (default: the memory available; ``math.inf``: no bound). Raises
+    :class:`~survival_em.core.resources.MemoryLimitError` (a random model too large to build),
+    :class:`~survival_em.core.errors.ModelFileError` (a file that cannot be read or is too large).
+    """
     if kind == "paper-grid":
         from survival_em.worlds.grid import paper_grid
 
@@ -52,8 +63,10 @@ def load_model_spec(kind: str, opts: dict) -> SurvivalModel:
         from survival_em.worlds.random_models import random_model
 
         sizes = opts["sizes"]
+        check_memory(estimate_dense_build(*sizes), max_memory,
+                     f"building random:{opts['seed']}:{','.join(map(str, sizes))}")
         return random_model(opts["seed"], sizes[0], sizes[1],
                             sizes[2] if len(sizes) == 3 else None)
     from survival_em.formats.npz import load_model
 
-    return load_model(opts["path"])
+    return load_model(opts["path"], max_bytes=max_memory)
