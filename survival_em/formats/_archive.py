@@ -60,7 +60,8 @@ class NpzReader:
         try:
             self._zip = zipfile.ZipFile(self._fh)
             self._entries = {info.filename: info for info in self._zip.infolist()}
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError,
+                NotImplementedError) as exc:  # NotImplementedError: an unknown zip version
             self._fh.seek(0)
             start = self._fh.read(6)
             self._fh.close()
@@ -136,7 +137,8 @@ class NpzReader:
                 data = fh.read(info.nbytes)
                 if len(data) != info.nbytes or fh.read(1):
                     raise EOFError(f"{len(data)} of {info.nbytes} bytes")
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError,
+                NotImplementedError) as exc:
             raise self._corrupt(info.name, exc) from None
         arr = np.frombuffer(data, dtype=info.dtype)
         order = "F" if info.fortran_order else "C"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +126,7 @@ def _load_memoryless_policy(parser: argparse.ArgumentParser, model: SurvivalMode
     """Read and validate ``--memoryless-policy``; bad usage exits 2."""
     try:
         loaded = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # a damaged .npz
         parser.error(f"`--memoryless-policy` {str(path)!r} is not a readable .npy array "
                      f"({type(exc).__name__}: {exc})")
     if not isinstance(loaded, np.ndarray):

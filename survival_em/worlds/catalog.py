@@ -14,9 +14,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from survival_em.core.model import SurvivalModel
-from survival_em.core.resources import check_memory, estimate_dense_build
+from survival_em.core.resources import check_memory, estimate_dense_build, estimate_run_memory
 
 __all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec"]
+
+
+#: The default paper grid's build: S = 196,344, A = 5, nnz = 8,900,928 transitions and one
+#: observation per state, as :func:`~survival_em.core.resources.estimate_run_memory` of T = 0.
+PAPER_GRID_BUILD = estimate_run_memory(196_344, 5, 0, 8_900_928, 196_344)
 
 
 class ModelSpecError(ValueError):
@@ -58,6 +63,7 @@ def load_model_spec(kind: str, opts: dict, *, max_memory: float | None = None) -
     if kind == "paper-grid":
         from survival_em.worlds.grid import paper_grid
 
+        check_memory(PAPER_GRID_BUILD, max_memory, "building paper-grid")
         return paper_grid()
     if kind == "random":
         from survival_em.worlds.random_models import random_model

@@ -1,0 +1,162 @@
+"""Fuzz: model files truncated, bit-flipped, overwritten, with tampered headers, out-of-range
+indices or oversized declared members give ModelFileError/ModelError, every time, under a memory
+cap; a file that still loads must hold exactly the model that was saved (the zip CRC and the
+header checks leave no other way)."""
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import numpy.lib.format as npy_format
+import pytest
+from _fuzz import FUZZ, memory_cap
+from hypothesis import event, given
+from hypothesis import strategies as st
+
+from survival_em import ModelError
+from survival_em.formats.npz import load_model, save_model
+from survival_em.worlds.random_models import random_model
+
+MODEL = random_model(5, 3, 2, 2, sparse=True)
+MEMBERS = ["header", "tm_data", "tm_indices", "tm_indptr", "tm_shape", "survival", "initial",
+           "obs_data", "obs_indices", "obs_indptr", "obs_shape"]
+
+
+class _Blob(bytes):
+    def __repr__(self):  # a failing example prints this, not 2 KB of bytes
+        return "<the saved model file>"
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    path = save_model(MODEL, tmp_path_factory.mktemp("fuzz") / "m.npz")
+    return _Blob(path.read_bytes())
+
+
+def _same_model(model) -> bool:
+    a, b = model.transition_matrix, MODEL.transition_matrix
+    return (np.array_equal(a.toarray(), b.toarray()) and np.array_equal(model.survival, MODEL.survival)
+            and np.array_equal(model.initial, MODEL.initial)
+            and np.array_equal(model.observations.toarray(), MODEL.observations.toarray()))
+
+
+def _load(tmp_path, data: bytes, same: bool = True):
+    """Load ``data``: a named error, or a model; the same model where ``same`` (byte damage under
+    the zip CRC), else any model that passed validation (a rewritten member may define one)."""
+    path = tmp_path / "fuzzed.npz"
+    path.write_bytes(data)
+    with memory_cap():
+        try:
+            model = load_model(path)
+        except ModelError:  # ModelFileError is a ModelError
+            event("refused")
+            return
+    event("loaded")
+    if same:
+        assert _same_model(model)
+    else:
+        dense = model.dense_transitions()
+        assert np.abs(dense.sum(axis=-1) - 1).max() <= 1e-12 and (dense >= 0).all()
+
+
+@FUZZ
+@given(data=st.data())
+def test_truncated_flipped_and_overwritten_bytes(saved, tmp_path_factory, data):
+    raw = bytearray(saved)
+    op = data.draw(st.sampled_from(["truncate", "flip", "overwrite", "append"]))
+    if op == "truncate":
+        raw = raw[: data.draw(st.integers(0, len(raw) - 1))]
+    elif op == "flip":
+        for _ in range(data.draw(st.integers(1, 4))):
+            i = data.draw(st.integers(0, len(raw) - 1))
+            raw[i] ^= 1 << data.draw(st.integers(0, 7))
+    elif op == "overwrite":
+        i = data.draw(st.integers(0, len(raw) - 1))
+        chunk = data.draw(st.binary(min_size=1, max_size=16))
+        raw[i:i + len(chunk)] = chunk
+    else:
+        raw += data.draw(st.binary(min_size=1, max_size=64))
+    _load(tmp_path_factory.mktemp("f"), bytes(raw))
+
+
+def _rewrite(saved: bytes, member: str, payload: bytes | None) -> bytes:
+    out = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(saved)) as zin, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            if info.filename == member + ".npy":
+                if payload is not None:
+                    zout.writestr(info.filename, payload)
+            else:
+                zout.writestr(info.filename, zin.read(info))
+    return out.getvalue()
+
+
+def _npy(arr) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()
+
+
+JSON = st.recursive(st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats()
+                    | st.text(max_size=5), lambda inner: st.lists(inner, max_size=3)
+                    | st.dictionaries(st.text(max_size=5), inner, max_size=3), max_leaves=8)
+
+
+@FUZZ
+@given(data=st.data())
+def test_tampered_headers(saved, tmp_path_factory, data):
+    with zipfile.ZipFile(io.BytesIO(saved)) as z:
+        header = json.loads(npy_format.read_array(io.BytesIO(z.read("header.npy"))).tobytes())
+    keys = sorted(header) + ["extra"]
+    for key in data.draw(st.lists(st.sampled_from(keys), min_size=1, max_size=3, unique=True)):
+        if data.draw(st.booleans()):
+            header[key] = data.draw(JSON)
+        else:
+            header.pop(key, None)
+    text = json.dumps(header).encode()
+    blob = _rewrite(saved, "header", _npy(np.frombuffer(text, np.uint8)))
+    _load(tmp_path_factory.mktemp("h"), blob)
+
+
+DTYPE_STRS = st.sampled_from(["<f8", "<f4", "<i4", "<i8", "<u8", "|b1", "<c16", "|u1", "<U4", "|O"])
+
+
+@FUZZ
+@given(data=st.data())
+def test_replaced_members(saved, tmp_path_factory, data):
+    """A member dropped, or replaced by other values, dtypes, shapes, or a bare .npy header that
+    declares up to 2**62 entries (an oversized member: it must be refused before allocating)."""
+    member = data.draw(st.sampled_from(MEMBERS))
+    with zipfile.ZipFile(io.BytesIO(saved)) as z:
+        original = npy_format.read_array(io.BytesIO(z.read(member + ".npy")))
+    op = data.draw(st.sampled_from(["drop", "values", "dtype", "declare"]))
+    if op == "drop":
+        payload = None
+    elif op == "values":
+        arr = original.astype(np.float64 if original.dtype.kind == "f" else np.int64).copy()
+        if arr.size:
+            i = data.draw(st.integers(0, arr.size - 1))
+            arr.reshape(-1)[i] = data.draw(st.one_of(
+                st.integers(-(2**40), 2**40), st.floats(allow_nan=True)).filter(
+                lambda v: arr.dtype.kind == "f" or isinstance(v, int)))
+        payload = _npy(arr)
+    elif op == "dtype":
+        dtype = np.dtype(data.draw(DTYPE_STRS))
+        if dtype.hasobject:
+            buf = io.BytesIO()
+            np.save(buf, original.astype(object), allow_pickle=True)
+            payload = buf.getvalue()
+        else:
+            payload = _npy(original.astype(dtype))
+    else:
+        buf = io.BytesIO()
+        shape = tuple(data.draw(st.lists(st.integers(0, 2**62), min_size=0, max_size=3)))
+        descr = data.draw(DTYPE_STRS)
+        try:
+            npy_format.write_array_header_1_0(buf, {"descr": descr, "fortran_order": False,
+                                                    "shape": shape})
+        except ValueError:
+            return
+        payload = buf.getvalue() + original.tobytes()[: data.draw(st.integers(0, 64))]
+    _load(tmp_path_factory.mktemp("m"), _rewrite(saved, member, payload), same=op == "drop")
