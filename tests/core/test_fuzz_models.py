@@ -43,14 +43,24 @@ def mutated_csr(draw):
     matrix = BASE.transition_matrix if which == "tm" else BASE.observations
     arrays = _raw(matrix)
     for _ in range(draw(st.integers(1, 3))):
+        arrays = _mutate(draw, arrays)
+    return which, matrix.shape, arrays
+
+
+def _mutate(draw, arrays):
+    with warnings.catch_warnings():  # complex -> real casts warn; the cast is the point
+        warnings.simplefilter("ignore")
         k = draw(st.integers(0, 2))
         arr = arrays[k]
         op = draw(st.sampled_from(["set", "truncate", "extend", "dtype", "reverse"]))
         if op == "set" and arr.size:
             i = draw(st.integers(0, arr.size - 1))
             value = draw(HOSTILE_FLOATS if k == 0 else HOSTILE_INTS)
-            arr = arr.astype(np.float64 if k == 0 else np.int64)
-            arr[i] = value
+            try:
+                arr = arr.astype(np.float64 if k == 0 else np.int64)
+                arr[i] = value
+            except (ValueError, OverflowError, TypeError):
+                pass
         elif op == "truncate" and arr.size:
             arr = arr[: draw(st.integers(0, arr.size - 1))]
         elif op == "extend":
@@ -58,15 +68,13 @@ def mutated_csr(draw):
         elif op == "dtype":
             dtype = draw(DTYPES)
             try:
-                with warnings.catch_warnings():  # complex -> real casts warn; the cast is the point
-                    warnings.simplefilter("ignore")
-                    arr = arr.astype(dtype)
+                arr = arr.astype(dtype)
             except (ValueError, OverflowError, TypeError):
                 pass
         else:
             arr = arr[::-1].copy()
         arrays[k] = arr
-    return which, matrix.shape, arrays
+    return arrays
 
 
 def _dense_reading(shape, data, indices, indptr):
