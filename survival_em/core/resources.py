@@ -110,10 +110,10 @@ _UNITS = {"": 1, "B": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
 def parse_size(text: str) -> float:
     """``"512M"``, ``"8G"``, ``"1.5T"``, a byte count, or ``"unlimited"`` (inf), as bytes."""
-    t = str(text).strip().upper().removesuffix("IB").removesuffix("B") if str(text).strip().upper() \
-        not in ("UNLIMITED", "INF", "NONE") else "INF"
-    if t == "INF":
+    t = str(text).strip().upper()
+    if t in ("UNLIMITED", "INF", "NONE"):
         return math.inf
+    t = t.removesuffix("IB").removesuffix("B")
     match = re.fullmatch(r"(\d+(?:\.\d*)?)\s*([KMGT]?)", t)
     if not match:
         raise HorizonError(f"`--max-memory` {text!r}: expected a size like 512M, 8G or 'unlimited'")

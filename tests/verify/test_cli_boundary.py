@@ -92,6 +92,17 @@ def test_estimate_grows_with_the_horizon_and_the_check_names_it():
     check_memory(b, float("inf"), "run")  # 'unlimited' insists
 
 
+def test_the_grid_at_horizon_1500_is_refused_up_front():
+    """Once 14 minutes of work, then a failed 11 GiB allocation: the estimate for the default grid
+    (S = 196,344, A = 5, nnz = 8,900,928, O = S) at T = 1500 exceeds that single (T, S, A) table
+    and a machine of 32 GiB, so `verify` exits 2 before starting."""
+    est = estimate_run_memory(196_344, 5, 1500, 8_900_928, 196_344)
+    one_table = 1500 * 196_344 * 5 * 8
+    assert est.bytes > one_table > 11 * 2**30
+    with pytest.raises(MemoryLimitError, match="needs about 60.0 GiB"):
+        check_memory(est, 32 * 2**30, "`--horizon` 1500 on the grid")
+
+
 def test_random_build_budget_in_the_library():
     kind, opts = parse_model_spec("random:1:100000,3")
     with pytest.raises(MemoryLimitError):
