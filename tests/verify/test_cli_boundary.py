@@ -98,7 +98,7 @@ def test_the_grid_at_horizon_1500_is_refused_up_front():
     and a machine of 32 GiB, so `verify` exits 2 before starting."""
     est = estimate_run_memory(196_344, 5, 1500, 8_900_928, 196_344)
     one_table = 1500 * 196_344 * 5 * 8
-    assert est.bytes > one_table > 11 * 2**30
+    assert est.bytes > one_table > 10.9 * 2**30  # the table that failed: 10.97 GiB
     with pytest.raises(MemoryLimitError, match="needs about 60.0 GiB"):
         check_memory(est, 32 * 2**30, "`--horizon` 1500 on the grid")
 
