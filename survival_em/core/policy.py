@@ -163,14 +163,19 @@ def _check_probs(name: str, raw: np.ndarray, n_x: int, n_actions: int, atol) -> 
         )
     if p.ndim == 3 and p.shape[0] == 0:
         raise PolicyError(f"`{name}` has horizon 0: a time-varying policy needs T >= 1")
-    flat = p.ravel()
-    bad = ~np.isfinite(flat) | (flat < 0)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        idx = ", ".join(map(str, np.unravel_index(k, p.shape)))
-        raise PolicyError(f"`{name}[{idx}]` is {float(flat[k])!r}: probabilities are finite and >= 0")
-    sums = p.sum(axis=-1)
+    # Two passes over the table when it is valid (a min and the row sums, as one BLAS product,
+    # far faster than a reduction over a short last axis; NaN fails `>= 0`, +inf makes its row
+    # sum inf); the offending entry is searched for only on failure.
+    sums = (p.reshape(-1, n_actions) @ np.ones(n_actions)).reshape(p.shape[:-1])
     err = np.abs(sums - 1.0)
+    if not (p.min() >= 0 and err.max() <= atol):
+        flat = p.ravel()
+        bad = ~np.isfinite(flat) | (flat < 0)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            idx = ", ".join(map(str, np.unravel_index(k, p.shape)))
+            raise PolicyError(
+                f"`{name}[{idx}]` is {float(flat[k])!r}: probabilities are finite and >= 0")
     worst = np.unravel_index(int(np.argmax(err)), err.shape)
     if err[worst] > atol:
         idx = ", ".join(map(str, worst))
