@@ -7,8 +7,9 @@ from the sizes alone, so a command line can refuse a run that cannot fit (exit 2
 estimate) instead of failing to allocate after minutes of work. The coefficients are measured
 peaks (``tracemalloc``) of the verify pipeline on random and grid models, rounded up.
 
-:func:`available_memory` is what the process may still allocate: the smaller of the system's
-available memory and what the address-space limit (``RLIMIT_AS``) leaves.
+:func:`available_memory` is what the process may still allocate: the least of the system's
+available memory, what a cgroup (container) limit leaves and what the address-space limit
+(``RLIMIT_AS``) leaves.
 """
 
 from __future__ import annotations
@@ -99,9 +100,23 @@ def _address_space_left() -> int | None:
     return max(0, soft - used)
 
 
+def _cgroup_left() -> int | None:
+    """What a cgroup-v2 memory limit (a container's) leaves, if one is set."""
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+            current = int(fh.read().strip())
+    except (OSError, ValueError):
+        return None
+    return None if limit == "max" else max(0, int(limit) - current)
+
+
 def available_memory() -> int | None:
-    """Bytes this process may still allocate (None when it cannot be told)."""
-    found = [x for x in (_meminfo_available(), _address_space_left()) if x is not None]
+    """Bytes this process may still allocate (None when it cannot be told): the least of the
+    system's available memory, a container's cgroup limit and the address-space limit."""
+    found = [x for x in (_meminfo_available(), _cgroup_left(), _address_space_left())
+             if x is not None]
     return min(found) if found else None
 
 
