@@ -235,3 +235,15 @@ def test_bad_discounts_are_named(discount):
 def test_value_iteration_tol(tol):
     with pytest.raises(HorizonError, match="`tol`"):
         value_iteration(_model(), discount=0.9, tol=tol)
+
+
+def test_available_memory_respects_the_address_space_limit():
+    from _fuzz import memory_cap
+
+    from survival_em.core.resources import available_memory
+
+    with memory_cap(512 * 2**20):
+        inside = available_memory()
+    assert inside is not None and inside <= 512 * 2**20
+    outside = available_memory()
+    assert outside is None or outside > 0
