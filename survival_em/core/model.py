@@ -173,7 +173,7 @@ def _metadata(metadata) -> dict:
     if not isinstance(metadata, Mapping):
         raise ModelError(f"`metadata` is a {type(metadata).__name__}: expected a mapping")
     try:
-        json.dumps(metadata)
+        json.dumps(metadata, sort_keys=True)  # as save_model writes it
     except (TypeError, ValueError) as exc:  # ValueError: a circular reference
         raise ModelError(f"`metadata` is not JSON-serialisable: {exc}") from None
     return dict(metadata)

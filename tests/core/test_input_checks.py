@@ -247,3 +247,8 @@ def test_available_memory_respects_the_address_space_limit():
     assert inside is not None and inside <= 512 * 2**20
     outside = available_memory()
     assert outside is None or outside > 0
+
+
+def test_metadata_that_save_model_could_not_write_is_refused_up_front():
+    with pytest.raises(ModelError, match="not JSON-serialisable"):
+        SurvivalModel(np.eye(2)[None], [1, 1], [1, 0], metadata={1: "a", "b": 2})  # unsortable keys
