@@ -1,0 +1,173 @@
+"""Fused kernels of the gradient's forward and backward steps (private).
+
+One step of :func:`survival_em.pomdp.gradient.neg_free_energy_and_grad` reads the model's
+matrix once per direction and touches each (S, A) array once:
+
+* forward, a scatter over the rows s·A + a of P itself, shape (S·A, S), each row block into
+  its own buffer (summed after, block by block in order)::
+
+      d'(s') = Σ_{s,a} P[s·A + a, s'] · (d(s) · π(s,a))
+      dsum(s') += d'(s')                                   (the running Σₜ dₜ)
+
+  It reads P, d and π in storage order (a gather over the transpose would read π at random),
+  and skips the rows whose weight d(s)·π(s,a) is 0 (they add exact zeros).
+
+* backward, over the states s (rows s·A .. s·A + A − 1 of P, shape (S·A, S))::
+
+      q(s,a)   = r(s,a) + Σ_{s'} P[s·A + a, s'] u(s')       (q = r when there is no u)
+      acc(s,a) += d(s) · q(s,a)                              (only when asked)
+      u'(s)    = Σ_a π(s,a) q(s,a) − κ(s)
+
+The numba kernels (``@njit(nogil=True, cache=True)``, float64) run over row ranges on the
+package's thread pool; :data:`HAVE_NUMBA` is False when numba is not installed and then
+:func:`forward_step` and :func:`backward_step` compute the same formulas with numpy and
+scipy (``backend="numpy"`` forces that path; the tests compare the two). The products are
+taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
+in their order (relative differences ~1e-16 per step).
+
+CSR indices are passed as unsigned views: numba then skips the negative-index wraparound
+test on every non-zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from survival_em.core import _sparse
+from survival_em.core.model import SurvivalModel
+
+__all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step"]
+
+try:  # numba is optional: the numpy path below computes the same numbers
+    from numba import njit
+except ImportError:  # pragma: no cover - exercised only without numba
+    HAVE_NUMBA = False
+else:
+    HAVE_NUMBA = True
+
+#: The values of ``backend``: "auto" (numba when installed), "numba", "numpy".
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def resolve_backend(backend: str) -> str:
+    """``"auto"`` → ``"numba"`` when numba is importable, else ``"numpy"``; checks the name."""
+    if backend not in BACKENDS:
+        raise ValueError(f"`backend` is {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
+    if backend == "auto":
+        return "numba" if HAVE_NUMBA else "numpy"
+    if backend == "numba" and not HAVE_NUMBA:
+        raise ValueError("`backend` is 'numba' but numba is not installed: use 'auto' or 'numpy'")
+    return backend
+
+
+if HAVE_NUMBA:
+    @njit(nogil=True, cache=True)
+    def _forward_scatter(indptr, indices, data, d, pi_s, out, s0, s1, n_actions):
+        out[:] = 0.0
+        for s in range(s0, s1):
+            ds = d[s]
+            for a in range(n_actions):
+                w = ds * pi_s[s, a]
+                if w == 0.0:
+                    continue
+                i = s * n_actions + a
+                for k in range(indptr[i], indptr[i + 1]):
+                    out[indices[k]] += data[k] * w
+
+    @njit(nogil=True, cache=True)
+    def _sum_into(parts, out, dsum):
+        n = out.shape[0]
+        for i in range(n):
+            x = 0.0
+            for b in range(parts.shape[0]):
+                x += parts[b, i]
+            out[i] = x
+            dsum[i] += x
+
+    @njit(nogil=True, cache=True)
+    def _backward_states(indptr, indices, data, u, has_u, reward, pi_s, kappa, d_t, acc,
+                         want_acc, u_out, s0, s1, n_actions):
+        for s in range(s0, s1):
+            tot = 0.0
+            for a in range(n_actions):
+                i = s * n_actions + a
+                y = 0.0
+                if has_u:
+                    for k in range(indptr[i], indptr[i + 1]):
+                        y += data[k] * u[indices[k]]
+                q = y + reward[s, a]
+                if want_acc:
+                    acc[s, a] += d_t[s] * q
+                tot += pi_s[s, a] * q
+            u_out[s] = tot - kappa[s]
+
+
+def _unsigned(a: np.ndarray) -> np.ndarray:
+    return a.view(np.uint32 if a.dtype == np.int32 else np.uint64)
+
+
+def _run(ranges, fn) -> None:
+    """``fn(lo, hi)`` for each range, on the package's thread pool when there are several."""
+    if len(ranges) == 1:
+        fn(*ranges[0])
+        return
+    pool = _sparse._pool()
+    for f in [pool.submit(fn, lo, hi) for lo, hi in ranges]:
+        f.result()
+
+
+def _ranges(starts) -> list:
+    return [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+
+
+def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.ndarray,
+                 dsum: np.ndarray, backend: str) -> None:
+    """``out = Σ_{s,a} P(·|s,a) d(s) π(s,a)`` and ``dsum += out`` (``backend``: "numba" or
+    "numpy", resolved by :func:`resolve_backend`)."""
+    if backend == "numpy":
+        out[:] = _sparse.matvec(model._forward_op, (d[:, None] * pi_s).reshape(-1))
+        dsum += out
+        return
+    op = model._backward_op
+    m = op.matrix
+    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    n_actions = model.n_actions
+    ranges = [(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)]
+    parts = np.empty((len(ranges), model.n_states))
+
+    def fn(s0, s1):
+        k = next(b for b, r in enumerate(ranges) if r[0] == s0)
+        _forward_scatter(indptr, indices, data, d, pi_s, parts[k], s0, s1, n_actions)
+
+    _run(ranges, fn)
+    _sum_into(parts, out, dsum)
+
+
+def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, kappa: np.ndarray,
+                  d_t: np.ndarray | None, acc: np.ndarray | None, u_out: np.ndarray,
+                  backend: str) -> None:
+    """``q = r + P u`` (``q = r`` when ``u`` is None), ``acc += d_t[:, None]·q`` (when ``acc``
+    is given) and ``u_out = Σ_a π q − κ``."""
+    if backend == "numpy":
+        q = model.reward.copy() if u is None else _sparse.matvec(
+            model._backward_op, u).reshape(model.n_states, model.n_actions) + model.reward
+        if acc is not None:
+            acc += d_t[:, None] * q
+        u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
+        return
+    op = model._backward_op
+    m = op.matrix
+    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    n_actions = model.n_actions
+    has_u = u is not None
+    u_arg = u if has_u else u_out  # never read when has_u is False
+    want_acc = acc is not None
+    acc_arg = acc if want_acc else pi_s  # never written when want_acc is False
+    d_arg = d_t if want_acc else kappa
+    reward = model.reward
+
+    def fn(s0, s1):
+        _backward_states(indptr, indices, data, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
+                         want_acc, u_out, s0, s1, n_actions)
+
+    _run([(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)], fn)
