@@ -15,6 +15,10 @@ truncation; the time includes those resets. Best of ``--repeats`` runs (seeds
 * FrozenLake-v1 (4x4, slippery: 16 states, 4 actions) through ``gymnasium.make``
   and its unwrapped env.
 
+* SurvivalVectorEnv (``survival_em.rl.vector_env``) over ``--num-envs`` copies of the paper
+  grid: ``--steps // num_envs`` batched steps of seeded random actions, counted as
+  ``num_envs`` environment steps each (autoreset included).
+
 The ratio columns divide by FrozenLake's steps/s (made, and unwrapped).
 """
 
@@ -28,6 +32,7 @@ import gymnasium
 import numpy as np
 
 import survival_em.rl.env as senv
+from survival_em.rl.vector_env import SurvivalVectorEnv
 from survival_em.worlds.random_models import random_model
 
 
@@ -45,11 +50,26 @@ def steps_per_second(env, n_steps: int, seed: int) -> tuple[float, float]:
     return n_steps / (time.perf_counter() - t0), n_steps / episodes
 
 
+def vector_steps_per_second(env, n_steps: int, seed: int) -> tuple[float, float]:
+    """Environment steps/s of ``n_steps // num_envs`` batched steps, and the mean episode length."""
+    n = env.num_envs
+    batches = max(1, n_steps // n)
+    actions = np.random.default_rng(seed).integers(env.single_action_space.n, size=(batches, n))
+    env.reset(seed=seed)
+    episodes = n
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        episodes += int(np.count_nonzero(terminated | truncated))
+    return batches * n / (time.perf_counter() - t0), batches * n / episodes
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200_000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-envs", type=int, default=256)
     args = parser.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -66,12 +86,19 @@ def main(argv=None) -> None:
         ("PaperGrid-v0, gymnasium.make (index)", grid_env),
         ("SurvivalEnv 16-state random POMDP", senv.SurvivalEnv(small)),
     ]
+    cases.append((f"SurvivalVectorEnv paper grid, N = {args.num_envs}",
+                  SurvivalVectorEnv(grid, args.num_envs)))
+
+    def run(env, n_steps, seed):
+        fn = vector_steps_per_second if isinstance(env, SurvivalVectorEnv) else steps_per_second
+        return fn(env, n_steps, seed)
+
     for _, env in cases:  # warm the model's cached samplers outside the timing
-        steps_per_second(env, 1000, args.seed)
+        run(env, 1000, args.seed)
     best = [(0.0, 0.0)] * len(cases)
     for r in range(args.repeats):  # interleaved, so background load hits every row alike
         for i, (_, env) in enumerate(cases):
-            best[i] = max(best[i], steps_per_second(env, args.steps, args.seed + r))
+            best[i] = max(best[i], run(env, args.steps, args.seed + r))
     results = [(name, *b) for (name, _), b in zip(cases, best, strict=True)]
     made, raw = results[0][1], results[1][1]
 

@@ -1,13 +1,19 @@
 """A Gymnasium environment for any :class:`~survival_em.core.model.SurvivalModel`.
 
-The environment is a thin loop around :mod:`survival_em.rl.simulate`: every random
-draw (s₀, o, A_{t+1}, s') is one call of :func:`~survival_em.rl.simulate.sample_initial`,
-:func:`~survival_em.rl.simulate.sample_observations`,
-:func:`~survival_em.rl.simulate.sample_survives` or
-:func:`~survival_em.rl.simulate.sample_next`, which read the model's own arrays
-(``initial``, ``observations``, ``survival``, ``transition_matrix``). There is
-no second implementation of the dynamics, so an episode follows exactly the
-process whose exact values :func:`survival_em.evaluate` computes.
+Every random draw reads the model's own arrays: s₀ comes from
+:func:`~survival_em.rl.simulate.sample_initial` (``initial``), and a step draws
+A_{t+1}, s' and o' exactly as :func:`~survival_em.rl.simulate.sample_survives`,
+:func:`~survival_em.rl.simulate.sample_next` and
+:func:`~survival_em.rl.simulate.sample_observations` do: a uniform u < p(s[, a]) for
+survival, and the inverse CDF of the row (the first k with ``row_cum[k] > u·row_cum[-1]``,
+``row_cum`` the model's own per-row running sums ``_transition_cumsum`` /
+``_observation_cumsum``, no renormalised copy). For speed (a step is a few
+microseconds, about FrozenLake's) the step does this in plain Python: the row's slices of
+those arrays are read once into Python lists (the same float64 numbers, cached per row,
+at most 2¹⁸ rows), uniforms come from ``np_random`` in blocks of 1024, and
+``bisect_right`` finds k. So an episode follows exactly the process whose exact values
+:func:`survival_em.evaluate` computes (the tests compare frequencies and survival curves
+with them).
 
 One step from (sₜ, oₜ) under aₜ::
 
@@ -42,6 +48,7 @@ from __future__ import annotations
 
 import functools
 import operator
+from bisect import bisect_right
 from typing import Any
 
 import gymnasium
@@ -49,7 +56,7 @@ import numpy as np
 from gymnasium import spaces
 
 from survival_em.core.model import SurvivalModel
-from survival_em.rl.simulate import sample_initial, sample_next, sample_observations, sample_survives
+from survival_em.rl.simulate import sample_initial
 
 __all__ = [
     "SurvivalEnv",
@@ -70,6 +77,10 @@ MAX_EPISODE_STEPS = 10_000
 #: Number of s₀ drawn per call of ``sample_initial`` (one call costs O(S): for the
 #: 196,344-state grid about 1 ms, so a draw per reset would dominate short episodes).
 _INITIAL_BATCH = 256
+#: Uniforms drawn per call of ``np_random.random`` by the step (one call costs ~1 µs).
+_UNIFORM_BATCH = 1024
+#: The per-row caches of :class:`SurvivalEnv` are cleared when they hold this many rows.
+_ROW_CACHE_MAX = 1 << 18
 _OBSERVATION_MODES = ("index", "tuple")
 
 
@@ -140,9 +151,9 @@ class SurvivalEnv(gymnasium.Env):
     again before :meth:`reset` raises ``gymnasium.error.ResetNeeded``.
 
     The s₀ draws come from :func:`~survival_em.rl.simulate.sample_initial` in
-    batches of 256 (one call costs O(S)); a seeded reset, or a new
-    ``np_random``, discards the batch, so everything after ``reset(seed=k)`` is
-    a function of ``k`` and the actions alone.
+    batches of 256 (one call costs O(S)) and the step's uniforms in blocks of 1024; a
+    seeded reset, or a new ``np_random``, discards both, so everything after
+    ``reset(seed=k)`` is a function of ``k`` and the actions alone.
     """
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
@@ -175,9 +186,12 @@ class SurvivalEnv(gymnasium.Env):
             self.observation_space = spaces.Discrete(model.n_observations)
         self._n_actions = model.n_actions
         self._reward = model.reward
-        # One-element buffers handed to simulate's functions (no per-step allocation).
-        self._s_buf = np.zeros(1, dtype=np.int64)
-        self._a_buf = np.zeros(1, dtype=np.int64)
+        # Per-row caches of the model's own arrays, as Python lists (module docstring).
+        self._rows: dict[int, tuple] = {}  # s*A + a -> (row_cum, next states, total, r, p)
+        self._obs_rows: dict[int, tuple] = {}  # s -> (row_cum, observations, total)
+        self._uniforms: list[float] = []
+        self._uniform_pos = 0
+        self._uniform_rng = None
         self._initial_batch = np.empty(0, dtype=np.int64)
         self._initial_pos = 0
         self._initial_rng = None
@@ -208,9 +222,10 @@ class SurvivalEnv(gymnasium.Env):
             s = self._checked_state(options["state"])
         else:
             s = self._draw_initial(rng, reseeded=seed is not None)
-        self._s_buf[0] = s
+        if seed is not None:
+            self._uniform_rng = None  # everything after reset(seed=k) is a function of k
         self._state = s
-        self._obs = int(sample_observations(self.model, self._s_buf, rng)[0])
+        self._obs = self._draw_observation(s)
         self._running, self._last_action = True, None
         return self._observation(), {"state": s, "alive": True}
 
@@ -246,16 +261,19 @@ class SurvivalEnv(gymnasium.Env):
         if not self._running:
             raise gymnasium.error.ResetNeeded(
                 "step() called with no episode running: call reset() first (after a termination too)")
-        rng = self._np_random
-        s_buf, a_buf, model = self._s_buf, self._a_buf, self.model
-        s_buf[0] = s = self._state
-        a_buf[0] = self._last_action = a
-        reward = float(self._reward[s, a])
-        alive = bool(sample_survives(model, s_buf, a_buf, rng)[0])
-        if alive:
-            s_next = sample_next(model, s_buf, a_buf, rng)
-            self._obs = int(sample_observations(model, s_next, rng)[0])
-            self._state = s = int(s_next[0])
+        s = self._state
+        self._last_action = a
+        row = s * self._n_actions + a
+        entry = self._rows.get(row)
+        if entry is None:
+            entry = self._row_entry(s, a)
+        cum, targets, total, reward, p = entry
+        alive = self._uniform() < p  # sample_survives
+        if alive:  # sample_next, then sample_observations
+            k = bisect_right(cum, self._uniform() * total)
+            s = targets[k if k < len(cum) else len(cum) - 1]
+            self._obs = self._draw_observation(s)
+            self._state = s
         else:
             self._running = False
         obs = self._obs if self._obs_tuples is None else self._obs_tuples[self._obs]
@@ -286,6 +304,47 @@ class SurvivalEnv(gymnasium.Env):
                       f"{'alive' if alive else 'dead'}\n"
 
     # -- helpers ----------------------------------------------------------------------------
+    def _uniform(self) -> float:
+        """The next U(0, 1) of ``np_random`` (drawn in blocks; a new generator starts a block)."""
+        pos = self._uniform_pos
+        if pos >= len(self._uniforms) or self._np_random is not self._uniform_rng:
+            self._uniform_rng = self.np_random
+            self._uniforms = self._uniform_rng.random(_UNIFORM_BATCH).tolist()
+            pos = 0
+        self._uniform_pos = pos + 1
+        return self._uniforms[pos]
+
+    def _row_entry(self, s: int, a: int) -> tuple:
+        """Row s*A + a of the model's arrays: its running sums, successors, total, r, p."""
+        if len(self._rows) >= _ROW_CACHE_MAX:
+            self._rows.clear()
+        model = self.model
+        tm = model.transition_matrix
+        row = s * self._n_actions + a
+        r0, r1 = int(tm.indptr[row]), int(tm.indptr[row + 1])
+        cum = model._transition_cumsum[r0:r1].tolist()
+        surv = model.survival
+        p = float(surv[s, a] if surv.ndim == 2 else surv[s])
+        entry = (cum, tm.indices[r0:r1].tolist(), cum[-1], float(self._reward[s, a]), p)
+        self._rows[row] = entry
+        return entry
+
+    def _draw_observation(self, s: int) -> int:
+        """o ~ P(· | s) by the inverse CDF of the model's row (o = s when fully observed)."""
+        obs = self.model.observations
+        if obs is None:
+            return s
+        entry = self._obs_rows.get(s)
+        if entry is None:
+            if len(self._obs_rows) >= _ROW_CACHE_MAX:
+                self._obs_rows.clear()
+            r0, r1 = int(obs.indptr[s]), int(obs.indptr[s + 1])
+            cum = self.model._observation_cumsum[r0:r1].tolist()
+            entry = self._obs_rows[s] = (cum, obs.indices[r0:r1].tolist(), cum[-1])
+        cum, labels, total = entry
+        k = bisect_right(cum, self._uniform() * total)
+        return labels[k if k < len(cum) else len(cum) - 1]
+
     def _observation(self):
         return self._obs if self._obs_tuples is None else self._obs_tuples[self._obs]
 
