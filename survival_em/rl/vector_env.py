@@ -3,12 +3,14 @@
 Each copy follows exactly the rules of :class:`~survival_em.rl.env.SurvivalEnv` (the same
 reward, termination and observation), and every draw of a step is one batched call of
 :mod:`survival_em.rl.simulate` over the copies that need it, reading the model's own arrays
-(``initial``, ``observations``, ``survival``, the row CDFs of ``transition_matrix``)::
+(``initial``, ``observations``, ``survival``, the row CDFs of ``transition_matrix``), by
+the rules of ``sample_initial``, ``sample_survives``, ``sample_next`` and
+``sample_observations`` (the last two by a vectorised binary search for the same index)::
 
     rₜ       = model.reward[sₜ, aₜ] = log P(A_{t+1} = 1 | sₜ[, aₜ])       (every copy)
     A_{t+1} ~ Bernoulli(p(sₜ[, aₜ]))                                     (sample_survives)
     dead  → terminated; the observation stays oₜ and info["state"] stays sₜ
-    alive → sₜ₊₁ ~ P(· | sₜ, aₜ), oₜ₊₁ ~ P(· | sₜ₊₁)                     (sample_next, sample_observations)
+    alive → sₜ₊₁ ~ P(· | sₜ, aₜ), oₜ₊₁ ~ P(· | sₜ₊₁)                     (inverse CDF of the rows)
 
 Autoreset follows Gymnasium 1.x's default, ``AutoresetMode.NEXT_STEP``
 (``metadata["autoreset_mode"]``): the step after a copy terminated or was truncated resets
@@ -37,9 +39,29 @@ from gymnasium.vector.utils import batch_space
 
 from survival_em.core.model import SurvivalModel
 from survival_em.rl.env import InvalidActionError
-from survival_em.rl.simulate import sample_initial, sample_next, sample_observations, sample_survives
+from survival_em.rl.simulate import sample_initial, sample_survives
 
 __all__ = ["SurvivalVectorEnv"]
+
+
+def _inverse_cdf(row_cum: np.ndarray, indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray,
+                 rng: np.random.Generator) -> np.ndarray:
+    """One draw from each CSR row in ``rows``: the rule of ``simulate.sample_next`` (the first
+    k in [start, stop) with ``row_cum[k] > u·row_cum[stop − 1]``, else stop − 1), found by a
+    vectorised binary search (log₂ of the widest row iterations, not its width)."""
+    lo = indptr[rows].astype(np.int64)
+    hi = indptr[rows + 1].astype(np.int64) - 1
+    target = rng.random(rows.size) * row_cum[hi]
+    while True:
+        open_ = lo < hi
+        if not open_.any():
+            break
+        mid = (lo + hi) // 2
+        right = open_ & (row_cum[mid] <= target)
+        left = open_ & ~right
+        lo[right] = mid[right] + 1
+        hi[left] = mid[left]
+    return indices[lo].astype(np.int64)
 
 
 class SurvivalVectorEnv(VectorEnv):
@@ -64,7 +86,9 @@ class SurvivalVectorEnv(VectorEnv):
     ``reset(seed, options)`` resets every copy; ``options={"state": s}`` (an int or an
     int array (N,)) starts the copies in those states (o₀ is still drawn). ``step(actions)``
     takes an int array (N,) in ``0 .. A − 1``; bad actions raise
-    :class:`~survival_em.rl.env.InvalidActionError` naming the copy and the value.
+    :class:`~survival_em.rl.env.InvalidActionError` naming the copy and the value. The
+    autoreset's s₀ come from blocks of max(4N, 256) ``sample_initial`` draws (one call
+    costs O(S)); everything after ``reset(seed=k)`` is a function of k and the actions.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -93,6 +117,8 @@ class SurvivalVectorEnv(VectorEnv):
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._started = False
+        self._initial_block = np.empty(0, dtype=np.int64)
+        self._initial_pos = 0
 
     # -- Gymnasium API ----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -110,10 +136,11 @@ class SurvivalVectorEnv(VectorEnv):
             self._states[:] = self._checked_states(options["state"])
         else:
             self._states[:] = sample_initial(self.model, n, rng)
-        self._obs[:] = sample_observations(self.model, self._states, rng)
+        self._obs[:] = self._draw_observations(self._states)
         self._elapsed[:] = 0
         self._autoreset[:] = False
         self._started = True
+        self._initial_block, self._initial_pos = np.empty(0, dtype=np.int64), 0
         return self._obs.copy(), self._info(np.ones(n, dtype=bool))
 
     def step(self, actions):
@@ -142,21 +169,45 @@ class SurvivalVectorEnv(VectorEnv):
             terminated[going] = ~lives
             moved = going[lives]
             if moved.size:
-                s_next = sample_next(model, s[lives], a[lives], rng)
+                s_next = self._draw_next(s[lives], a[lives])
                 self._states[moved] = s_next
-                self._obs[moved] = sample_observations(model, s_next, rng)
+                self._obs[moved] = self._draw_observations(s_next)
             self._elapsed[going] += 1
             if self.max_episode_steps is not None:
                 truncated[going] = self._elapsed[going] >= self.max_episode_steps
         if restart.size:
-            s0 = sample_initial(model, restart.size, rng)
+            s0 = self._draw_initial(restart.size)
             self._states[restart] = s0
-            self._obs[restart] = sample_observations(model, s0, rng)
+            self._obs[restart] = self._draw_observations(s0)
             self._elapsed[restart] = 0
         self._autoreset = terminated | truncated
         return self._obs.copy(), rewards, terminated, truncated, self._info(alive)
 
     # -- helpers ----------------------------------------------------------------------------
+    def _draw_next(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        tm = self.model.transition_matrix
+        return _inverse_cdf(self.model._transition_cumsum, tm.indptr, tm.indices,
+                            states * self.model.n_actions + actions, self.np_random)
+
+    def _draw_observations(self, states: np.ndarray) -> np.ndarray:
+        obs = self.model.observations
+        if obs is None:
+            return states.copy()
+        return _inverse_cdf(self.model._observation_cumsum, obs.indptr, obs.indices, states,
+                            self.np_random)
+
+    def _draw_initial(self, n: int) -> np.ndarray:
+        """``n`` draws of s₀ from a block of ``sample_initial`` draws (one call costs O(S), so
+        the autoreset takes them from blocks of max(4N, 256), refilled when short; a reset
+        discards the block)."""
+        if self._initial_pos + n > self._initial_block.size:
+            size = max(4 * self.num_envs, 256, n)
+            self._initial_block = sample_initial(self.model, size, self.np_random)
+            self._initial_pos = 0
+        out = self._initial_block[self._initial_pos:self._initial_pos + n]
+        self._initial_pos += n
+        return out
+
     def _info(self, alive: np.ndarray) -> dict[str, np.ndarray]:
         mask = np.ones(self.num_envs, dtype=bool)
         return {"state": self._states.copy(), "_state": mask, "alive": alive, "_alive": mask.copy()}
