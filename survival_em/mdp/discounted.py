@@ -3,7 +3,8 @@
     V = r_π + γ P_π V,      r_π(s) = Σ_a π(a|s) log p(s,a),
 
 solved directly (SuperLU) for small models and by BiCGSTAB with iterative refinement for
-large ones, with an a-posteriori error bound ‖r_π − (I − γP_π)V‖_∞ / (1 − γρ); or the sum
+large ones (matrix-free: each product is one threaded pass over the model's matrix, P_π is
+not built), with an a-posteriori error bound ‖r_π − (I − γP_π)V‖_∞ / (1 − γρ); or the sum
 truncated at a horizon T by backward induction (:func:`discounted_value`). The paper's
 agent optimises this return with γ = 0.95 (:data:`DEFAULT_DISCOUNT`).
 """
@@ -96,9 +97,26 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
     return DiscountedValue(float(model.initial @ v), v, 0.0, 0.0, horizon, "backward")
 
 
-def _solve_discounted(m: sp.csr_array, r_pi: np.ndarray, target: float, method: str,
+def _operator(model: SurvivalModel, probs: np.ndarray, gamma: float) -> spla.LinearOperator:
+    """(I − γP_π) as a matrix-free operator: v ↦ v − γ Σ_a π(a|s) Σ_{s'} P(s'|s,a) v(s'), one
+    threaded pass over the model's own (S·A, S) matrix (P_π is never built)."""
+    n = model.n_states
+
+    def apply(v):
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        out = np.einsum("sa,sa->s", probs, bk.expected_next(model, np.ascontiguousarray(v)))
+        out *= -gamma
+        out += v
+        return out
+
+    return spla.LinearOperator((n, n), matvec=apply, dtype=np.float64)
+
+
+def _solve_discounted(m, r_pi: np.ndarray, target: float, method: str,
                       guess: np.ndarray | None) -> tuple[np.ndarray, float]:
-    """Solve (I − γP_π)V = r_π until ‖residual‖_∞ ≤ ``target`` (refining); return V and it."""
+    """Solve (I − γP_π)V = r_π until ‖residual‖_∞ ≤ ``target`` (refining); return V and it.
+
+    ``m`` is the CSR matrix (``"direct"``) or the operator of :func:`_operator`."""
     if method == "direct":
         lu = spla.splu(sp.csc_array(m))
         solve = lu.solve
@@ -190,10 +208,14 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         method = "direct" if model.n_states <= DIRECT_SOLVE_MAX_STATES else "iterative"
     probs = state_policy_at(model, pol, 0)
     r_pi = np.einsum("sa,sa->s", probs, model.reward)
-    p_pi = _policy_matrix(model, probs)
-    rho = float(np.max(p_pi.sum(axis=1)))
+    # ρ = max_s Σ_a π(a|s) Σ_{s'} P(s'|s,a), the largest row sum of P_π
+    row_sums = np.asarray(model.transition_matrix.sum(axis=1)).reshape(model.n_states, model.n_actions)
+    rho = float(np.max(np.einsum("sa,sa->s", probs, row_sums)))
     factor = 1.0 / (1.0 - gamma * rho)
-    m = sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * p_pi)
+    if method == "direct":
+        m = sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * _policy_matrix(model, probs))
+    else:
+        m = _operator(model, probs, gamma)
     if guess is not None and np.shape(guess) != (model.n_states,):
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     v, err = _solve_discounted(m, r_pi, tol / factor, method, guess)
