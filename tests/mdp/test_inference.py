@@ -124,6 +124,7 @@ def test_one_state_survival_is_p_to_the_t(p):
     assert_allclose(ev.mean_lifetime, sum(p**t for t in range(1, horizon + 1)), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_horizon_1e5_and_survival_1e300_stay_finite_and_exact():
     # Two states swapping deterministically, one nearly lethal: the closed form is
     # log S(T) = ceil(T/2) log p₀ + floor(T/2) log p₁ from s₀ = 0.

@@ -219,6 +219,7 @@ def test_controller_em_satisfies_c4_and_c5(seed):
                     result.history[-1].kl_to_posterior, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_two_node_controller_beats_every_memoryless_policy_where_memory_helps():
     # Sanity, not a theorem (EM finds local optima): on the cue-corridor world the best
     # memoryless T·J_T (every deterministic memoryless policy, and memoryless gradient EM)

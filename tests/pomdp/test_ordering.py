@@ -32,6 +32,7 @@ def _values(order, objective):
     return np.array([getattr(lv, objective) for lv in order.levels])
 
 
+@pytest.mark.slow
 def test_tiger_levels_have_their_closed_forms_where_there_is_one(tiger_order):
     q, listen, tiger = TIGER["accuracy"], TIGER["listen"], TIGER["tiger"]
     det = tiger_order.level("deterministic memoryless")
@@ -92,6 +93,7 @@ def test_the_product_chain_enumeration_is_every_deterministic_controller():
     assert_allclose([chain.expected_log_reward, chain.log_survival], [best_j, best_s], **TOL)
 
 
+@pytest.mark.slow
 def test_aliased_rooms_memoryless_level_is_the_stochastic_optimum_and_two_nodes_reach_the_belief():
     horizon = 10
     order = policy_class_ordering(aliased_pomdp(), horizon, seeds=(0,), em_iterations=30)
@@ -109,12 +111,14 @@ def test_aliased_rooms_memoryless_level_is_the_stochastic_optimum_and_two_nodes_
     assert order.residual <= 1e-10
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_pomdps_respect_the_ordering(seed):
     order = policy_class_ordering(random_model(seed, 3, 2, 2), 5, seeds=(seed,), em_iterations=8)
     assert order.residual <= 1e-10
 
 
+@pytest.mark.slow
 def test_observations_that_identify_the_state_close_the_belief_gap():
     model = random_model(4, 3, 2)  # o = s
     order = policy_class_ordering(model, 4, seeds=(0,), em_iterations=5)

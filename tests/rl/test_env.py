@@ -254,6 +254,7 @@ def test_simulated_survival_curve_of_pomdp_lies_in_dkw_band(which):
     assert exact[1] < 0.95 and exact[-1] > 0.02  # S(t) spans (0, 1): the band constrains it
 
 
+@pytest.mark.slow
 def test_simulated_survival_curve_of_paper_grid_lies_in_dkw_band(grid):
     policy = se.observation_policy(grid, np.full((grid.n_observations, 5), 0.2))
     exact = _assert_in_dkw_band(grid, policy, SurvivalEnv(grid), horizon=60,

@@ -302,6 +302,7 @@ def _grid_arg() -> str:
     return ",".join(f"{k}={v}" for k, v in SMALL.items())
 
 
+@pytest.mark.slow
 def test_cli_writes_the_table_and_the_figures(tmp_path, capsys):
     from survival_em.rl.bench import CSV_COLUMNS, main
 

@@ -541,6 +541,7 @@ def test_grid_lifetime_stats_rejects_other_models_and_bad_caps(small_grid):
             grid_lifetime_stats(small_grid, uniform_policy(small_grid), 3, max_count=bad)
 
 
+@pytest.mark.slow
 def test_default_grid_uniform_policy_smoke():
     grid = paper_grid()
     st = grid_lifetime_stats(grid, uniform_policy(grid), 60, max_count=5)

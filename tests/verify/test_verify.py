@@ -11,6 +11,7 @@ from survival_em.verify.cli import main
 from survival_em.worlds.random_models import random_model
 
 
+@pytest.mark.slow
 def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     report = tmp_path / "out" / "report.json"
     code = main(["--model", "random:3:6,3", "--horizon", "8", "--random-models", "3",
@@ -28,6 +29,7 @@ def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     assert sorted(p.name for p in report.parent.iterdir()) == ["report.json"]
 
 
+@pytest.mark.slow
 def test_saved_model_is_accepted(tmp_path, capsys):
     path = save_model(random_model(5, 4, 2, 3), tmp_path / "m.npz")
     assert main(["--model", str(path), "--horizon", "5", "--random-models", "2", "--quiet"]) == 0

@@ -123,6 +123,7 @@ def cases(src, u: int):
 
 
 # -- sizes, start, labels ------------------------------------------------------------------
+@pytest.mark.slow
 def test_default_grid_has_the_specs_counts(grid):
     assert grid.n_states == 9 * 72 * 101 * 3 == 196_344
     assert grid.n_actions == 5

@@ -22,6 +22,7 @@ def uniform_eval(grid):
     return evaluate(grid, uniform_policy(grid), HORIZON)
 
 
+@pytest.mark.slow
 def test_uniform_policy_median_lifetime_is_13(uniform_eval):
     # The spec's fact (and errata E6: the paper's "not longer than 25 steps").
     assert uniform_eval.median_lifetime == 13
