@@ -207,7 +207,9 @@ def _monotone(values: list[float]) -> bool:
 
 
 def _em_loop(model: SurvivalModel, horizon: int, probs: np.ndarray, iterations: int, tol: float):
-    history: list[ObservationEMRecord] = []
+    # log P(Ā_T | π^{k+1}) of record k is the E-step value of iteration k + 1 (the same forward
+    # recursion), so only the last record needs its own evaluation.
+    steps: list[tuple[int, float, float]] = []
     converged = False
     for k in range(iterations):
         pol = Policy(probs, "observation", model.n_actions)
@@ -218,12 +220,15 @@ def _em_loop(model: SurvivalModel, horizon: int, probs: np.ndarray, iterations: 
         new[seen] = np.exp(log_n[seen] - log_z[seen, None])
         new.flags.writeable = False
         change = float(np.max(np.abs(new - probs)))
-        after = evaluate(model, Policy(new, "observation", model.n_actions), horizon).log_survival
-        history.append(ObservationEMRecord(k, log_before, after, change))
+        steps.append((k, log_before, change))
         probs = new
         if change <= tol:
             converged = True
             break
+    last = evaluate(model, Policy(probs, "observation", model.n_actions), horizon).log_survival
+    afters = [b for _, b, _ in steps[1:]] + [last]
+    history = [ObservationEMRecord(k, before, after, change)
+               for (k, before, change), after in zip(steps, afters, strict=True)]
     values = [history[0].e_step_value] + [r.log_survival for r in history]
     return probs, history, converged, _monotone(values)
 
