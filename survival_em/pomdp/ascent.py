@@ -4,15 +4,27 @@ Shared by the memoryless policies (:mod:`survival_em.pomdp.gradient_em`) and the
 controllers (:mod:`survival_em.pomdp.fsc`): a policy family is a :class:`_Family` (its exact
 value-and-gradient, its policy and its evaluation), and :func:`_lbfgs_ascent` climbs it from the
 warm start θ^k in visit-scaled rounds, recording the −F trace and whether it ended below its start.
+
+L-BFGS-B's own step (scipy's ``setulb``) calls BLAS on (m, m) and length-n arrays; a threaded
+OpenBLAS wakes its threads for each of those tiny calls, which on a busy 2-core machine cost
+9 ms per call for n = 24 (0.3 ms with one BLAS thread). So the ascent runs with BLAS limited
+to one thread (``threadpoolctl``, when installed); the value and gradient run on the package's
+own thread pool, which BLAS does not use, so nothing is lost for large models.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize
+
+try:  # optional: limits BLAS threads during L-BFGS-B (module docstring)
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover - without threadpoolctl the ascent runs unchanged
+    threadpool_limits = None
 
 from survival_em.pomdp.gradient import (
     _ROUND_ITERATIONS,
@@ -35,6 +47,13 @@ def _inner_options(inner: Mapping[str, Any] | None, **kwargs) -> dict:
         opts.update(inner)
     opts.update({k: v for k, v in kwargs.items() if v is not None})
     return opts
+
+
+def _one_blas_thread():
+    """A context limiting BLAS to one thread (a no-op without threadpoolctl)."""
+    if threadpool_limits is None:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.ndarray,
@@ -85,11 +104,12 @@ def _lbfgs_ascent(fun: Callable[[np.ndarray, bool], NegFreeEnergy], theta: np.nd
             seen[:] = [(x.copy(), res)]
             return -res.value, -(res.grad / w).ravel()
 
-        out = minimize(objective, np.zeros(theta.size), jac=True, method="L-BFGS-B",
-                       callback=lambda intermediate_result: trace.append(-intermediate_result.fun),
-                       options={"maxiter": min(maxiter - iterations, round_limit),
-                                "maxfun": maxfun - evaluations,
-                                "gtol": gtol / float(np.max(w)), "ftol": ftol})
+        with _one_blas_thread():
+            out = minimize(objective, np.zeros(theta.size), jac=True, method="L-BFGS-B",
+                           callback=lambda intermediate_result: trace.append(-intermediate_result.fun),
+                           options={"maxiter": min(maxiter - iterations, round_limit),
+                                    "maxfun": maxfun - evaluations,
+                                    "gtol": gtol / float(np.max(w)), "ftol": ftol})
         iterations += int(out.nit)
         evaluations += int(out.nfev)
         message = str(out.message)
