@@ -69,6 +69,7 @@ def test_default_run_on_the_paper_grid_exits_zero():
     assert " 0 failed" in proc.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_class", ["memoryless", "belief", "fsc:1"])
 def test_pomdp_rows_pass_for_each_policy_class(policy_class, capsys):
     code = main(["--model", "random:4:4,2", "--horizon", "4", "--random-models", "2",

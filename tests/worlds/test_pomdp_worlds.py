@@ -89,6 +89,7 @@ def test_noisy_grid_observation_matrix_swaps_a_and_b_with_probability_q():
         noisy_grid_pomdp(1.5)
 
 
+@pytest.mark.slow
 def test_noisy_grid_ordering_is_strict_for_both_objectives():
     horizon = 6
     order = policy_class_ordering(noisy_grid_pomdp(0.25), horizon, seeds=(0,), em_iterations=5)
