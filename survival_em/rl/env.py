@@ -8,7 +8,7 @@ A_{t+1}, s' and o' exactly as :func:`~survival_em.rl.simulate.sample_survives`,
 survival, and the inverse CDF of the row (the first k with ``row_cum[k] > u·row_cum[-1]``,
 ``row_cum`` the model's own per-row running sums ``_transition_cumsum`` /
 ``_observation_cumsum``, no renormalised copy). For speed (a step is a few
-microseconds, about FrozenLake's) the step does this in plain Python: the row's slices of
+microseconds once its rows are cached) the step does this in plain Python: the row's slices of
 those arrays are read once into Python lists (the same float64 numbers, cached per row,
 at most 2¹⁸ rows), uniforms come from ``np_random`` in blocks of 1024, and
 ``bisect_right`` finds k. So an episode follows exactly the process whose exact values
