@@ -58,8 +58,8 @@ Cost: T−1 forward steps and T backward steps, each one pass over the model's m
 over each (S, A) array (the fused kernels of :mod:`survival_em.pomdp._kernels`; the
 numpy / scipy path, ``backend="numpy"``, computes the same formulas), and the (T, S)
 table of dₜ in memory. On the paper grid at T = 100, measured on a heavily shared 2-core
-machine (``benchmarks/bench_gradient.py``, one run, rows interleaved): 0.85x the plain
-stacked-CSR value-iteration loop with the kernels, 1.20x with numpy (at T = 30: 0.43–0.65x).
+machine (``benchmarks/bench_gradient.py``, two runs, rows interleaved): 0.85–0.96x the plain
+stacked-CSR value-iteration loop with the kernels, 1.20–1.93x with numpy.
 
 Gauge
 -----
