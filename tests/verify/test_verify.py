@@ -11,6 +11,7 @@ from survival_em.verify.cli import main
 from survival_em.worlds.random_models import random_model
 
 
+@pytest.mark.slow
 def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     report = tmp_path / "out" / "report.json"
     code = main(["--model", "random:3:6,3", "--horizon", "8", "--random-models", "3",
@@ -28,6 +29,7 @@ def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     assert sorted(p.name for p in report.parent.iterdir()) == ["report.json"]
 
 
+@pytest.mark.slow
 def test_saved_model_is_accepted(tmp_path, capsys):
     path = save_model(random_model(5, 4, 2, 3), tmp_path / "m.npz")
     assert main(["--model", str(path), "--horizon", "5", "--random-models", "2", "--quiet"]) == 0
@@ -67,6 +69,7 @@ def test_default_run_on_the_paper_grid_exits_zero():
     assert " 0 failed" in proc.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_class", ["memoryless", "belief", "fsc:1"])
 def test_pomdp_rows_pass_for_each_policy_class(policy_class, capsys):
     code = main(["--model", "random:4:4,2", "--horizon", "4", "--random-models", "2",
