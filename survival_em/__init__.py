@@ -16,6 +16,7 @@ from survival_em.core.policy import (
     policy_table,
     uniform_policy,
 )
+from survival_em.formats import FormatError, from_gymnasium, from_mdptoolbox, load
 from survival_em.formats.npz import load_model, save_model
 from survival_em.mdp.em import (
     EMRecord,
@@ -79,4 +80,8 @@ __all__ = [
     "GridLayout",
     "save_model",
     "load_model",
+    "load",
+    "FormatError",
+    "from_gymnasium",
+    "from_mdptoolbox",
 ]

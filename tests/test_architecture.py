@@ -15,7 +15,7 @@ PKG = Path(survival_em.__file__).resolve().parent
 #: Each layer may import from the layers listed for it (and from itself).
 ALLOWED = {
     "core": set(),
-    "formats": {"core"},
+    "formats": {"core", "mdp"},  # the reward conversion of claim C12 (mdp.reward_mdp)
     "mdp": {"core"},
     "pomdp": {"core", "mdp"},
     "worlds": {"core", "formats", "mdp", "pomdp"},

@@ -24,7 +24,13 @@ from survival_em.rl.reference import (
     ground_truth,
     with_best_memoryless,
 )
-from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+from survival_em.worlds.catalog import (
+    ModelSpecError,
+    add_model_file_arguments,
+    load_model_spec,
+    model_file_options,
+    parse_model_spec,
+)
 
 __all__ = [
     "main",
@@ -72,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write the exact optimal policies of a survival model, with their values and "
                     "survival curves, as FILE (.npz) and FILE.json (layout: the module docstring).")
     parser.add_argument("--model", type=_model_spec, default=("paper-grid", {}),
-                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved model .npz")
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a model file "
+                             "(.npz, .POMDP, PRISM, JANI, DRN)")
     parser.add_argument("--horizon", type=_positive_int, required=True, help="horizon T >= 1")
     parser.add_argument("--discount", type=_discount, default=DEFAULT_DISCOUNT,
                         help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
@@ -92,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
              f"(default {DEFAULT_MEMORYLESS_MAXITER})")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    add_model_file_arguments(parser)
     return parser
 
 
@@ -153,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"`--out` {str(out)!r}: the folder {str(out.parent)!r} does not exist")
     kind, opts = args.model
     try:
-        model = load_model_spec(kind, opts)
+        model = load_model_spec(kind, opts, **model_file_options(args))
     except ModelError as exc:
         parser.error(str(exc))  # exits 2
     if args.memoryless_maxiter is not None and args.memoryless_em is None:

@@ -17,7 +17,13 @@ from survival_em.core._atomic import write_atomic_file
 from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
-from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
+from survival_em.worlds.catalog import (
+    ModelSpecError,
+    add_model_file_arguments,
+    load_model_spec,
+    model_file_options,
+    parse_model_spec,
+)
 
 DEFAULT_HORIZON = 50
 DEFAULT_ITERATIONS = 3
@@ -78,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Check the claims of 'On Reward Function for Survival' numerically.",
     )
     parser.add_argument("--model", type=_parse_model, default=("paper-grid", {}),
-                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved .npz")
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a model file "
+                             "(.npz, .POMDP, PRISM, JANI, DRN)")
     parser.add_argument("--horizon", type=_positive("--horizon"), default=DEFAULT_HORIZON,
                         help=f"horizon T (default {DEFAULT_HORIZON})")
     parser.add_argument("--random-models", type=_positive("--random-models"),
@@ -100,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="write a machine-readable report (atomically)")
     parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    add_model_file_arguments(parser)
     return parser
 
 
@@ -220,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     kind, opts = args.model
     start = time.perf_counter()
     try:
-        model = _load(kind, opts)
+        model = _load(kind, opts, **model_file_options(args))
     except ModelError as exc:
         parser.error(str(exc))  # exits 2
     if args.plot is not None:

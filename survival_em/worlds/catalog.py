@@ -4,16 +4,21 @@
   (:func:`~survival_em.worlds.grid.paper_grid`);
 * ``random:SEED[:S,A[,O]]``: the seeded model of
   :func:`~survival_em.worlds.random_models.random_model` (S = 5, A = 3 by default);
-* a path: a saved model file (:func:`survival_em.formats.npz.load_model`).
+* a path: a model file of any format :func:`survival_em.formats.load` reads (``.npz``,
+  ``.POMDP``, PRISM, JANI, DRN), with the options of :func:`add_model_file_arguments`
+  (``--format``, ``--renormalize``, ``--death-label``, ``--survival-reward``, ``--constants``).
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from survival_em.core.model import SurvivalModel
+from survival_em.formats import FORMATS, FormatError, load
 
-__all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec"]
+__all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec", "add_model_file_arguments",
+           "model_file_options"]
 
 
 class ModelSpecError(ValueError):
@@ -38,12 +43,43 @@ def parse_model_spec(spec: str) -> tuple[str, dict]:
         return "random", {"seed": seed, "sizes": sizes}
     if not Path(spec).is_file():
         raise ModelSpecError(
-            f"`--model` {spec!r}: not 'paper-grid', 'random:SEED' or an existing .npz file")
+            f"`--model` {spec!r}: not 'paper-grid', 'random:SEED' or an existing model file")
     return "file", {"path": spec}
 
 
-def load_model_spec(kind: str, opts: dict) -> SurvivalModel:
-    """The model that :func:`parse_model_spec` described."""
+def add_model_file_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of a ``--model PATH``: the reader and what it needs to know."""
+    group = parser.add_argument_group("model files (--model PATH)")
+    group.add_argument("--format", choices=sorted(FORMATS),
+                       help="force the reader (default: by suffix, then by content)")
+    group.add_argument("--renormalize", action="store_true",
+                       help=".POMDP: rescale rows rounded in the file (off by <= 1e-4); the "
+                            "largest correction is recorded in the model's metadata")
+    group.add_argument("--death-label", metavar="LABEL",
+                       help="PRISM/JANI/DRN: reaching a state with this label is death")
+    group.add_argument("--survival-reward", metavar="NAME",
+                       help="PRISM/JANI/DRN: the reward structure holding p(s, a)")
+    group.add_argument("--constants", metavar="N=V,...", help="PRISM: undefined constants")
+
+
+def model_file_options(args: argparse.Namespace) -> dict:
+    """The keyword options of :func:`~survival_em.formats.load` set on the command line."""
+    out = {"format": getattr(args, "format", None)}
+    if getattr(args, "renormalize", False):
+        out["renormalize"] = True
+    for key in ("death_label", "survival_reward", "constants"):
+        if getattr(args, key, None) is not None:
+            out[key] = getattr(args, key)
+    return out
+
+
+def load_model_spec(kind: str, opts: dict, **file_options) -> SurvivalModel:
+    """The model that :func:`parse_model_spec` described; ``file_options`` go to
+    :func:`~survival_em.formats.load` for a path (and must be empty otherwise)."""
+    file_options = {k: v for k, v in file_options.items() if v is not None}
+    if kind != "file" and file_options:
+        raise FormatError(f"`--model` {kind}: the options {sorted(file_options)} apply to a model "
+                          "file only")
     if kind == "paper-grid":
         from survival_em.worlds.grid import paper_grid
 
@@ -54,6 +90,7 @@ def load_model_spec(kind: str, opts: dict) -> SurvivalModel:
         sizes = opts["sizes"]
         return random_model(opts["seed"], sizes[0], sizes[1],
                             sizes[2] if len(sizes) == 3 else None)
-    from survival_em.formats.npz import load_model
-
-    return load_model(opts["path"])
+    try:
+        return load(opts["path"], **file_options)
+    except ImportError as err:  # stormpy or another optional reader is missing
+        raise FormatError(f"`--model` {opts['path']!r}: {err}") from None

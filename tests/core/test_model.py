@@ -94,7 +94,7 @@ def test_sparse_sequence_of_mismatched_shapes():
 
 @pytest.mark.parametrize(
     ("value", "reason"),
-    [(0.0, "log 0 has no reward"), (1.5, r"\(0, 1\]"), (-0.2, r"\(0, 1\]"), (np.nan, "nan")],
+    [(1.5, r"\[0, 1\]"), (-0.2, r"\[0, 1\]"), (np.nan, "nan")],
 )
 def test_survival_outside_unit_interval(value, reason):
     transitions, survival, initial = _chain()
@@ -110,9 +110,20 @@ def test_survival_per_state_action_and_bad_shape():
     with pytest.raises(ModelError, match=r"`survival` has shape \(3, 3\)"):
         SurvivalModel(transitions, np.full((3, 3), 0.5), initial)
     bad = np.full((3, 2), 0.5)
-    bad[1, 1] = 0.0
-    with pytest.raises(ModelError, match=r"`survival\[1, 1\]` is 0\.0"):
+    bad[1, 1] = 1.5
+    with pytest.raises(ModelError, match=r"`survival\[1, 1\]` is 1\.5"):
         SurvivalModel(transitions, bad, initial)
+
+
+def test_survival_zero_is_sure_death_with_reward_minus_inf():
+    import warnings
+
+    transitions, survival, initial = _chain()
+    survival[2] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # log 0 without a RuntimeWarning
+        reward = SurvivalModel(transitions, survival, initial).reward
+    assert np.all(reward[2] == -np.inf) and np.all(np.isfinite(reward[:2]))
 
 
 def test_initial_off_the_simplex():
