@@ -32,6 +32,9 @@ class CheckResult(NamedTuple):
     passed: residual ≤ tolerance (always True for a finding).
     finding: True when the row reports a fact rather than tests a claim.
     detail: extra numbers (JSON-serialisable).
+    about: which model the row is about: the model under study (its name), ``"tiny random
+        models"`` (the library's self-checks), ``"built-in worlds"``, or a combination; empty
+        when the row's producer did not say (the command line fills it in).
     """
 
     id: str
@@ -41,6 +44,7 @@ class CheckResult(NamedTuple):
     passed: bool
     finding: bool = False
     detail: dict | None = None
+    about: str = ""
 
 
 def _check(id_, statement, residual, tolerance, detail=None) -> CheckResult:

@@ -269,9 +269,9 @@ def check_c9(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
               - evaluate(ex.model, value_iteration(ex.model, ex.horizon).policy,
                          ex.horizon).log_survival)
     detail = {"gap_nats_main": gap, "ratio_main": float(np.exp(gap)),
-              "gap_nats_tiny_max": max(tiny_gaps), "gap_nats_example": ex_gap,
+              "gap_nats_tiny_max": max(tiny_gaps, default=None), "gap_nats_example": ex_gap,
               "ratio_example": float(np.exp(ex_gap))}
-    return [_result("C9", max(gap, max(tiny_gaps), ex_gap), detail,
+    return [_result("C9", max([gap, ex_gap, *tiny_gaps]), detail,
                     f"gap log P(π_DP) − log P(π_VI): model {gap:.2e}, example {ex_gap:.3g} nats "
                     f"(×{np.exp(ex_gap):.3g})")]
 

@@ -101,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="POMDP rows Q1-Q8: memoryless (default), fsc:N or belief")
     parser.add_argument("--claims", type=_claim_ids, metavar="IDS",
                         help="comma-separated ids to check, e.g. C1,C4,P3 (default all)")
+    parser.add_argument("--self-check", action="store_true",
+                        help="also run the library's self-checks on tiny seeded models (R1-R7, "
+                             "S1, C3, C6, C12; default: only in the paper-grid run)")
+    parser.add_argument("--worlds", action="store_true",
+                        help="also run the rows about the built-in worlds (tiger, aliased rooms, "
+                             "small grid: Q1-Q8; default: only in the paper-grid run)")
     parser.add_argument("--plot", type=Path, metavar="DIR",
                         help="write PNG figures (needs matplotlib)")
     parser.add_argument("--json", type=Path, metavar="PATH",
@@ -158,21 +164,30 @@ def storm_checks(seeds, horizon: int = 5) -> list[CheckResult]:
                         float(np.max(np.abs(np.exp(ours.state_log_survival)
                                             - storm.state_survival))))
     except ImportError:
-        return [CheckResult("S1", "survival DP = Storm (stormpy not installed: skipped)",
-                            0.0, 1e-12, True, True)]
+        return [CheckResult("S1", "survival DP = Storm (stormpy not installed)", math.nan, 1e-12,
+                            True, False, {"skipped": "stormpy is not installed"}, TINY)]
     from survival_em.verify.checks import _check
 
     return [_check("S1", "survival DP = 1 − Storm Pmin[F≤T dead]", worst, 1e-12)]
 
 
+def _verdict(r: CheckResult) -> str:
+    if r.detail and r.detail.get("skipped"):
+        return "skipped"
+    return "finding" if r.finding else ("pass" if r.passed else "FAIL")
+
+
 def format_table(results: list[CheckResult]) -> str:
     width = max(len(r.statement) for r in results)
-    lines = [f"{'id':<4} {'check':<{width}} {'residual':>10} {'tol':>8}  verdict",
-             "-" * (width + 36)]
+    about = max([len("about")] + [len(r.about) for r in results])
+    lines = [f"{'id':<4} {'about':<{about}}  {'check':<{width}} {'residual':>10} {'tol':>8}  verdict",
+             "-" * (width + about + 38)]
     for r in results:
-        verdict = "finding" if r.finding else ("pass" if r.passed else "FAIL")
-        tol = "-" if r.finding or math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
-        lines.append(f"{r.id:<4} {r.statement:<{width}} {r.residual:>10.2e} {tol:>8}  {verdict}")
+        verdict = _verdict(r)
+        tol = "-" if r.finding or verdict == "skipped" or math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
+        residual = f"{'-':>10}" if verdict == "skipped" else f"{r.residual:>10.2e}"
+        lines.append(f"{r.id:<4} {r.about:<{about}}  {r.statement:<{width}} {residual} {tol:>8}  "
+                     f"{verdict}")
     return "\n".join(lines)
 
 
@@ -180,24 +195,71 @@ def _write_json_atomic(path: Path, payload: dict) -> None:
     write_atomic_file(path, lambda fh: json.dump(payload, fh, indent=2, allow_nan=True), mode="w")
 
 
+#: Rows about the library's tiny seeded models only (run with --self-check).
+SELF_CHECK_IDS = {"R1", "R2", "R3", "R4", "R5", "R6", "R7", "S1", "C3", "C6", "C12"}
+#: Rows about the built-in worlds (tiger, aliased rooms, small grid; run with --worlds).
+WORLD_IDS = {f"Q{i}" for i in range(1, 9)}
+TINY = "tiny random models"
+WORLDS = "built-in worlds"
+#: Claims that read the model under study and, with --self-check, the tiny models too.
+_MIXED = {"C1", "C2", "C4", "C5", "C7", "C10"}
+
+
+def _scope(args) -> tuple[bool, bool]:
+    """(self-checks, built-in worlds): both in the default paper-grid run; for another
+    ``--model`` only when asked (--self-check, --worlds, or their ids in --claims)."""
+    full = args.model[0] == "paper-grid"
+    only = args.claims or set()
+    return (full or args.self_check or bool(only & SELF_CHECK_IDS),
+            full or args.worlds or bool(only & WORLD_IDS))
+
+
+def model_name(model: SurvivalModel) -> str:
+    """The name the table uses for the model under study."""
+    return str(model.metadata.get("name") or "the model")
+
+
+def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
+    if row.about:
+        return row
+    rid = row.id
+    if rid in SELF_CHECK_IDS:
+        about = TINY
+    elif rid in WORLD_IDS:
+        about = WORLDS
+    elif rid in ("C9", "C11"):
+        about = f"{name} + built-in example" + (f" + {TINY}" if rid == "C9" and self_check else "")
+    elif rid in _MIXED and self_check:
+        about = f"{name} + {TINY}"
+    else:
+        about = name
+    return row._replace(about=about)
+
+
 def _run(args, model) -> tuple[list[CheckResult], object]:
-    from survival_em.verify.claims import check_claims, main_run, tiny_runs
+    from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
 
     only = args.claims
+    self_check, worlds = _scope(args)
     run = run_model(model, args.horizon)
     results = grid_checks(model, run) + model_checks(run)
-    results += random_model_checks(range(args.random_models))
-    results += storm_checks(range(min(3, args.random_models)))
+    if self_check:
+        results += random_model_checks(range(args.random_models))
+        results += storm_checks(range(min(3, args.random_models)))
     main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=not args.quiet and None)
-    tiny = tiny_runs(range(args.random_models))
-    results += check_claims(main, tiny, only)
-    if only is None or any(i.startswith("Q") for i in only):
+    tiny = tiny_runs(range(args.random_models)) if self_check else []
+    claim_ids = set(CLAIMS) if only is None else only
+    if not self_check:
+        claim_ids = claim_ids - SELF_CHECK_IDS
+    results += check_claims(main, tiny, claim_ids)
+    if worlds and (only is None or only & WORLD_IDS):
         from survival_em.verify.pomdp_checks import pomdp_checks
 
         results += pomdp_checks(args.policy_class)
     if only is not None:
         results = [r for r in results if r.id in only]
-    return results, main
+    name = model_name(model)
+    return [_about(r, name, self_check) for r in results], main
 
 
 def _plots(directory: Path, main) -> list[str]:
@@ -255,12 +317,17 @@ def main(argv: list[str] | None = None) -> int:
                 last = res.history[-1]
                 print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
                       f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
+        self_check, worlds = _scope(args)
+        if not (self_check and worlds):
+            print("rows about the model only" + ("" if self_check else "; --self-check adds the "
+                  "tiny-model self-checks") + ("" if worlds else "; --worlds adds the built-in worlds"))
         print()
         print(format_table(results))
         for path in figures:
             print(f"figure: {path}")
         print()
-    print(f"{len(results) - len(failed)} passed, {len(failed)} failed "
+    skipped = sum(_verdict(r) == "skipped" for r in results)
+    print(f"{len(results) - len(failed) - skipped} passed, {len(failed)} failed, {skipped} skipped "
           f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
     if args.json is not None:
         _write_json_atomic(args.json, {

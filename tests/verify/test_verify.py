@@ -14,7 +14,7 @@ from survival_em.worlds.random_models import random_model
 def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     report = tmp_path / "out" / "report.json"
     code = main(["--model", "random:3:6,3", "--horizon", "8", "--random-models", "3",
-                 "--json", str(report)])
+                 "--self-check", "--json", str(report)])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "0 failed" in out
@@ -23,9 +23,40 @@ def test_random_model_run_passes_and_writes_json(tmp_path, capsys):
     ids = [c["id"] for c in data["checks"]]
     assert {"P1", "P2", "P3", "C9", "R1", "R7"} <= set(ids)
     for check in data["checks"]:
-        assert set(check) >= {"id", "statement", "residual", "tolerance", "passed", "finding"}
+        assert set(check) >= {"id", "statement", "residual", "tolerance", "passed", "finding",
+                              "about"}
         assert check["passed"] is True
     assert sorted(p.name for p in report.parent.iterdir()) == ["report.json"]
+
+
+def test_model_run_has_only_rows_about_the_model_unless_asked(tmp_path, capsys):
+    path = save_model(random_model(1, 5, 3), tmp_path / "five.npz")
+    report = tmp_path / "r.json"
+    assert main(["--model", str(path), "--json", str(report), "--quiet"]) == 0
+    rows = json.loads(report.read_text())["checks"]
+    ids = {r["id"] for r in rows}
+    assert {"P1", "P2", "C1", "C4", "C9"} <= ids
+    assert not ids & ({f"R{i}" for i in range(1, 8)} | {"S1", "C3", "C6", "C12"}
+                      | {f"Q{i}" for i in range(1, 9)})
+    assert all(r["about"].startswith("random_model") for r in rows)
+    assert main(["--model", str(path), "--self-check", "--claims", "R1,C1,C3", "--json",
+                 str(report), "--quiet"]) == 0
+    about = {r["id"]: r["about"] for r in json.loads(report.read_text())["checks"]}
+    assert about == {"R1": "tiny random models", "C1": "random_model + tiny random models",
+                     "C3": "tiny random models"}
+
+
+def test_worlds_and_self_checks_run_by_default_only_on_the_paper_grid():
+    from survival_em.verify.checks import CheckResult
+    from survival_em.verify.cli import _about, _scope, build_parser
+
+    parse = build_parser().parse_args
+    assert _scope(parse([])) == (True, True)
+    assert _scope(parse(["--model", "random:1"])) == (False, False)
+    assert _scope(parse(["--model", "random:1", "--worlds"])) == (False, True)
+    assert _scope(parse(["--model", "random:1", "--claims", "Q7,R1"])) == (True, True)
+    row = CheckResult("Q7", "x", 0.0, 1e-10, True)
+    assert _about(row, "m", False).about == "built-in worlds"
 
 
 def test_saved_model_is_accepted(tmp_path, capsys):
