@@ -64,6 +64,12 @@ class DiscountedValue(NamedTuple):
     horizon: int | None
     method: str
 
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        kind = "infinite horizon" if self.horizon is None else f"truncated at T = {self.horizon}"
+        return fields_table(self, title=f"DiscountedValue ({kind})")
+
 
 def _check_discount(discount) -> float:
     if isinstance(discount, bool) or not isinstance(discount, Real) or not 0 < discount < 1:

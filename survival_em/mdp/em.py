@@ -69,6 +69,11 @@ class EStep(NamedTuple):
     state_values: np.ndarray
     max_change: float
 
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        return fields_table(self)
+
 
 def _writable_table(model: SurvivalModel, prior: Policy, horizon: int,
                     out: np.ndarray | None) -> np.ndarray:
@@ -232,6 +237,11 @@ class EMRecord(NamedTuple):
     kl_to_posterior: float
     max_policy_change: float
 
+    def __repr__(self) -> str:
+        return (f"EMRecord(k={self.iteration}, −F={self.neg_free_energy:.10g}, "
+                f"T·J_T={self.expected_log_reward:.10g}, log P(Ā_T)={self.log_survival:.10g}, "
+                f"Δπ={self.max_policy_change:.3g})")
+
 
 class EMResult(NamedTuple):
     """policy: the final π (a copy); history: one :class:`EMRecord` per iteration;
@@ -240,6 +250,18 @@ class EMResult(NamedTuple):
     policy: Policy
     history: list
     converged: bool
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import table
+
+        hist = list(self.history)
+        shown = hist if len(hist) <= 8 else hist[:3] + [None] + hist[-4:]
+        rows = [("…", "", "", "", "") if r is None else
+                (r.iteration, r.neg_free_energy, r.expected_log_reward, r.log_survival,
+                 f"{r.max_policy_change:.3g}") for r in shown]
+        title = (f"EMResult: {len(hist)} iterations, converged={self.converged}, "
+                 f"policy {self.policy.table.shape}")
+        return table(title, rows, header=("k", "−F", "T·J_T", "log P(Ā_T)", "max Δπ"))
 
 
 def _progress(iterations: int, progress: bool | None):

@@ -58,6 +58,18 @@ class Evaluation(NamedTuple):
     median_lifetime: int | None
     mean_lifetime: float
 
+    def __repr__(self) -> str:
+        from survival_em.core._display import table
+
+        rows = [("log_survival", "log P(Ā_T)", self.log_survival),
+                ("survival", "S(T)", float(self.survival_curve[-1])),
+                ("expected_log_reward", "T·J_T", self.expected_log_reward),
+                ("median_lifetime", "", self.median_lifetime),
+                ("mean_lifetime", "E[min(L, T)]", self.mean_lifetime),
+                ("survival_curve", "S(t), t ≤ T", self.survival_curve)]
+        return table(f"Evaluation over T = {len(self.survival_curve) - 1}",
+                     [(f"{f:<20} {m}", v) for f, m, v in rows])
+
 
 class ForwardMessages(NamedTuple):
     """Scaled forward messages of the process with death.
@@ -68,6 +80,11 @@ class ForwardMessages(NamedTuple):
 
     log_filtered: np.ndarray
     log_survival_curve: np.ndarray
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        return fields_table(self)
 
 
 class FreeEnergy(NamedTuple):
@@ -85,6 +102,11 @@ class FreeEnergy(NamedTuple):
     kl_prior: float
     kl_posterior: float
     log_survival: float
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        return fields_table(self, title="FreeEnergy (−F = log P(Ā_T) − KL(Q‖posterior))")
 
 
 class _Sum:

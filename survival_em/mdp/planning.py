@@ -46,6 +46,12 @@ class ValueIteration(NamedTuple):
     iterations: int
     error_bound: float
 
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        kind = f"T = {self.horizon}" if self.horizon is not None else f"γ = {self.discount}"
+        return fields_table(self, skip=("horizon", "discount"), title=f"ValueIteration ({kind})")
+
 
 class SurvivalDP(NamedTuple):
     """Result of the survival dynamic program.
@@ -58,6 +64,11 @@ class SurvivalDP(NamedTuple):
     log_survival: float
     state_log_survival: np.ndarray
     policy: Policy
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import fields_table
+
+        return fields_table(self)
 
 
 def value_iteration(model: SurvivalModel, horizon: int | None = None, *,

@@ -36,6 +36,9 @@ class RewardConversion(NamedTuple):
     model: SurvivalModel
     offset: float
 
+    def __repr__(self) -> str:
+        return f"RewardConversion(model={self.model!r}, offset={self.offset!r})"
+
 
 def _fmt(idx: tuple) -> str:
     return ", ".join(str(int(i)) for i in idx)

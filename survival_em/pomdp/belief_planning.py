@@ -144,6 +144,10 @@ class BeliefValueIteration(NamedTuple):
     policy: tuple
     space: BeliefSpace
 
+    def __repr__(self) -> str:
+        return (f"BeliefValueIteration(value={self.value:.10g}, T = {len(self.node_values)}, "
+                f"nodes per depth {[len(v) for v in self.node_values][:6]}…)")
+
 
 class BeliefSurvivalDP(NamedTuple):
     """The survival DP on the survival-conditioned belief tree.
@@ -159,6 +163,11 @@ class BeliefSurvivalDP(NamedTuple):
     node_log_survival: tuple
     policy: tuple
     space: BeliefSpace
+
+    def __repr__(self) -> str:
+        return (f"BeliefSurvivalDP(log_survival={self.log_survival:.10g}, T = "
+                f"{len(self.node_log_survival)}, nodes per depth "
+                f"{[len(v) for v in self.node_log_survival][:6]}…)")
 
 
 def belief_value_iteration(model: SurvivalModel, horizon: int, *, space: BeliefSpace | None = None,

@@ -60,6 +60,20 @@ class Reference(NamedTuple):
     discounted_error_bound: float
     discounted_horizon: int | None
 
+    def __repr__(self) -> str:
+        from survival_em.core._display import table
+
+        disc = ("infinite horizon" if self.discounted_horizon is None
+                else f"truncated at T = {self.discounted_horizon}")
+        return table("Reference", [
+            ("expected_log_reward T·J_T", self.expected_log_reward),
+            ("log_survival       log P(Ā_T)", self.log_survival),
+            ("median_lifetime", self.median_lifetime),
+            ("mean_lifetime", self.mean_lifetime),
+            (f"discounted_value ({disc})", self.discounted_value),
+            ("policy", self.policy),
+        ])
+
 
 class GroundTruth(NamedTuple):
     """The optima and baselines an agent is scored against (:func:`ground_truth`).
@@ -107,6 +121,28 @@ class GroundTruth(NamedTuple):
     uniform: Reference
     best_memoryless: Reference | None = None
     best_memoryless_method: str | None = None
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import table
+
+        refs = [("value iteration", self.value_iteration), ("survival DP", self.survival_dp),
+                ("discounted VI", self.discounted_value_iteration), ("uniform", self.uniform)]
+        if self.best_memoryless is not None:
+            refs.append(("best memoryless found", self.best_memoryless))
+
+        def disc(ref):
+            return "∞" if ref.discounted_horizon is None else f"t < {ref.discounted_horizon}"
+
+        rows = [("optimum", self.max_expected_log_reward, self.max_log_survival,
+                 self.max_discounted_value, "∞")]
+        rows += [(name, r.expected_log_reward, r.log_survival, r.discounted_value, disc(r))
+                 for name, r in refs]
+        title = (f"GroundTruth: T = {self.horizon}, γ = {self.discount}, S = {self.n_states}, "
+                 f"A = {self.n_actions}, O = {self.n_observations}\n"
+                 "  discounted = Σ_t γᵗ log p: infinite-horizon (t ≥ 0, '∞') or truncated at T "
+                 "('t < T', the time-varying policies)")
+        return table(title, rows, header=("policy", "T·J_T", "log P(Ā_T)", "discounted",
+                                          "sum over"))
 
 
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,

@@ -101,6 +101,11 @@ class Regret(NamedTuple):
     survival_ratio: float
     discounted_value: float | None
 
+    def __repr__(self) -> str:
+        disc = "—" if self.discounted_value is None else f"{self.discounted_value:.6g}"
+        return (f"Regret(T·J_T {self.expected_log_reward:.6g}, log P(Ā_T) {self.log_survival:.6g}"
+                f" (survival ratio {self.survival_ratio:.4g}), discounted {disc})")
+
 
 class Score(NamedTuple):
     """The exact score of one policy over a horizon T (:func:`score_policy`).
@@ -141,6 +146,31 @@ class Score(NamedTuple):
     regret_uniform: Regret
     regret_best_memoryless: Regret | None
     ground_truth: GroundTruth
+
+    def __repr__(self) -> str:
+        from survival_em.core._display import table
+
+        gt = self.ground_truth
+        opt = (gt.max_expected_log_reward, gt.max_log_survival, gt.max_discounted_value)
+        uni = gt.uniform
+        ours = (self.expected_log_reward, self.log_survival, self.discounted_value)
+        regret = self.regret
+        reg = (regret.expected_log_reward, regret.log_survival, regret.discounted_value)
+        ru = self.regret_uniform
+        reg_u = (ru.expected_log_reward, ru.log_survival, ru.discounted_value)
+        names = ("T·J_T", "log P(Ā_T)", "discounted")
+        rows = [(names[i], ours[i], opt[i], reg[i],
+                 (uni.expected_log_reward, uni.log_survival, uni.discounted_value)[i], reg_u[i])
+                for i in range(3)]
+        title = (f"Score over T = {self.horizon} (γ = {self.discount}): median lifetime "
+                 f"{self.median_lifetime}, mean lifetime {self.mean_lifetime:.6g}, S(T) = "
+                 f"{float(self.survival_curve[-1]):.6g}")
+        if self.regret_best_memoryless is not None:
+            rows.append(("regret vs best memoryless found (T·J_T, log P)",
+                         self.regret_best_memoryless.expected_log_reward,
+                         self.regret_best_memoryless.log_survival, "", "", ""))
+        return table(title, rows, header=("", "agent", "optimum", "regret", "uniform",
+                                          "regret vs uniform"))
 
 
 def _regret(j_ref: float, log_s_ref: float, v_ref: float, v_ref_horizon: int | None,

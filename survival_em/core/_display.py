@@ -1,0 +1,78 @@
+"""Short, readable text for the result NamedTuples (``print(result)``): tables, not array dumps.
+
+Every result type keeps its fields and numbers; only its ``__repr__`` (and so ``str``) is the
+table built here. The arrays are summarised (shape and range), never printed in full.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["cell", "table", "fields_table"]
+
+
+def _number(x: float) -> str:
+    if isinstance(x, bool | np.bool_):
+        return str(bool(x))
+    if isinstance(x, int | np.integer):
+        return str(int(x))
+    x = float(x)
+    if math.isnan(x) or math.isinf(x):
+        return str(x)
+    return f"{x:.10g}"
+
+
+def cell(value) -> str:
+    """One value as a short string: numbers to 10 digits, arrays as shape and range."""
+    if value is None:
+        return "—"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool | int | float | np.number | np.bool_):
+        return _number(value)
+    if isinstance(value, np.ndarray):
+        if value.size == 0:
+            return f"array{value.shape} (empty)"
+        if value.size <= 4 and value.ndim == 1:
+            return "[" + ", ".join(_number(v) for v in value) + "]"
+        if not np.issubdtype(value.dtype, np.number):
+            return f"array{value.shape} {value.dtype}"
+        finite = value[np.isfinite(value)] if np.issubdtype(value.dtype, np.floating) else value
+        span = (f"{_number(finite.min())} … {_number(finite.max())}" if finite.size
+                else "no finite entry")
+        extra = "" if finite.size == value.size else f", {value.size - finite.size} non-finite"
+        return f"array{value.shape} in [{span}]{extra}"
+    if hasattr(value, "table") and hasattr(value, "over") and hasattr(value, "n_actions"):
+        kind = "deterministic" if np.issubdtype(value.table.dtype, np.integer) else "stochastic"
+        return f"{kind} policy over {value.over}s, table {value.table.shape}"
+    if isinstance(value, tuple) and hasattr(value, "_fields"):
+        return f"{type(value).__name__}(…)"
+    if isinstance(value, list | tuple):
+        return f"{type(value).__name__} of {len(value)}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "…"
+
+
+def table(title: str, rows, header: tuple | None = None) -> str:
+    """A plain-text table: ``title`` then aligned columns (``rows``: tuples of cells)."""
+    rows = [tuple(cell(c) for c in row) for row in rows]
+    if header is not None:
+        rows = [tuple(header)] + rows
+    if not rows:
+        return title
+    widths = [max(len(r[i]) for r in rows if i < len(r)) for i in range(max(map(len, rows)))]
+    lines = [title]
+    for k, row in enumerate(rows):
+        lines.append("  " + "  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i])
+                                      for i, c in enumerate(row)).rstrip())
+        if header is not None and k == 0:
+            lines.append("  " + "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def fields_table(result, skip: tuple = (), title: str | None = None) -> str:
+    """Every field of a NamedTuple, one row each (arrays summarised)."""
+    name = title or type(result).__name__
+    return table(name, [(f, getattr(result, f)) for f in result._fields if f not in skip])
