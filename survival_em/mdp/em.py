@@ -20,7 +20,6 @@ proofs/C3_m_step.md, proofs/C6_soft_bellman.md, proofs/C10_posterior_em.md.
 
 from __future__ import annotations
 
-import sys
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -265,12 +264,10 @@ class EMResult(NamedTuple):
 
 
 def _progress(iterations: int, progress: bool | None):
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm is optional
-        return None
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    return tqdm(total=iterations, desc="EM", unit="it", disable=disable, leave=False)
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
+
+    return _reporter(iterations, "EM", "it", progress)
 
 
 def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,

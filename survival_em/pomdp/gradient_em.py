@@ -10,7 +10,6 @@ start (then C5's chain is not certified). Derivations: proofs/Q1–Q3.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -111,12 +110,10 @@ def _memoryless_family(model, horizon, opts) -> _Family:
 
 
 def _progress(iterations: int, progress: bool | None):
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm is optional
-        return None
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    return tqdm(total=iterations, desc="gradient EM", unit="it", disable=disable, leave=False)
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
+
+    return _reporter(iterations, "gradient EM", "it", progress)
 
 
 def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,

@@ -8,7 +8,9 @@ Writes ``DIR/sarsa.csv`` (one row per checkpoint: the simulated statistics of th
 and the exact values of the same quantities), ``DIR/sarsa.json`` (the same rows, the uniform
 random agent, the exact optima, the settings and the versions) and the figures
 ``DIR/sarsa_lifetime.png`` (the paper's Figure 4) and ``DIR/sarsa_battery.png`` (Figure 5),
-every file written atomically. Exit status 0 on success, 2 on bad usage.
+every file written atomically; ``sarsa.csv`` is rewritten after every checkpoint, so an
+interrupted run keeps the rows it finished. Progress: a tqdm bar on a terminal, else a line
+on stderr every 10 s (``--quiet``: none). Exit status 0 on success, 2 on bad usage.
 """
 
 from __future__ import annotations
@@ -69,18 +71,20 @@ def _num(x):
     return None if math.isnan(x) else x
 
 
+def checkpoint_row(c) -> dict:
+    """The CSV row (keys :data:`CSV_COLUMNS`, None where not available) of one checkpoint."""
+    row = {"episodes": c.episodes, "train_steps": c.train_steps,
+           "visited_observations": c.visited_observations}
+    row.update({f"sim_{k}": _num(getattr(c.simulated, k)) for k in _SIM_FIELDS})
+    row["sim_truncated"] = c.simulated.n_truncated
+    row.update({f"exact_{k}": None if c.exact is None else _num(getattr(c.exact, k))
+                for k in _EXACT_FIELDS})
+    return row
+
+
 def result_rows(result: ExperimentResult) -> list[dict]:
     """One dict per checkpoint with the keys :data:`CSV_COLUMNS` (None where not available)."""
-    rows = []
-    for c in result.checkpoints:
-        row = {"episodes": c.episodes, "train_steps": c.train_steps,
-               "visited_observations": c.visited_observations}
-        row.update({f"sim_{k}": _num(getattr(c.simulated, k)) for k in _SIM_FIELDS})
-        row["sim_truncated"] = c.simulated.n_truncated
-        row.update({f"exact_{k}": None if c.exact is None else _num(getattr(c.exact, k))
-                    for k in _EXACT_FIELDS})
-        rows.append(row)
-    return rows
+    return [checkpoint_row(c) for c in result.checkpoints]
 
 
 def _stats_dict(stats) -> dict:
@@ -401,11 +405,18 @@ def _run_sarsa(args, argv: list[str]) -> int:
         return 2
     config = SarsaConfig(trace=args.trace, max_episode_steps=args.max_episode_steps)
     started = time.perf_counter()
+    rows_so_far: list[dict] = []
+
+    def keep(checkpoint) -> None:  # sarsa.csv as it goes: an interrupted run keeps its rows
+        rows_so_far.append(checkpoint_row(checkpoint))
+        _write_text(args.out / "sarsa.csv", _csv_text(rows_so_far))
+
     try:
         result = run_experiment(
             model, args.episodes, args.seed, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, config=config, exact_horizon=args.exact_horizon,
-            exact_every=args.exact_every, progress=False if args.quiet else None)
+            exact_every=args.exact_every, progress=False if args.quiet else None,
+            on_checkpoint=keep)
     except PolicyError as exc:
         print(f"python -m survival_em.rl.bench: error: {exc}", file=sys.stderr)
         return 2

@@ -167,12 +167,10 @@ def _test_agent(model, q_table, config, n: int, rng) -> list[Episode]:
 
 
 def _progress(total: int, progress: bool | None):
-    import sys
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
 
-    from tqdm.auto import tqdm
-
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    return tqdm(total=total, desc="Sarsa(λ)", unit="ep", disable=disable, leave=False)
+    return _reporter(total, "Sarsa(λ)", "ep", progress)
 
 
 _DEFAULT_CONFIG = SarsaConfig()
@@ -219,7 +217,7 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
                    eval_episodes: int = 1000, config: SarsaConfig = _DEFAULT_CONFIG,
                    exact_horizon: int = DEFAULT_EXACT_HORIZON, exact_every: int = 1,
                    keep_q_tables: bool = False, max_count: int | None = None,
-                   progress: bool | None = None) -> ExperimentResult:
+                   progress: bool | None = None, on_checkpoint=None) -> ExperimentResult:
     """The paper's experiment: train Sarsa(λ), and every ``eval_every`` episodes freeze the
     agent, test it on ``eval_episodes`` episodes without learning and score it exactly.
 
@@ -248,7 +246,12 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
         in the cap); None: estimated from the test episodes. Either way the cap is doubled
         until the exact medians of the counts fall below it.
     progress : bool, optional
-        A tqdm bar over the training episodes; by default only when stderr is a terminal.
+        None (default): a tqdm bar over the training episodes when stderr is a terminal, else
+        a line on stderr every 10 s naming the phase (ground truth, training, testing, exact
+        scoring) and the episodes done; False: silent.
+    on_checkpoint : callable, optional
+        Called with each :class:`Checkpoint` as soon as it is complete (``bench sarsa`` writes
+        its CSV row there, so an interrupted run keeps what it did).
 
     Returns
     -------
@@ -287,27 +290,29 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
         stops.append(episodes)
     test_rngs = [np.random.default_rng(s) for s in test_seq.spawn(len(stops))]
 
-    t0 = time.perf_counter()
-    truth = ground_truth(model, exact_horizon, config.gamma)
-    optimum = _optimum(truth)
-    timings["ground_truth"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    zeros = np.zeros((model.n_observations, model.n_actions))
-    random_eps = _test_agent(model, zeros, config._replace(epsilon=1.0), eval_episodes,
-                             np.random.default_rng(random_seq))
-    timings["test"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cap = _count_cap(random_eps, exact_horizon) if max_count is None else max_count
-    random_exact = _exact_stats(model, uniform_policy(model), exact_horizon, config.gamma, truth, cap)
-    timings["exact"] += time.perf_counter() - t0
-
-    state = init_state(model)
-    rng = np.random.default_rng(train_seq)
-    lifetimes = np.zeros(episodes, dtype=np.int64)
-    checkpoints, steps, done = [], 0, 0
     bar = _progress(episodes, progress)
     try:
+        bar.set_description("Sarsa(λ): ground truth")
+        t0 = time.perf_counter()
+        truth = ground_truth(model, exact_horizon, config.gamma)
+        optimum = _optimum(truth)
+        timings["ground_truth"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        zeros = np.zeros((model.n_observations, model.n_actions))
+        random_eps = _test_agent(model, zeros, config._replace(epsilon=1.0), eval_episodes,
+                                 np.random.default_rng(random_seq))
+        timings["test"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cap = _count_cap(random_eps, exact_horizon) if max_count is None else max_count
+        random_exact = _exact_stats(model, uniform_policy(model), exact_horizon, config.gamma, truth, cap)
+        timings["exact"] += time.perf_counter() - t0
+
+        state = init_state(model)
+        rng = np.random.default_rng(train_seq)
+        lifetimes = np.zeros(episodes, dtype=np.int64)
+        checkpoints, steps, done = [], 0, 0
         for k, stop in enumerate(stops):
+            bar.set_description("Sarsa(λ): training")
             t0 = time.perf_counter()
             for i in range(done, stop):
                 ep = train_episode(model, state, config, rng)
@@ -317,11 +322,13 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
             done = stop
             timings["train"] += time.perf_counter() - t0
             frozen = state.q_table.copy()
+            bar.set_description(f"Sarsa(λ): testing at {stop} episodes")
             t0 = time.perf_counter()
             test_eps = _test_agent(model, frozen, config, eval_episodes, test_rngs[k])
             timings["test"] += time.perf_counter() - t0
             exact = None
             if k % exact_every == 0 or k == len(stops) - 1:
+                bar.set_description(f"Sarsa(λ): exact scoring at {stop} episodes")
                 t0 = time.perf_counter()
                 policy = q_table_policy(model, frozen, config.epsilon)
                 cap = _count_cap(test_eps, exact_horizon) if max_count is None else max_count
@@ -331,6 +338,8 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
             sim_stats = simulated_stats(test_eps)
             checkpoints.append(Checkpoint(stop, steps, visited, sim_stats, exact,
                                           frozen if keep_q_tables else None))
+            if on_checkpoint is not None:
+                on_checkpoint(checkpoints[-1])
             bar.set_postfix(median=sim_stats.median_lifetime, refresh=False)
     finally:
         bar.close()

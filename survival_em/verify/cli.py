@@ -14,6 +14,7 @@ from pathlib import Path
 
 from survival_em._version import __version__
 from survival_em.core._atomic import write_atomic_file
+from survival_em.core._progress import progress
 from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
@@ -236,17 +237,22 @@ def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
     return row._replace(about=about)
 
 
-def _run(args, model) -> tuple[list[CheckResult], object]:
+def _run(args, model, say=None) -> tuple[list[CheckResult], object]:
     from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
 
+    say = say or progress(enabled=False)
     only = args.claims
     self_check, worlds = _scope(args)
+    say.set_description("verify: planning on the model (VI, survival DP, uniform π)")
     run = run_model(model, args.horizon)
     results = grid_checks(model, run) + model_checks(run)
     if self_check:
+        say.set_description("verify: self-checks on tiny models")
         results += random_model_checks(range(args.random_models))
         results += storm_checks(range(min(3, args.random_models)))
-    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=not args.quiet and None)
+    say.set_description("verify: EM on the model")
+    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=False if args.quiet else None)
+    say.set_description("verify: the claims")
     tiny = tiny_runs(range(args.random_models)) if self_check else []
     claim_ids = set(CLAIMS) if only is None else only
     if not self_check:
@@ -255,6 +261,7 @@ def _run(args, model) -> tuple[list[CheckResult], object]:
     if worlds and (only is None or only & WORLD_IDS):
         from survival_em.verify.pomdp_checks import pomdp_checks
 
+        say.set_description("verify: built-in worlds (POMDP rows)")
         results += pomdp_checks(args.policy_class)
     if only is not None:
         results = [r for r in results if r.id in only]
@@ -289,17 +296,24 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     kind, opts = args.model
     start = time.perf_counter()
+    say = progress(None, "verify: building the model", "", False if args.quiet else None)
     try:
         model = _load(kind, opts, **model_file_options(args))
     except ModelError as exc:
+        say.close()
         parser.error(str(exc))  # exits 2
     if args.plot is not None:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
+            say.close()
             parser.error("`--plot` needs matplotlib: pip install 'survival-em[plot]'")
-    results, main_run_ = _run(args, model)
-    figures = _plots(args.plot, main_run_) if args.plot is not None else []
+    try:
+        results, main_run_ = _run(args, model, say)
+        say.set_description("verify: figures")
+        figures = _plots(args.plot, main_run_) if args.plot is not None else []
+    finally:
+        say.close()
     elapsed = time.perf_counter() - start
     failed = [r for r in results if not r.passed]
     base = main_run_.base
