@@ -182,9 +182,32 @@ def _series(result: ExperimentResult, field: str, exact: bool):
     return np.array(xs), np.array(ys)
 
 
-def _baseline(ax, value, label, style, color):
+def _baseline(ax, value, label, style, color, pale: bool = False):
+    """A horizontal line; ``pale``: wide and translucent, drawn under a line it may equal."""
     if value is not None and not (isinstance(value, float) and math.isnan(value)):
-        ax.axhline(float(value), linestyle=style, color=color, linewidth=1.2, label=label)
+        kw = {"linewidth": 6, "alpha": 0.3, "linestyle": "-"} if pale else {
+            "linewidth": 1.2, "linestyle": style}
+        ax.axhline(float(value), color=color, label=label, **kw)
+
+
+def _integer_axes(ax, y: bool = True, nbins: int | str = "auto") -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=nbins, integer=True))
+    if y:
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def _legend_below(fig, axes, ncol: int = 3) -> None:
+    """One legend for ``axes`` under the figure: it covers no data."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
+               fontsize=8, frameon=False)
 
 
 def plot_lifetime(result: ExperimentResult, path) -> Path:
@@ -192,29 +215,34 @@ def plot_lifetime(result: ExperimentResult, path) -> Path:
 
     Learned agent solid (simulated), its exact medians as markers on a dotted line (a median
     beyond the horizon T, S(T) > 1/2, as a triangle at T); the random agent dashed (simulated)
-    and dotted (exact); the survival-DP optimum's exact median as a dash-dotted line (at T,
-    labelled "> T", when it lies beyond the horizon)."""
+    over a wide pale band (exact), so the two stay visible where they agree; the survival-DP
+    optimum's exact median dash-dotted (at T, labelled "> T", when it lies beyond the horizon).
+    Integer ticks; the legend sits under the axes."""
     plt = _pyplot()
     T = result.exact_horizon
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    _baseline(ax, result.random.exact.median_lifetime, "random, exact", ":", "C1", pale=True)
+    _baseline(ax, result.random.simulated.median_lifetime, "random, simulated", "--", "C1")
     x, y = _series(result, "median_lifetime", exact=False)
     ax.plot(x, y, "-", color="C0", label="Sarsa(λ), simulated")
     xe, ye = _series(result, "median_lifetime", exact=True)
-    ax.plot(xe, ye, "o:", color="C0", markersize=4, label=f"Sarsa(λ), exact (T = {T})")
+    ax.plot(xe, ye, "o:", color="C0", markersize=5, mfc="none",
+            label=f"Sarsa(λ), exact (T = {T})")
     beyond = np.isnan(ye)
     if beyond.any():
         ax.plot(xe[beyond], np.full(beyond.sum(), T), "^", color="C0", markersize=6,
                 label=f"Sarsa(λ), exact median > T = {T}")
-    _baseline(ax, result.random.simulated.median_lifetime, "random, simulated", "--", "C1")
-    _baseline(ax, result.random.exact.median_lifetime, "random, exact", ":", "C1")
     opt = result.optimum.median_lifetime
     _baseline(ax, T if opt is None else opt,
               f"survival-DP optimum, exact: {'> T' if opt is None else opt}", "-.", "k")
     ax.set_xlabel("training episodes")
     ax.set_ylabel("median survival time (steps)")
+    ax.set_ylim(bottom=0)
     ax.set_title(f"Median lifetime of the frozen agent ({result.eval_episodes} test episodes)")
-    ax.legend(fontsize=8)
+    _integer_axes(ax)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _legend_below(fig, [ax])
     try:
         return _save_figure(fig, Path(path))
     finally:
@@ -222,42 +250,54 @@ def plot_lifetime(result: ExperimentResult, path) -> Path:
 
 
 def plot_battery(result: ExperimentResult, path, optimum_battery: float | None = None) -> Path:
-    """Figure 5: top, the battery at death (mean ± std); bottom left, the median number of A
-    eaten; bottom right, of B. Learned solid (simulated) and markers (exact); random dashed."""
+    """Figure 5: top, the battery at death (mean ± std, the band clipped at 0, where the battery
+    ends); bottom left, the median number of A eaten; bottom right, of B (counts: from 0,
+    integer ticks). Learned solid (simulated) and open markers (exact); random dashed
+    (simulated) over a wide pale line (exact). Every panel has its axis labels; one legend
+    under the figure."""
     plt = _pyplot()
     fig = plt.figure(figsize=(7.2, 6.4))
     grid = fig.add_gridspec(2, 2)
     top = fig.add_subplot(grid[0, :])
+    rs, re = result.random.simulated, result.random.exact
+    _baseline(top, re.battery_mean, "random, exact", ":", "C1", pale=True)
+    _baseline(top, rs.battery_mean, "random, simulated", "--", "C1")
     x, m = _series(result, "battery_mean", exact=False)
     _, s = _series(result, "battery_std", exact=False)
-    top.plot(x, m, "-", color="C0", label="Sarsa(λ), simulated mean")
-    top.fill_between(x, m - s, m + s, color="C0", alpha=0.2, label="± std")
+    top.plot(x, m, "-", color="C0", label="Sarsa(λ), simulated (mean)")
+    top.fill_between(x, np.maximum(m - s, 0), m + s, color="C0", alpha=0.15,
+                     label="Sarsa(λ), simulated ± std")
     xe, me = _series(result, "battery_mean", exact=True)
     _, se = _series(result, "battery_std", exact=True)
-    top.errorbar(xe, me, yerr=se, fmt="o", color="C0", markersize=4, capsize=2, label="exact mean ± std")
-    rs, re = result.random.simulated, result.random.exact
-    _baseline(top, rs.battery_mean, "random, simulated", "--", "C1")
-    _baseline(top, re.battery_mean, "random, exact", ":", "C1")
+    lower = np.minimum(se, me)            # the bar stops at 0: a battery is never negative
+    top.errorbar(xe, me, yerr=(lower, se), fmt="o", color="C0", mfc="none", markersize=5,
+                 capsize=2, label="Sarsa(λ), exact (mean ± std)")
     if optimum_battery is not None:
         _baseline(top, optimum_battery, f"optimum of f: E = {optimum_battery:g}", "-.", "k")
     top.set_ylabel("battery at death")
     top.set_xlabel("training episodes")
-    top.legend(fontsize=7, ncol=3, loc="lower right")
+    top.set_ylim(bottom=0)
+    _integer_axes(top, y=False)
     top.grid(alpha=0.3)
+    axes = [top]
     for col, (field, name) in enumerate((("median_a", "A (food)"), ("median_b", "B (poison)"))):
         ax = fig.add_subplot(grid[1, col])
+        _baseline(ax, getattr(re, field), "random, exact", ":", "C1", pale=True)
+        _baseline(ax, getattr(rs, field), "random, simulated", "--", "C1")
         x, y = _series(result, field, exact=False)
         ax.plot(x, y, "-", color="C0", label="Sarsa(λ), simulated")
         xe, ye = _series(result, field, exact=True)
-        ax.plot(xe, ye, "o:", color="C0", markersize=4, label="Sarsa(λ), exact")
-        _baseline(ax, getattr(rs, field), "random, simulated", "--", "C1")
-        _baseline(ax, getattr(re, field), "random, exact", ":", "C1")
+        ax.plot(xe, ye, "o:", color="C0", mfc="none", markersize=5, label="Sarsa(λ), exact")
         ax.set_title(f"median number of {name} eaten", fontsize=9)
         ax.set_xlabel("training episodes")
+        ax.set_ylabel(f"median count of {name.split()[0]}")
+        top_y = max(1.0, *(v for v in np.r_[y, ye] if np.isfinite(v)))
+        ax.set_ylim(0, top_y * 1.1 + 0.1)
+        _integer_axes(ax, nbins=4)
         ax.grid(alpha=0.3)
-        if col == 0:
-            ax.legend(fontsize=7)
+        axes.append(ax)
     fig.tight_layout()
+    _legend_below(fig, axes)
     try:
         return _save_figure(fig, Path(path))
     finally:
