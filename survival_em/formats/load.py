@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 from pathlib import Path
 
@@ -74,20 +75,19 @@ def load(path: str | os.PathLike, *, format: str | None = None, **options) -> Su
     kind = format or detect_format(path)
     if kind not in FORMATS:
         raise FormatError(f"`format` is {kind!r}: expected one of {', '.join(FORMATS)}")
-    try:
-        if kind == "npz":
-            from survival_em.formats.npz import load_model
+    if kind == "npz":
+        from survival_em.formats.npz import load_model
 
-            if options:
-                raise TypeError(f"unexpected options {sorted(options)}")
-            return load_model(path)
-        if kind == "cassandra":
-            from survival_em.formats.cassandra import read_cassandra
-
-            return read_cassandra(path, **options)
+        reader = load_model
+    elif kind == "cassandra":
+        from survival_em.formats.cassandra import read_cassandra as reader
+    else:
         from survival_em.formats.storm import read_drn, read_jani, read_prism
 
         reader = {"prism": read_prism, "jani": read_jani, "drn": read_drn}[kind]
-        return reader(path, **options)
-    except TypeError as err:
-        raise FormatError(f"`{path}` ({kind}): {err}") from None
+    accepted = [p for p in inspect.signature(reader).parameters if p != "path"] if kind != "npz" else []
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise FormatError(f"`{path}` ({kind}): unexpected options {unknown}; the {kind} reader "
+                          f"takes {accepted or 'none'}")
+    return reader(path, **options)

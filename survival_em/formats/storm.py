@@ -46,13 +46,18 @@ def _stormpy():
     return stormpy
 
 
+def _entry_value(entry) -> float:
+    value = entry.value  # a property in stormpy 2, a method in older releases
+    return float(value() if callable(value) else value)
+
+
 def _rows(storm_model):
     """Per state: a list of choices, each a dict {s': P(s'|s, choice)}."""
     matrix = storm_model.transition_matrix
     out = []
     for s in range(storm_model.nr_states):
         lo, hi = matrix.get_row_group_start(s), matrix.get_row_group_end(s)
-        out.append([{e.column: float(e.value) for e in matrix.get_row(r)} for r in range(lo, hi)])
+        out.append([{e.column: _entry_value(e) for e in matrix.get_row(r)} for r in range(lo, hi)])
     return out
 
 

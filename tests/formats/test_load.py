@@ -47,7 +47,7 @@ def test_load_errors(tmp_path):
         load(junk)
     with pytest.raises(FormatError, match=r"`format` is 'xml'"):
         load(junk, format="xml")
-    with pytest.raises(FormatError, match=r"unexpected keyword argument 'death_label'"):
+    with pytest.raises(FormatError, match=r"unexpected options \[.death_label.\]"):
         load(DATA / "tiger.95.POMDP", death_label="x")
 
 
@@ -65,7 +65,7 @@ def _cases(tmp_path):
         ([stormpy.prism_mdp_maze], r"name the death"),
         ([stormpy.prism_mdp_maze, "--death-label", "nope"], r"`death_label` 'nope'"),
         ([str(DATA / "tiger.95.POMDP"), "--format", "drn"], r"not a DRN file"),
-        ([str(DATA / "tiger.95.POMDP"), "--death-label", "x"], r"unexpected keyword"),
+        ([str(DATA / "tiger.95.POMDP"), "--death-label", "x"], r"unexpected options"),
     ]
 
 
