@@ -207,8 +207,9 @@ class _Parser:
             t.next("uniform")
             self.start = np.full(n, 1.0 / n)
         elif word is not None and word != "*" and (word in states or (
-                word.isdigit() and t.peek(1) is not None and
-                (t.peek(1) in _PREAMBLE + _ENTRY))):
+                n > 1 and word.isdigit() and (t.peek(1) is None or t.peek(1) in _PREAMBLE + _ENTRY))):
+            # one state (a name, or an index followed by the next keyword); with S = 1 a lone
+            # number is the probability vector
             start = np.zeros(n)
             start[_index(t, states, "state", t.next("a state"))] = 1.0
             self.start = start
