@@ -86,3 +86,15 @@ def test_file_options_on_a_builtin_model_exit_2(capsys):
         cli.main(["--model", "random:1", "--renormalize"])
     assert exc.value.code == 2
     assert "apply to a model file only" in capsys.readouterr().err
+
+
+def test_verify_runs_on_a_public_pomdp_file_and_names_it(tmp_path, capsys):
+    import json
+
+    report = tmp_path / "r.json"
+    assert cli.main(["--model", str(DATA / "tiger.95.POMDP"), "--horizon", "6", "--json",
+                     str(report), "--quiet"]) == 0
+    data = json.loads(report.read_text())
+    assert data["model"]["metadata"]["format"] == "cassandra"
+    assert {r["about"] for r in data["checks"]} <= {"tiger.95.POMDP",
+                                                    "tiger.95.POMDP + built-in example"}
