@@ -27,7 +27,12 @@ from survival_em.rl.reference import (
     ground_truth,
     with_best_memoryless,
 )
-from survival_em.worlds.catalog import ModelSpecError, parse_model_spec
+from survival_em.worlds.catalog import (
+    ModelSpecError,
+    add_model_file_arguments,
+    model_file_options,
+    parse_model_spec,
+)
 from survival_em.worlds.cli_args import (
     MAX_MEMORY_HELP,
     check_run_memory,
@@ -82,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write the exact optimal policies of a survival model, with their values and "
                     "survival curves, as FILE (.npz) and FILE.json (layout: the module docstring).")
     parser.add_argument("--model", type=_model_spec, default=("paper-grid", {}),
-                        help="paper-grid (default), random:SEED[:S,A[,O]], or a saved model .npz")
+                        help="paper-grid (default), random:SEED[:S,A[,O]], or a model file "
+                             "(.npz, .POMDP, PRISM, JANI, DRN)")
     parser.add_argument("--horizon", type=_positive_int, required=True, help="horizon T >= 1")
     parser.add_argument("--discount", type=_discount, default=DEFAULT_DISCOUNT,
                         help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
@@ -103,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
              f"(default {DEFAULT_MEMORYLESS_MAXITER})")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
+    add_model_file_arguments(parser)
     return parser
 
 
@@ -162,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("`--memoryless-maxiter` only applies with `--memoryless-em`")
     preflight(parser, files=[("--out", out), ("--out", sidecar_path(out))])
     kind, opts = args.model
-    model = load_checked(parser, kind, opts, args.max_memory)  # exits 2 on bad input
+    model = load_checked(parser, kind, opts, args.max_memory,  # exits 2 on bad input
+                         **model_file_options(args))
     check_run_memory(parser, model, args.horizon, args.max_memory,
                      f"`--horizon` {args.horizon} on {model!r}")
     memoryless = None

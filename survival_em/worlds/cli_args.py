@@ -43,10 +43,12 @@ def preflight(parser: argparse.ArgumentParser, *, files=(), folders=(), mkdir: b
                 parser.error(f"`{flag}` {problem}")
 
 
-def load_checked(parser: argparse.ArgumentParser, kind: str, opts: dict, max_memory):
-    """The model of ``--model``; unreadable input or a build that cannot fit exits 2."""
+def load_checked(parser: argparse.ArgumentParser, kind: str, opts: dict, max_memory,
+                 **file_options):
+    """The model of ``--model`` (``file_options``: the reader's, for a path); unreadable input
+    or a build that cannot fit exits 2."""
     try:
-        return load_model_spec(kind, opts, max_memory=max_memory)
+        return load_model_spec(kind, opts, max_memory=max_memory, **file_options)
     except (ModelError, HorizonError, ModelSpecError) as exc:
         parser.error(str(exc))
 

@@ -57,7 +57,7 @@ def test_verify_output_paths_are_checked_first(tmp_path, no_work, capsys, option
 
 @pytest.mark.parametrize("spec, match", [
     ("random:-1", "expected SEED >= 0"), ("random:1:0,3", "each >= 1"), ("random:1:2", "S,A or S,A,O"),
-    ("random:1:100000,3", "needs about 447.3 GiB"), ("nowhere.npz", "an existing .npz file"),
+    ("random:1:100000,3", "needs about 447.3 GiB"), ("nowhere.npz", "an existing model file"),
 ])
 def test_verify_bad_model_specs_exit_2(no_work, capsys, spec, match):
     assert _exit_code(cli.main, ["--model", spec]) == 2
@@ -112,7 +112,7 @@ def test_random_build_budget_in_the_library():
 
 
 def _fake_run(passed: bool):
-    def run(args, model):
+    def run(args, model, say=None):
         row = CheckResult("C1", "a claim", 0.0 if passed else 1.0, 0.5, passed, False, {})
         return [row], SimpleNamespace(soft=None, posterior=None, base=None)
     return run
