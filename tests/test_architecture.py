@@ -22,6 +22,7 @@ ALLOWED = {
     "algorithm1": {"core", "mdp", "pomdp"},
     "verify": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1"},
     "rl": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1"},
+    "sweep": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1", "verify", "rl"},
 }
 
 #: Every public name of the flat 0.1 layout's ``survival_em.__all__``.
