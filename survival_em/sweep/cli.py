@@ -59,9 +59,6 @@ def _spec(args):
     params = [parse_param(t) for t in args.param]
     if args.kind == "grid":
         return grid_sweep(params, args.horizon, args.max_count)
-    for name, values in params:
-        if len(values) != 1:
-            raise ValueError(f"`--param {name}` has {len(values)} values: sarsa takes one per keyword")
     return sarsa_sweep(args.seeds, args.episodes, eval_every=args.eval_every,
                        eval_episodes=args.eval_episodes, exact_horizon=args.exact_horizon, params=params)
 

@@ -8,7 +8,9 @@ Per group (a claim for ``claims``, the whole sweep for ``grid``, a checkpoint fo
 * ``values[column]``: over the rows that did not error and have a finite number: n, mean, the
   quantiles 0, 1, 5, 25, 50, 75, 95, 99, 100 % (``numpy.quantile``, linear), ``positive`` (how
   many are > 0), and 95% distribution-free intervals of the 50, 90 and 99 % quantiles
-  (``scipy.stats.quantile_test(...).confidence_interval()``; NaN bounds where n is too small).
+  (``scipy.stats.quantile_test(...).confidence_interval()``; NaN bounds where n is too small);
+* for a claim that is a finding (C9, C11), ``values_of_findings``: the same over the rows with
+  verdict ``finding`` only (the values above the tolerance, without the rounding-level ones).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from survival_em.verify.claims import CLAIMS
 
 __all__ = ["QUANTILES", "summarize", "write_figure"]
 
@@ -89,10 +93,14 @@ def summarize(spec, rows) -> dict:
     all_counts: dict[str, int] = {}
     for r in rows:
         all_counts[r["verdict"]] = all_counts.get(r["verdict"], 0) + 1
+    groups = {g: group_summary(rs, VALUE_COLUMNS[spec.kind]) for g, rs in _groups(spec, rows).items()}
+    if spec.kind == "claims":  # a finding's value apart from the rounding-level values below its tolerance
+        for c, g in groups.items():
+            found = [r for r in rows if r["claim"] == c and r["verdict"] == "finding"]
+            if found:
+                g["values_of_findings"] = value_summary(_finite(found, "value"))
     return {"kind": spec.kind, "config": spec.config, "rows": len(rows),
-            "counts": dict(sorted(all_counts.items())), "confidence": CONFIDENCE,
-            "groups": {g: group_summary(rs, VALUE_COLUMNS[spec.kind])
-                       for g, rs in _groups(spec, rows).items()}}
+            "counts": dict(sorted(all_counts.items())), "confidence": CONFIDENCE, "groups": groups}
 
 
 def _claims_figure(spec, rows, fig):
@@ -106,6 +114,10 @@ def _claims_figure(spec, rows, fig):
         pos = x[x > 0]
         if pos.size:
             ax.hist(np.log10(pos), bins=40, color="tab:blue")
+        if CLAIMS[c].finding:
+            ax.axvline(np.log10(CLAIMS[c].tolerance), color="k", ls=":", lw=1,
+                       label=f"tolerance {CLAIMS[c].tolerance:g}")
+            ax.legend(fontsize=7)
         ax.set_xlabel("log10 value (nats)")
         ax.set_ylabel("models")
         ax.set_title(f"{c}: {pos.size} of {x.size} values > 0 (max {x.max() if x.size else 0:.3g})",

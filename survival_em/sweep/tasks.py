@@ -177,7 +177,12 @@ def sarsa_sweep(seeds: str, episodes: int, *, eval_every: int | None = None, eva
     """A task per seed of ``seeds`` (``A-B``): the paper's experiment on ``paper_grid(**params)``."""
     seed_range = parse_range("--seeds", seeds)
     episodes = _positive("--episodes", episodes)
-    grid = {k: v[0] if isinstance(v, list | tuple) else v for k, v in _grid_params(params).items()}
+    items = params.items() if isinstance(params, dict) else params
+    grid = _grid_params([(k, v if isinstance(v, list | tuple) else [v]) for k, v in items])
+    for name, values in grid.items():
+        if len(values) != 1:
+            raise SweepError(f"`--param {name}` has {len(values)} values: a sarsa sweep takes one")
+    grid = {k: v[0] for k, v in grid.items()}
     config = {"seeds": seeds, "episodes": episodes,
               "eval_every": _positive("--eval-every", eval_every or max(1, episodes // 10)),
               "eval_episodes": _positive("--eval-episodes", eval_episodes),
