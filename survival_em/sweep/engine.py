@@ -56,7 +56,7 @@ class SweepResult(NamedTuple):
 def connect(scheduler: str | None = None, workers: int | None = None):
     """A ``distributed.Client``: on ``scheduler`` (or ``$DASK_SCHEDULER_ADDRESS``) if given, else
     on a ``LocalCluster`` of ``workers`` single-threaded processes (default: one per core),
-    listening on 127.0.0.1 with random ports and no dashboard. Both close on exit."""
+    listening on 127.0.0.1 with random ports (its HTTP server too). Both close on exit."""
     from distributed import Client, LocalCluster
 
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
@@ -74,7 +74,7 @@ def connect(scheduler: str | None = None, workers: int | None = None):
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise SweepError(f"`--workers` is {workers!r}: expected an integer >= 1")
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+                      dashboard_address="127.0.0.1:0", silence_logs=40) as cluster, Client(cluster) as client:
         yield client
 
 
@@ -133,6 +133,7 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> dict[str, list[dict]]:
     stray = [k for k in done if k not in keys]
     if stray:
         raise SweepError(f"`--out` {str(out)!r}: journal key {stray[0]!r} is not a task of this sweep")
+    _write_csv(spec, out, done)  # after a kill the live CSV may end mid-row: start from the journal
     return done
 
 
@@ -152,13 +153,19 @@ def _batches(tasks, size: int):
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
 
 
-def _write_outputs(spec: SweepSpec, out: Path, done: dict, plot: bool) -> tuple[list, dict]:
-    from survival_em.sweep.summary import summarize, write_figure
-
+def _write_csv(spec: SweepSpec, out: Path, done: dict) -> list:
+    """``results.csv`` of the tasks in ``done``, in the tasks' order (written whole, then renamed)."""
     rows = [r for t in spec.tasks if t.key in done for r in done[t.key]]
     tmp = out / "results.csv.tmp"
     tmp.write_text(",".join(spec.columns) + "\n" + format_csv(spec.columns, rows))
     os.replace(tmp, out / "results.csv")
+    return rows
+
+
+def _write_outputs(spec: SweepSpec, out: Path, done: dict, plot: bool) -> tuple[list, dict]:
+    from survival_em.sweep.summary import summarize, write_figure
+
+    rows = _write_csv(spec, out, done)
     summary = summarize(spec, rows)
     summary["tasks_done"], summary["tasks_total"] = len(done), len(spec.tasks)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
@@ -198,18 +205,16 @@ def run_sweep(spec: SweepSpec, out_dir, *, client=None, scheduler: str | None = 
     groups = _batches(todo, batch)
     from dask.base import tokenize
 
+    t0 = time.perf_counter()
     futures = {client.submit(run_batch, spec.kind, spec.config, [tuple(t) for t in g],
                              key=f"sweep-{spec.kind}-{i}-{tokenize(spec.kind, spec.config, g)}"): g
                for i, g in enumerate(groups)}
-    t0 = time.perf_counter()
     computed = 0
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=len(spec.tasks), initial=skipped, unit="task", disable=not show,
                file=sys.stderr, dynamic_ncols=True, smoothing=0.1)
     journal = open(out / "journal.jsonl", "a", encoding="utf-8")  # noqa: SIM115 (closed below)
-    csv_live = open(out / "results.csv", "a", encoding="utf-8")  # noqa: SIM115
-    if csv_live.tell() == 0:
-        csv_live.write(",".join(spec.columns) + "\n")
+    csv_live = open(out / "results.csv", "a", encoding="utf-8")  # noqa: SIM115 (header: _prepare)
     try:
         for fut in as_completed(list(futures)):
             group = futures.pop(fut)

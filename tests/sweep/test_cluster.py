@@ -57,7 +57,7 @@ def scheduler_address(tmp_path_factory):
 
     try:
         start("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-              "--scheduler-file", str(sched_file))
+              "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file))
         deadline = time.monotonic() + 60
         while not sched_file.exists() or not sched_file.read_text().strip():
             assert time.monotonic() < deadline, "the scheduler did not start in 60 s"
@@ -67,7 +67,7 @@ def scheduler_address(tmp_path_factory):
         address = json.loads(sched_file.read_text())["address"]
         for _ in range(2):
             start("worker", "--scheduler-file", str(sched_file), "--host", "127.0.0.1", "--nthreads", "1",
-                  "--no-nanny", "--no-dashboard")
+                  "--no-nanny", "--no-dashboard", "--dashboard-address", "127.0.0.1:0")
         from distributed import Client
 
         with Client(address, timeout="30s") as c:

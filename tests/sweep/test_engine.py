@@ -105,7 +105,9 @@ def test_interrupt_then_resume(client, spec, expected, tmp_path):
     order = [t.key for t in spec.tasks if t.key in done]
     assert [line.split('"')[1] for line in partial[1:]] == [k for k in order for _ in range(2)]
     with open(tmp_path / "journal.jsonl", "a") as f:
-        f.write('{"key": "random:23:3,2", "rows": [')  # a write cut short by a kill
+        f.write('{"key": "random:23:3,2", "rows": [')  # writes cut short by a kill
+    with open(tmp_path / "results.csv", "a") as f:
+        f.write('"random:23:3,2",23,C9,fin')
     with pytest.raises(SweepError, match="pass --resume"):
         run_sweep(spec, tmp_path, client=client)
     res = run_sweep(spec, tmp_path, client=client, resume=True)
