@@ -77,6 +77,9 @@ def _report(result) -> None:
                 print(f"  {col}: median {q['0.5']:.4g} (95% CI {vs['quantile_ci95']['0.5'][0]:.4g}.."
                       f"{vs['quantile_ci95']['0.5'][1]:.4g}), 99% {q['0.99']:.4g}, max {q['1']:.4g}, "
                       f"{vs['positive']}/{vs['n']} > 0")
+    if "task_memory_bytes" in result.summary:
+        print(f"memory allowed per task: {result.summary['task_memory_bytes'] / 2**30:.2f} GiB "
+              "(checked against each worker's memory_limit before the sweep)")
     print(f"outputs in {result.out_dir}")
 
 

@@ -168,6 +168,8 @@ def _write_outputs(spec: SweepSpec, out: Path, done: dict, plot: bool) -> tuple[
     rows = _write_csv(spec, out, done)
     summary = summarize(spec, rows)
     summary["tasks_done"], summary["tasks_total"] = len(done), len(spec.tasks)
+    if spec.task_memory:  # the stated need, checked against the workers' memory_limit
+        summary["task_memory_bytes"] = spec.task_memory
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     if plot and rows:
         write_figure(spec, rows, out / "figure.png")
