@@ -119,3 +119,11 @@ def test_resume_refuses_another_sweep(client, spec, tmp_path):
     other = claims_sweep(MODELS, horizon=3, iterations=6, claims="C9,C11")
     with pytest.raises(SweepError, match="holds another sweep"):
         run_sweep(other, tmp_path, client=client, resume=True)
+
+
+def test_refuses_workers_with_less_memory_than_a_task_needs(client, tmp_path):
+    limit = min(w["memory_limit"] for w in client.scheduler_info()["workers"].values())
+    spec = grid_sweep({"battery_max": [4]}, horizon=3)._replace(task_memory=limit + 1)
+    with pytest.raises(SweepError, match=r"memory_limit .* GiB .* needs"):
+        run_sweep(spec, tmp_path, client=client)
+    assert not read_journal(tmp_path / "journal.jsonl")
