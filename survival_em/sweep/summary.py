@@ -130,13 +130,15 @@ def _grid_figure(spec, rows, fig):
     ok = [r for r in rows if r["verdict"] != "error"]
     cols = ("uniform_median_lifetime", "gap", "battery_at_death_dp")
     axes = fig.subplots(1, len(cols), squeeze=False)[0]
-    labels = [r["point"] for r in ok]
+    varied = [k for k, v in spec.config["grid"].items() if len(v) > 1]  # the others are fixed
+    labels = [",".join(f"{k}={r[k]}" for k in varied) or r["point"] for r in ok]
     for ax, col in zip(axes, cols, strict=True):
         vals = [np.nan if r.get(col) is None else float(r[col]) for r in ok]
         ax.barh(range(len(ok)), vals, color="tab:blue")
         ax.set_yticks(range(len(ok)), labels, fontsize=6)
         ax.set_title(col, fontsize=9)
-    fig.suptitle(f"paper_grid sweep, T = {spec.config['horizon']}", fontsize=10)
+    fixed = ", ".join(f"{k}={v[0]}" for k, v in spec.config["grid"].items() if len(v) == 1)
+    fig.suptitle(f"paper_grid({fixed}), T = {spec.config['horizon']}", fontsize=9)
 
 
 def _sarsa_figure(spec, rows, fig):
@@ -168,7 +170,7 @@ def write_figure(spec, rows, path) -> None:
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    cols, rows_ = {"grid": (3, 1), "sarsa": (2, 1)}.get(spec.kind, (1, 1))
+    cols, rows_ = {"grid": (3, max(1, len(rows) / 8)), "sarsa": (2, 1)}.get(spec.kind, (1, 1))
     if spec.kind == "claims":
         n = len(spec.config["claims"])
         cols, rows_ = min(3, n), math.ceil(n / 3)
