@@ -45,6 +45,8 @@ from survival_em.core.model import SurvivalModel
 
 __all__ = [
     "ACTION_LABELS",
+    "DECAY_READINGS",
+    "POISON_READINGS",
     "UP",
     "DOWN",
     "RIGHT",
@@ -57,6 +59,14 @@ __all__ = [
 ]
 
 UP, DOWN, RIGHT, LEFT, EAT = range(5)
+#: The readings of "decreases by 1%" (``decay_reading``): ``"units"`` (the spec's: ``decay``
+#: battery units per step) or ``"percent"`` (``decay`` % of the current level, rounded to the
+#: nearest unit, halves up: ``⌊(decay·E + 50) / 100⌋``).
+DECAY_READINGS = ("units", "percent")
+#: The readings of the poison flag C (``poison_reading``): ``"one-step"`` (the spec's: C = 1
+#: only right after B was eaten) or ``"sticky"`` (C stays 1 for the rest of the episode: c = 3
+#: is kept on every later step, so the observed c stays 3 as well).
+POISON_READINGS = ("one-step", "sticky")
 #: Action names, in action-index order (spec, "Cells and actions").
 ACTION_LABELS = ("UP", "DOWN", "RIGHT", "LEFT", "EAT")
 _N_ACTIONS = len(ACTION_LABELS)
@@ -249,6 +259,10 @@ def _validated_params(**p) -> dict:
     if not 0 <= out["b_drift"] <= 1:
         raise ModelError(f"`b_drift` is {p['b_drift']!r}: expected in [0, 1]")
     out["battery_bins"] = _int_param("battery_bins", p["battery_bins"], 1)
+    for name, allowed in (("decay_reading", DECAY_READINGS), ("poison_reading", POISON_READINGS)):
+        if p[name] not in allowed:
+            raise ModelError(f"`{name}` is {p[name]!r}: expected one of {', '.join(allowed)}")
+        out[name] = p[name]
     # Keep the caller's int-vs-float spelling of the real parameters in the metadata.
     for k in ("optimum", "scale", "poison_factor", "b_drift"):
         if isinstance(p[k], Integral):
@@ -325,8 +339,9 @@ def _step_table(layout: GridLayout, b_drift: float) -> _StepTable:
 
 
 def _action_matrix(layout: GridLayout, table: _StepTable, u: int, e_next: np.ndarray,
-                   index_dtype) -> sp.csr_array:
-    """P(s' | s, u) as a canonical CSR (S, S), broadcasting the step table over E and c."""
+                   index_dtype, sticky: bool = False) -> sp.csr_array:
+    """P(s' | s, u) as a canonical CSR (S, S), broadcasting the step table over E and c
+    (with ``sticky``, a row with c = 3 keeps c' = 3)."""
     n_xp, n_bat, n_s = layout.n_cells * layout.n_pairs, layout.n_battery, layout.n_states
     mine = (table.base % _N_ACTIONS) == u
     xp, succ, prob = table.base[mine] // _N_ACTIONS, table.succ[mine], table.prob[mine]
@@ -341,7 +356,10 @@ def _action_matrix(layout: GridLayout, table: _StepTable, u: int, e_next: np.nda
     row = np.repeat(np.arange(n_s), counts[row_xp])
     entry = offsets[row_xp[row]] + (np.arange(indptr[-1]) - indptr[row])
     e_row = e_next[ate_a[row_xp[row]].astype(np.intp), row_e[row]]
-    cols = (succ[entry] * n_bat + e_row) * _N_C + (c_next[row_xp[row]] - 1)
+    c_col = c_next[row_xp[row]]
+    if sticky:  # the poison flag stays set: c = 3 stays 3 (row s has c − 1 = s mod 3)
+        c_col = np.where(row % _N_C == _N_C - 1, _N_C, c_col)
+    cols = (succ[entry] * n_bat + e_row) * _N_C + (c_col - 1)
     return sp.csr_array((prob[entry], cols.astype(index_dtype), indptr.astype(index_dtype)),
                         shape=(n_s, n_s))
 
@@ -359,6 +377,8 @@ def paper_grid(
     poison_factor: float = 0.5,
     b_drift: float = 0.01,
     battery_bins: int = 20,
+    decay_reading: str = "units",
+    poison_reading: str = "one-step",
 ) -> SurvivalModel:
     """The paper's grid world, exactly as ``docs/paper-grid.md`` defines it.
 
@@ -382,6 +402,14 @@ def paper_grid(
     battery_bins : int
         Number of observed battery classes, ≥ 1.  With more bins than battery
         levels some observation indices are never emitted.
+    decay_reading : {"units", "percent"}
+        How "decreases by 1%" is read (``docs/paper-grid.md``, "Readings"): ``"units"``
+        (default, the spec) loses ``decay`` units per step; ``"percent"`` loses
+        ``⌊(decay·E + 50) / 100⌋`` units, ``decay`` % of the current level to the nearest unit.
+    poison_reading : {"one-step", "sticky"}
+        ``"one-step"`` (default, the spec): g = ``poison_factor`` on the step after B was eaten
+        only; ``"sticky"``: once B is eaten c stays 3 (and g = ``poison_factor``) for the rest of
+        the episode.
 
     Returns
     -------
@@ -413,7 +441,9 @@ def paper_grid(
       ``P(b'') = (1 − β)/(n − 2) + (n − 3)β/(n − 2)²`` for ``b'' ∈ O(a, b)`` and
       ``P(b'' = b) = β/(n − 2)`` (B jumps away and drifts back);
     * EAT elsewhere: as a move that stays at ``x``;
-    * always ``E' = min(E_max, max(0, E − decay + recharge·[c' = 2]))``.
+    * always ``E' = min(E_max, max(0, E − decay + recharge·[c' = 2]))`` (with
+      ``decay_reading="percent"`` the loss is ``⌊(decay·E + 50) / 100⌋`` instead of ``decay``);
+    * with ``poison_reading="sticky"``, c' = 3 whenever c = 3.
 
     Notation: the paper's poison flag is ``C = 1`` exactly when ``c = 3``, so
     ``g(C) = poison_factor·[C = 1] + [C = 0]``; its "decreases by 1%" is
@@ -421,8 +451,8 @@ def paper_grid(
 
     The (x, a, b) part of a step depends only on (x, a, b, u) and E' only on E
     and whether A was eaten, so the build tabulates steps 1 and 2 once per
-    (x, a, b, u) and broadcasts over E and c (the next state never depends on
-    c); it needs no loop over states.
+    (x, a, b, u) and broadcasts over E and c (the next state does not depend on
+    c, except that c = 3 is kept under the sticky reading); it needs no loop over states.
 
     References
     ----------
@@ -431,7 +461,8 @@ def paper_grid(
     params = _validated_params(
         width=width, height=height, battery_max=battery_max, battery_start=battery_start,
         decay=decay, recharge=recharge, optimum=optimum, scale=scale,
-        poison_factor=poison_factor, b_drift=b_drift, battery_bins=battery_bins)
+        poison_factor=poison_factor, b_drift=b_drift, battery_bins=battery_bins,
+        decay_reading=decay_reading, poison_reading=poison_reading)
     layout = GridLayout(params["width"], params["height"], params["battery_max"],
                         params["battery_bins"])
     energies = np.arange(layout.n_battery)
@@ -445,8 +476,13 @@ def paper_grid(
     index_dtype = np.int32 if layout.n_states * (layout.n_cells ** 2) < 2**31 else np.int64
     table = _step_table(layout, float(params["b_drift"]))
     gain = np.array([[0], [params["recharge"]]])
-    e_next = np.clip(energies[None, :] - params["decay"] + gain, 0, layout.battery_max)
-    transitions = [_action_matrix(layout, table, u, e_next, index_dtype)
+    if params["decay_reading"] == "units":
+        loss = np.full(layout.n_battery, params["decay"])
+    else:  # decay % of E, to the nearest unit (halves up), in exact integer arithmetic
+        loss = (params["decay"] * energies + 50) // 100
+    e_next = np.clip(energies[None, :] - loss[None, :] + gain, 0, layout.battery_max)
+    sticky = params["poison_reading"] == "sticky"
+    transitions = [_action_matrix(layout, table, u, e_next, index_dtype, sticky)
                    for u in range(_N_ACTIONS)]
     g = np.array([1.0, 1.0, float(params["poison_factor"])])
     survival = np.tile((f[:, None] * g[None, :]).ravel(), layout.n_cells * layout.n_pairs)

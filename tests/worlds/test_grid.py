@@ -25,7 +25,8 @@ from survival_em.core.errors import ModelError
 from survival_em.worlds.grid import ACTION_LABELS, EAT, GridLayout, paper_grid
 
 DEFAULTS = dict(width=3, height=3, battery_max=100, battery_start=60, decay=1, recharge=5,
-                optimum=60, scale=1000, poison_factor=0.5, b_drift=0.01, battery_bins=20)
+                optimum=60, scale=1000, poison_factor=0.5, b_drift=0.01, battery_bins=20,
+                decay_reading="units", poison_reading="one-step")
 NON_DEFAULT = dict(DEFAULTS, width=4, height=2, battery_bins=7, decay=2, recharge=7,
                    b_drift=0.3, battery_start=33, poison_factor=0.25, optimum=40.5, scale=700)
 N_ACTIONS = 5
