@@ -31,7 +31,15 @@ class CheckResult(NamedTuple):
     tolerance: the largest residual that passes.
     passed: residual ≤ tolerance (always True for a finding).
     finding: True when the row reports a fact rather than tests a claim.
-    detail: extra numbers (JSON-serialisable).
+    detail: extra numbers (JSON-serialisable); the experiment rows put the numbers the
+        paper's sentence rests on in ``detail["values"]`` and its verdict in
+        ``detail["verdict"]``.
+    kind: ``"comparison"`` (the residual compares quantities from different code paths, or a
+        code path with an independent reference: a wrong input can make it fail),
+        ``"identity"`` (the two sides are one computation rearranged on the model the row
+        reads: the row cannot fail there, it is reported, not counted as a check), or
+        ``"finding"`` (a measured fact; never fails). Set by :func:`label`.
+    method: which code paths the row compares (``ROWS`` in :mod:`survival_em.verify.rows`).
     """
 
     id: str
@@ -41,6 +49,8 @@ class CheckResult(NamedTuple):
     passed: bool
     finding: bool = False
     detail: dict | None = None
+    kind: str = "comparison"
+    method: str | None = None
 
 
 def _check(id_, statement, residual, tolerance, detail=None) -> CheckResult:

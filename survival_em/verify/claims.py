@@ -21,6 +21,13 @@ from survival_em.mdp.em import EMResult, run_em, soft_bellman_e_step
 from survival_em.mdp.inference import evaluate, free_energy
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.verify.checks import CheckResult, ModelRun
+from survival_em.verify.independent import (
+    check_d1,
+    check_g1,
+    mc_excess,
+    monte_carlo_log_reward,
+    star_residual,
+)
 from survival_em.verify.oracle import brute_force
 from survival_em.worlds.random_models import random_model, random_policy
 
@@ -63,6 +70,10 @@ CLAIMS: dict[str, Claim] = {c.id: c for c in [
           "proofs/C11_survival_not_monotone.md", 1e-12, finding=True),
     Claim("C12", "a reward MDP R is a survival problem with p = exp(R − max R)", "§II-C",
           "proofs/C12_reward_to_survival.md", 1e-10),
+    Claim("D1", "the γ = 0.95 VI policy (the agent's objective) vs the survival-DP optimum",
+          "§III Agent Settings (γ = 0.95); errata E4", "proofs/C9_objective_gap.md", 1e-10),
+    Claim("G1", "a sufficient condition for max T·J_T's policy to be survival-optimal", "(issue)",
+          "proofs/G1_zero_gap_condition.md", 1e-10),
     # The POMDP claims (rows of survival_em.verify.pomdp_checks, with their own statements there).
     Claim("Q1", "the exact ∂(−F)/∂φ equals finite differences", "§II-B algo2_1 (gradient methods)",
           "proofs/Q1_exact_gradient.md", 1e-8),
@@ -185,7 +196,13 @@ def check_c3(tiny: list[TinyRun], n_perturb: int = 30) -> CheckResult:
                                             "perturbations": n_perturb * len(tiny)})
 
 
-def check_c4(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
+#: Seed of C4's Monte Carlo estimate on the model under study.
+C4_MC_SEED = 4
+#: The largest model on which C7's identity (★) is computed directly (three passes).
+STAR_MAX_STATES = 20_000
+
+
+def check_c4(main: MainRun, tiny: list[TinyRun], mc_episodes: int = 2000) -> CheckResult:
     worst = 0.0
     for res in [main.soft] + [r.soft for r in tiny]:
         neg_f = _history(res, "neg_free_energy")
@@ -196,7 +213,16 @@ def check_c4(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
         bf = brute_force(run.model, pol, run.horizon, q_policy=pol)
         worst = max(worst, abs(bf.neg_free_energy - run.soft.history[-1].neg_free_energy),
                     abs(bf.expected_log_reward - run.soft.history[-1].expected_log_reward))
-    return _result("C4", worst)
+    # The model under study: −F and T·J_T above are one sum by two names there; set both
+    # against a seeded Monte Carlo mean of Σ log p under the final policy (its 1 − 1e-6 CI).
+    last = main.soft.history[-1]
+    mc = monte_carlo_log_reward(main.base.model, main.soft.policy, main.base.horizon, mc_episodes,
+                                np.random.default_rng(C4_MC_SEED))
+    excess = max(mc_excess(mc, last.neg_free_energy), mc_excess(mc, last.expected_log_reward))
+    return _result("C4", max(worst, excess),
+                   {"mc_mean": mc.mean, "mc_half_width": mc.half_width, "mc_episodes": mc.n,
+                    "neg_free_energy": last.neg_free_energy,
+                    "expected_log_reward": last.expected_log_reward})
 
 
 def check_c5(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
@@ -239,9 +265,27 @@ def check_c7(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
         gaps = best - jt
         worst = max(worst, float(np.max(gaps - bound)))
         final_gaps.append(float(gaps[-1]))
-    return _result("C7", max(0.0, worst), {"max_gap_minus_bound": worst,
-                                            "final_gap_main": final_gaps[0],
-                                            "final_gap_tiny_max": max(final_gaps[1:] or [0.0])})
+    # The identity (★) itself, π = π_VI (deterministic) and π^k uniform, on the tiny models and
+    # on the model under study (on a large one, on its 3 × 1 version when it is the paper grid).
+    star = [star_residual(r.model, value_iteration(r.model, r.horizon).policy,
+                          uniform_policy(r.model), r.horizon) for r in tiny]
+    model, horizon = main.base.model, main.base.horizon
+    star_on = "model"
+    if model.n_states > STAR_MAX_STATES:
+        if model.metadata.get("builder") == "paper_grid":
+            from survival_em.worlds.grid import paper_grid
+
+            params = dict(model.metadata["params"], width=3, height=1)
+            model, star_on = paper_grid(**params), "paper grid 3 × 1"
+        else:
+            model = star_on = None
+    if model is not None:
+        pi = main.base.vi.policy if model is main.base.model else value_iteration(model, horizon).policy
+        star.append(star_residual(model, pi, uniform_policy(model), horizon))
+    return _result("C7", max(0.0, worst, *star),
+                   {"max_gap_minus_bound": worst, "final_gap_main": final_gaps[0],
+                    "final_gap_tiny_max": max(final_gaps[1:] or [0.0]),
+                    "star_residual_max": max(star), "star_on": star_on})
 
 
 def check_c8(main: MainRun) -> CheckResult:
@@ -349,7 +393,7 @@ def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = Non
     if want("C9"):
         out += check_c9(main, tiny)
     for cid, fn in [("C10", lambda: check_c10(main, tiny)), ("C11", lambda: check_c11(main)),
-                    ("C12", lambda: check_c12(range(4)))]:
+                    ("C12", lambda: check_c12(range(4))), ("D1", check_d1), ("G1", check_g1)]:
         if want(cid):
             out.append(fn())
     return out

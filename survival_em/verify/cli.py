@@ -35,7 +35,8 @@ def _parse_model(spec: str) -> tuple[str, dict]:
 
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 9)})
+              "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 13)}
+             | {f"Q{i}" for i in range(1, 9)} | {f"X{i}" for i in range(1, 6)})
 
 
 def _policy_class(text: str) -> str:
@@ -174,6 +175,8 @@ def _write_json_atomic(path: Path, payload: dict) -> None:
 
 def _run(args, model) -> tuple[list[CheckResult], object]:
     from survival_em.verify.claims import check_claims, main_run, tiny_runs
+    from survival_em.verify.experiment import experiment_rows, experiment_run, is_paper_grid
+    from survival_em.verify.rows import label
 
     only = args.claims
     run = run_model(model, args.horizon)
@@ -187,9 +190,12 @@ def _run(args, model) -> tuple[list[CheckResult], object]:
         from survival_em.verify.pomdp_checks import pomdp_checks
 
         results += pomdp_checks(args.policy_class)
+    if is_paper_grid(model) and (only is None or any(i.startswith("X") for i in only)):
+        # X1–X5: the paper's experiment, a short seeded Sarsa(λ) run scored exactly.
+        results += experiment_rows(experiment_run(model))
     if only is not None:
         results = [r for r in results if r.id in only]
-    return results, main
+    return [label(r) for r in results], main
 
 
 def _plots(directory: Path, main) -> list[str]:
