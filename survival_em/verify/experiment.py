@@ -318,3 +318,52 @@ def experiment_rows(run: ExperimentRun) -> list[CheckResult]:
                   "dp_expected_b": _r(dp.expected_b, 10)},
         verdict, median_zero))
     return out
+
+
+#: The readings of the spec's ambiguous sentences (``paper_grid`` keywords; errata E5).
+READINGS = tuple({"decay_reading": d, "poison_reading": p}
+                 for d in ("units", "percent") for p in ("one-step", "sticky"))
+
+
+def readings_report(horizon: int = X_HORIZON, checkpoints=X_CHECKPOINTS, seed: int = X_SEED,
+                    discounted: bool = True, readings=READINGS) -> list[dict]:
+    """X1–X5 under each reading of the paper grid (the long run: with the γ-VI policy)."""
+    from survival_em.worlds.grid import paper_grid
+
+    out = []
+    for reading in readings:
+        model = paper_grid(**reading)
+        run = experiment_run(model, horizon=horizon, checkpoints=checkpoints, seed=seed,
+                             discounted=discounted)
+        out.append({"reading": reading,
+                    "rows": [{"id": r.id, "passed": r.passed, "residual": r.residual,
+                              **r.detail} for r in experiment_rows(run)],
+                    "dvi_log_survival": float(np.log(run.optimal[-1].survival_curve[-1])),
+                    "dp_log_survival": float(np.log(run.optimal[0].survival_curve[-1])),
+                    "seconds": run.seconds})
+    return out
+
+
+def main(argv=None) -> int:
+    """``python -m survival_em.verify.experiment [--json PATH]``: X1–X5 under every reading."""
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m survival_em.verify.experiment",
+                                     description=main.__doc__)
+    parser.add_argument("--json", help="write the report here")
+    args = parser.parse_args(argv)
+    report = readings_report()
+    for entry in report:
+        print(entry["reading"], f"log P(Ā_T): DP {entry['dp_log_survival']:.6g}, "
+                                f"γ-VI {entry['dvi_log_survival']:.6g}")
+        for row in entry["rows"]:
+            print(f"  {row['id']} {'pass' if row['passed'] else 'FAIL'} {row['verdict']}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(report, fh, indent=1, default=float)
+    return 0 if all(r["passed"] for e in report for r in e["rows"]) else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
