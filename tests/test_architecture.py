@@ -20,7 +20,9 @@ ALLOWED = {
     "pomdp": {"core", "mdp"},
     "worlds": {"core", "formats", "mdp", "pomdp"},
     "algorithm1": {"core", "mdp", "pomdp"},
-    "verify": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1"},
+    # verify runs the paper's experiment (rows X1–X5: Sarsa, the lifetime chain, Monte Carlo),
+    # so it sits on top of rl; rl never imports verify.
+    "verify": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1", "rl"},
     "rl": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1"},
 }
 

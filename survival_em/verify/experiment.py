@@ -352,13 +352,18 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m survival_em.verify.experiment",
                                      description=main.__doc__)
     parser.add_argument("--json", help="write the report here")
+    parser.add_argument("--no-discounted", action="store_true",
+                        help="leave out the γ-VI policy (a solve of ~200 sweeps per reading)")
     args = parser.parse_args(argv)
-    report = readings_report()
-    for entry in report:
+    report = []
+    for reading in READINGS[1:] + READINGS[:1]:  # the spec's reading (verify's default) last
+        entry = readings_report(discounted=not args.no_discounted, readings=(reading,))[0]
+        report.append(entry)
         print(entry["reading"], f"log P(Ā_T): DP {entry['dp_log_survival']:.6g}, "
-                                f"γ-VI {entry['dvi_log_survival']:.6g}")
+                                f"last policy scored {entry['dvi_log_survival']:.6g}", flush=True)
         for row in entry["rows"]:
-            print(f"  {row['id']} {'pass' if row['passed'] else 'FAIL'} {row['verdict']}")
+            print(f"  {row['id']} {'pass' if row['passed'] else 'FAIL'} {row['verdict']}",
+                  json.dumps(row["values"], default=float), flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(report, fh, indent=1, default=float)
