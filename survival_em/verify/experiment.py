@@ -150,7 +150,6 @@ def _forward_stats(model: SurvivalModel, policy, horizon: int) -> dict:
     curve = np.exp(log_curve)
     p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
     is_a, is_b = labels["c"] == 2, labels["c"] == 3
-    energy = labels["E"].astype(np.float64)
     death_by_e = np.zeros(int(labels["E"].max()) + 1)
     exp_a = exp_b = death = 0.0
     for t in range(horizon + 1):
@@ -168,7 +167,6 @@ def _forward_stats(model: SurvivalModel, policy, horizon: int) -> dict:
     mean = float(pmf @ levels) if death > 0 else math.nan
     std = math.sqrt(float(pmf @ (levels - mean) ** 2)) if death > 0 else math.nan
     below = np.flatnonzero(curve[1:] <= 0.5)
-    del energy
     return dict(survival_curve=curve, median_lifetime=int(below[0]) if below.size else None,
                 death_probability=death, battery_mean=mean, battery_std=std,
                 expected_a=exp_a, expected_b=exp_b)

@@ -15,16 +15,18 @@ from survival_em.verify.oracle import brute_force
 from survival_em.worlds.random_models import random_model
 
 
+@pytest.mark.parametrize("time_varying", [False, True])
 @pytest.mark.parametrize("seed", range(4))
-def test_value_equals_the_trajectory_sum_with_stochastic_observations(seed):
+def test_value_equals_the_trajectory_sum_with_stochastic_observations(seed, time_varying):
     model = random_model(seed, 3, 2, 3, survival_per_action=seed % 2 == 1)
     obs = model.observations.toarray() if hasattr(model.observations, "toarray") \
         else np.asarray(model.observations)
     assert ((obs > 0) & (obs < 1)).any()  # P(o|s) is not deterministic
     rng = np.random.default_rng(10 + seed)
     horizon = 3
-    phi = rng.normal(size=(model.n_observations, model.n_actions))
-    theta = rng.normal(size=(model.n_observations, model.n_actions))
+    shape = ((horizon,) if time_varying else ()) + (model.n_observations, model.n_actions)
+    phi = rng.normal(size=shape)
+    theta = rng.normal(size=shape)
     res = neg_free_energy_and_grad(model, phi, theta, horizon, want_grad=False)
     bf = brute_force(model, softmax_policy(model, theta), horizon,
                      q_policy=softmax_policy(model, phi))
