@@ -50,7 +50,8 @@ def _parse_model(spec: str) -> tuple[str, dict]:
 
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-              "R7", "S1"} | {f"C{i}" for i in range(1, 13)} | {f"Q{i}" for i in range(1, 9)})
+              "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 13)}
+             | {f"Q{i}" for i in range(1, 9)} | {f"X{i}" for i in range(1, 6)})
 
 
 def _policy_class(text: str) -> str:
@@ -203,7 +204,7 @@ def _write_json_atomic(path: Path, payload: dict) -> None:
 
 
 #: Rows about the library's tiny seeded models only (run with --self-check).
-SELF_CHECK_IDS = {"R1", "R2", "R3", "R4", "R5", "R6", "R7", "S1", "C3", "C6", "C12"}
+SELF_CHECK_IDS = {"R1", "R2", "R3", "R4", "R5", "R6", "R7", "S1", "C3", "C6", "C12", "D1", "G1"}
 #: Rows about the built-in worlds (tiger, aliased rooms, small grid; run with --worlds).
 WORLD_IDS = {f"Q{i}" for i in range(1, 9)}
 TINY = "tiny random models"
@@ -245,6 +246,8 @@ def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
 
 def _run(args, model, say=None) -> tuple[list[CheckResult], object]:
     from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
+    from survival_em.verify.experiment import experiment_rows, experiment_run, is_paper_grid
+    from survival_em.verify.rows import label
 
     say = say or progress(enabled=False)
     only = args.claims
@@ -269,10 +272,13 @@ def _run(args, model, say=None) -> tuple[list[CheckResult], object]:
 
         say.set_description("verify: built-in worlds (POMDP rows)")
         results += pomdp_checks(args.policy_class)
+    if is_paper_grid(model) and (only is None or any(i.startswith("X") for i in only)):
+        # X1–X5: the paper's experiment, a short seeded Sarsa(λ) run scored exactly.
+        results += experiment_rows(experiment_run(model))
     if only is not None:
         results = [r for r in results if r.id in only]
     name = model_name(model)
-    return [_about(r, name, self_check) for r in results], main
+    return [label(_about(r, name, self_check)) for r in results], main
 
 
 def _plots(directory: Path, main) -> list[str]:
