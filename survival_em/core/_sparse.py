@@ -22,7 +22,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BlockedCSR", "blocked", "map_blocks", "map_ranges", "matvec", "log_matvec", "exact_rows"]
+__all__ = ["BlockedCSR", "blocked", "map_blocks", "map_ranges", "matvec", "log_matvec", "log_finish",
+           "exact_rows"]
 
 # Rows whose shifted sum is below this are recomputed exactly: every term that
 # underflowed is < 2.3e-308, so above the threshold their total relative weight
@@ -120,10 +121,11 @@ def map_ranges(n: int, fn, min_size: int = 50_000) -> list:
 
 
 def matvec(op: BlockedCSR, x: np.ndarray) -> np.ndarray:
-    """``M @ x`` over the row blocks of ``op``, in parallel when worth it."""
+    """``M @ x`` over the row blocks of ``op``, in parallel when worth it (``x``: (n,) or
+    (n, k), k columns from one read of the matrix)."""
     if len(op.blocks) == 1:
         return op.blocks[0] @ x
-    out = np.empty(op.matrix.shape[0], dtype=np.result_type(op.matrix.dtype, x.dtype))
+    out = np.empty((op.matrix.shape[0], *x.shape[1:]), dtype=np.result_type(op.matrix.dtype, x.dtype))
 
     def store(r0, r1, y):
         out[r0:r1] = y
@@ -168,7 +170,12 @@ def log_matvec(op: BlockedCSR, log_x: np.ndarray, top: float | None = None,
         raise FloatingPointError("log_matvec: log_x contains +inf or NaN")
     if scaled is None:
         scaled = np.exp(log_x - top)
-    y = matvec(op, scaled)
+    return log_finish(op, matvec(op, scaled), log_x, top)
+
+
+def log_finish(op: BlockedCSR, y: np.ndarray, log_x: np.ndarray, top: float) -> np.ndarray:
+    """``log y + top`` for ``y = M exp(log_x − top)``, the rows below ``_EXACT_BELOW``
+    recomputed exactly (the second half of :func:`log_matvec`; ``top`` finite)."""
     with np.errstate(divide="ignore"):
         out = np.log(y)
     out += top

@@ -26,7 +26,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from survival_em.core import _backups as bk
-from survival_em.core import _sparse
+from survival_em.core import _kernels
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
@@ -37,7 +37,7 @@ from survival_em.core.policy import (
     state_policy_at,
     uniform_policy,
 )
-from survival_em.mdp.inference import _check_horizon, _steps, _Sum, evaluate, free_energy
+from survival_em.mdp.inference import _check_horizon, _steps, _Sum
 
 __all__ = [
     "EStep",
@@ -81,56 +81,80 @@ def _writable_table(model: SurvivalModel, prior: Policy, horizon: int,
     return out
 
 
-def _backward_e_step(model, prior, horizon, out, log_space: bool) -> EStep:
+def _shift(x: np.ndarray) -> float:
+    """The scalar a backward message is shifted by: its largest finite entry (0 if none)."""
+    top = float(np.max(x)) if x.size else 0.0
+    return top if np.isfinite(top) else 0.0
+
+
+def _initial_value(model: SurvivalModel, z: np.ndarray, log_space: bool) -> float:
+    """Σ_s P(s₀=s) zₛ (0·(−inf) = 0), or its log-space analogue log Σ_s P(s₀=s) e^{zₛ}."""
+    if log_space:
+        return bk.log_total(model.log_initial + z)
+    return _kernels._masked_dot(model.initial, z)
+
+
+class _Record(NamedTuple):
+    """The new policy's log P(Ā_T | π) and T·J_T(π), from the E-step's own backward pass."""
+
+    log_survival: float
+    expected_log_reward: float
+
+
+def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None,
+                     prior_log=None, record: bool = False) -> tuple[EStep, _Record | None]:
     """The shared backward pass: z ← shifted Vₜ (or log βₜ), πₜ ← π^k_t exp(Ψₜ − Vₜ).
 
-    Soft-Bellman: Ψₜ = r + P Vₜ₊₁ (a mat-vec); posterior: Ψₜ = r + log P exp(log βₜ₊₁)
-    (the exact log-space mat-vec). The element-wise work of each row block runs on
-    the thread that multiplied it; πₜ^k is read before πₜ is written, so ``out`` may
-    be the prior's own table.
+    Soft-Bellman: Ψₜ = r + P Vₜ₊₁; posterior: Ψₜ = r + log P exp(log βₜ₊₁) (the exact
+    log-space product). One kernel call per step (:func:`survival_em.core._kernels.em_backup`):
+    the fast form x = Ψ + log π, π_Q = e^{x − max}/Σ, log π_Q = x − max − log Σ. πₜ^k is read
+    before πₜ is written, so ``out`` may be the prior's own table (and ``log_table`` its log
+    table, given as ``prior_log``: log π then never goes through exp and log again).
+
+    ``record``: also the new policy's log βₜ and Jₜ (its survival and T·J_T), by the
+    same product (two more columns: one read of the matrix per step).
     """
     pol = as_policy(model, prior)
     check_horizon(pol, horizon)
     table = _writable_table(model, pol, horizon, out)
-    z, shift = np.zeros(model.n_states), _Sum()
-    n_a = model.n_actions
-    stationary = None if pol.time_varying else state_policy_at(model, pol, 0)
+    n_s, n_a = model.n_states, model.n_actions
+    z, shift = np.zeros(n_s), _Sum()
+    zb, zj, shift_b, shift_j = np.zeros(n_s), np.zeros(n_s), _Sum(), _Sum()
+    stationary = None
+    if not pol.time_varying:
+        stationary = state_policy_at(model, pol, 0)
+        stationary_log = bk.log_of(stationary)
     max_change = 0.0
+    scratch = np.empty((n_s, n_a)) if log_table is None else None
     for t in range(horizon - 1, -1, -1):
-        probs = stationary if stationary is not None else state_policy_at(model, pol, t)
-        v = np.empty(model.n_states)
-        new = table[t]
-        changes = []
-
-        def fn(r0, r1, y, probs=probs, v=v, new=new, changes=changes):
-            s = slice(r0 // n_a, r1 // n_a)
-            x = y.reshape(-1, n_a)  # a fresh array: the block's product or log_q_values
-            if not log_space:
-                x += model.reward[s]
-            x += bk.log_of(probs[s])
-            v[s] = bk.logsumexp_actions(x)
-            x -= v[s][:, None]
-            np.exp(x, out=x)
-            changes.append(float(np.max(np.abs(x - probs[s]))) if x.size else 0.0)
-            new[s] = x
-
-        if log_space:
-            psi = bk.log_q_values(model, z)
-            fn(0, model.n_states * n_a, psi)
+        if stationary is not None:
+            probs, log_probs = stationary, stationary_log
+        elif prior_log is not None:
+            probs, log_probs = state_policy_at(model, pol, t), prior_log[t]
         else:
-            _sparse.map_blocks(model._backward_op, z, fn)
-        top = float(np.max(v))
+            probs = state_policy_at(model, pol, t)
+            log_probs = bk.log_of(probs)
+        out_log = scratch if log_table is None else log_table[t]
+        v, change, b, j = _kernels.em_backup(model, z, log_space, probs, log_probs, table[t],
+                                             out_log, (zb, zj) if record else None)
+        top = _shift(v)
         z = v - top
         shift.add(top)
-        max_change = max(max_change, *changes)
+        if record:
+            top_b, top_j = _shift(b), _shift(j)
+            zb, zj = b - top_b, j - top_j
+            shift_b.add(top_b)
+            shift_j.add(top_j)
+        max_change = max(max_change, change)
     state_values = z + shift.value
-    if log_space:
-        value = bk.log_total(model.log_initial + z) + shift.value
-    else:
-        value = float(model.initial @ z) + shift.value
+    value = _initial_value(model, z, log_space) + shift.value
+    rec = None
+    if record:
+        rec = _Record(_initial_value(model, zb, True) + shift_b.value,
+                      _initial_value(model, zj, False) + shift_j.value)
     view = table.view()
     view.flags.writeable = False
-    return EStep(Policy(view, "state", n_a), value, state_values, max_change)
+    return EStep(Policy(view, "state", n_a), value, state_values, max_change), rec
 
 
 def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
@@ -154,7 +178,7 @@ def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
         ``value`` = max_{π_Q} −F(Q_{π_Q}, P_{π^k}).
     """
     horizon = _check_horizon(horizon)
-    return _backward_e_step(model, prior, horizon, out, log_space=False)
+    return _backward_e_step(model, prior, horizon, out, log_space=False)[0]
 
 
 def posterior_e_step(model: SurvivalModel, prior, horizon: int, *,
@@ -167,7 +191,7 @@ def posterior_e_step(model: SurvivalModel, prior, horizon: int, *,
     ``value`` is log P(Ā_T | π^k). ``out`` as in :func:`soft_bellman_e_step`.
     """
     horizon = _check_horizon(horizon)
-    return _backward_e_step(model, prior, horizon, out, log_space=True)
+    return _backward_e_step(model, prior, horizon, out, log_space=True)[0]
 
 
 def soft_bellman_e_step_discounted(model: SurvivalModel, prior, discount: float, *,
@@ -214,13 +238,13 @@ class EMRecord(NamedTuple):
 
     e_step_value: the E-step's optimum (soft-Bellman: max −F(Q, P_{π^k}); posterior:
         log P(Ā_T | π^k)).
-    neg_free_energy: −F after the M-step, by the free-energy recursion:
-        −F(Q_{π_Q^k}, P_{π^{k+1}}) (soft-Bellman; equals T·J_T(π^{k+1}) by claim C4);
+    neg_free_energy: −F after the M-step, −F(Q_{π_Q^k}, P_{π^{k+1}}) (soft-Bellman; equals
+        T·J_T(π^{k+1}) by claim C4, and is computed as that);
         for the posterior E-step the tight bound −F(P(·|Ā_T,π^k), P_{π^k}) = log P(Ā_T|π^k).
-    expected_log_reward: T·J_T(π^{k+1}) by :func:`~survival_em.mdp.inference.evaluate`.
+    expected_log_reward: T·J_T(π^{k+1}), by its backward recursion Jₜ = Σ_a π(r + P Jₜ₊₁).
     log_survival: log P(Ā_T | π^{k+1}).
     kl_to_posterior: KL(P_{π^{k+1}} ‖ P(·|Ā_T, π^{k+1})) = log_survival − expected_log_reward
-        by the posterior-chain recursion (the Jensen gap, claim C8).
+        (the Jensen gap, claim C8); +inf when log_survival = −inf.
     max_policy_change: max |π^{k+1} − π^k|.
     """
 
@@ -251,6 +275,14 @@ def _progress(iterations: int, progress: bool | None):
     return tqdm(total=iterations, desc="EM", unit="it", disable=disable, leave=False)
 
 
+def _jensen_gap(log_survival: float, expected_log_reward: float) -> float:
+    """log P(Ā_T|π) − T·J_T(π) = KL(P_π ‖ P(·|Ā_T, π)); +inf when P(Ā_T|π) = 0 (no posterior:
+    the conditional on a null event is undefined, and every trajectory of P_π is excluded)."""
+    if log_survival == -np.inf:
+        return np.inf
+    return log_survival - expected_log_reward
+
+
 def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
            e_step: EStepKind = "soft-bellman", initial_policy=None, tol: float = 0.0,
            progress: bool | None = None) -> EMResult:
@@ -276,8 +308,10 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     Returns
     -------
     EMResult
-        The history's numbers are each computed by a separate recursion:
-        the E-step's backward pass, :func:`free_energy`, :func:`evaluate`.
+        The history's numbers come from the E-step's own backward pass: with the E-step's
+        column P·Vₜ₊₁ (or P·βₜ₊₁ of π^k) the same read of the matrix gives P·βₜ₊₁ and P·Jₜ₊₁
+        of the new policy, so each iteration reads the matrix once per step
+        (tests/mdp/test_em_record.py checks them against :func:`evaluate` and :func:`free_energy`).
     """
     horizon = _check_horizon(horizon)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
@@ -286,29 +320,29 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         hint = (" (the POMDP E-step is survival_em.run_em(..., e_step='gradient'))"
                 if e_step == "gradient" else "")
         raise ValueError(f"`e_step` is {e_step!r}: expected 'soft-bellman' or 'posterior'{hint}")
-    step = soft_bellman_e_step if e_step == "soft-bellman" else posterior_e_step
     pol = as_policy(model, uniform_policy(model) if initial_policy is None else initial_policy)
     if pol.over != "state":
         raise PolicyError("`initial_policy` must be a state policy for the MDP E-steps")
     check_horizon(pol, horizon)
     table = np.empty((horizon, model.n_states, model.n_actions))
+    log_table = np.empty_like(table)  # log π carried between iterations (never exp'd and logged)
     history: list[EMRecord] = []
     bar = _progress(iterations, progress)
     converged = False
-    prior = pol
+    prior, prior_log = pol, None
+    log_space = e_step == "posterior"
     for k in range(iterations):
-        est = step(model, prior, horizon, out=table)
+        est, rec = _backward_e_step(model, prior, horizon, table, log_space, log_table, prior_log,
+                                    record=True)
         new = m_step(est)
-        if e_step == "soft-bellman":
-            fe = free_energy(model, new, new, horizon)
-            neg_f, kl_post = fe.neg_free_energy, fe.kl_posterior
-        else:
-            neg_f = est.value
-            kl_post = free_energy(model, new, new, horizon).kl_posterior
-        ev = evaluate(model, new, horizon)
+        # The record of π^{k+1} from the same pass (C4: −F(Q_{π_Q}, P_{π_Q}) = T·J_T(π_Q); C8:
+        # KL(P_π ‖ P(·|Ā_T, π)) = log P(Ā_T|π) − T·J_T(π)).
+        ev = rec
+        neg_f = ev.expected_log_reward if e_step == "soft-bellman" else est.value
+        kl_post = _jensen_gap(ev.log_survival, ev.expected_log_reward)
         history.append(EMRecord(k, est.value, neg_f, ev.expected_log_reward, ev.log_survival,
                                 kl_post, est.max_change))
-        prior = new
+        prior, prior_log = new, log_table
         if bar is not None:
             bar.update(1)
             bar.set_postfix(log_survival=f"{ev.log_survival:.6g}")
@@ -317,6 +351,5 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
             break
     if bar is not None:
         bar.close()
-    final = np.array(table)
-    final.flags.writeable = False
-    return EMResult(Policy(final, "state", model.n_actions), history, converged)
+    table.flags.writeable = False  # no other reference to it is left: returned without a copy
+    return EMResult(Policy(table, "state", model.n_actions), history, converged)

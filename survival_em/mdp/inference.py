@@ -21,8 +21,8 @@ from typing import NamedTuple
 import numpy as np
 
 from survival_em.core import _backups as bk
-from survival_em.core import _sparse
-from survival_em.core.errors import HorizonError
+from survival_em.core import _kernels, _sparse
+from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, check_horizon, state_policy_at
 
@@ -97,6 +97,9 @@ class _Sum:
         self.comp = 0.0
 
     def add(self, x: float) -> float:
+        if x == -np.inf or self.total == -np.inf:  # log 0: absorbing, and no −inf − (−inf)
+            self.total, self.comp = -np.inf, 0.0
+            return -np.inf
         t = self.total + x
         if abs(self.total) >= abs(x):
             self.comp += (self.total - t) + x
@@ -135,6 +138,17 @@ def _prepare(model, policy, horizon) -> tuple[Policy, int]:
     return pol, horizon
 
 
+def _has_sure_death(model: SurvivalModel) -> bool:
+    """Whether some survival is exactly 0 (reward −inf), so that 0·(−inf) must be read as 0."""
+    return bool(np.isneginf(model.reward).any())
+
+
+def _masked_sum(weights: np.ndarray, values: np.ndarray) -> float:
+    """Σ weights·values over the entries with weights > 0 (0·(−inf) = 0)."""
+    pos = weights > 0
+    return float(np.sum(weights[pos] * values[pos]))
+
+
 def median_lifetime(survival_curve: np.ndarray) -> int | None:
     """Smallest m with S(m+1) ≤ 1/2, from S(0..T); None when S(T) > 1/2."""
     below = np.flatnonzero(np.asarray(survival_curve)[1:] <= 0.5)
@@ -171,18 +185,27 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     reward_total, log_s = _Sum(), _Sum()
     shape = (model.n_states, model.n_actions)
     weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
+    sure_death = _has_sure_death(model)
     for t, probs, log_probs in _steps(model, pol, horizon):
         def prepare(lo, hi, probs=probs, log_probs=log_probs, d=d, log_f=log_f):
             s = slice(lo, hi)
             np.multiply(d[s, None], probs[s], out=weights[s])
             np.add(log_f[s, None], log_probs[s], out=log_w[s])
             log_w[s] += model.reward[s]
-            return float(np.sum(weights[s] * model.reward[s])), float(np.max(log_w[s]))
+            if sure_death:  # 0·log 0 = 0: a step of probability 0 adds nothing
+                part = _masked_sum(weights[s], model.reward[s])
+            else:
+                part = float(np.sum(weights[s] * model.reward[s]))
+            return part, float(np.max(log_w[s]))
 
         parts = _sparse.map_ranges(model.n_states, prepare)
         for part, _ in parts:
             reward_total.add(part)
         top = max(m for _, m in parts)
+        if top == -np.inf:  # S(t+1) = 0: dead for sure from here on, and T·J_T = −inf already
+            log_curve[t + 1:] = -np.inf
+            reward_total.add(-np.inf)
+            break
 
         def scale(lo, hi, top=top):
             np.subtract(log_w[lo:hi], top, out=scaled[lo:hi])
@@ -192,8 +215,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
         log_c = float(np.log(sum(_sparse.map_ranges(model.n_states, scale)))) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
-            d = bk.push_forward(model, weights)
-            log_f = bk.log_push_forward(model, log_w, top, scaled)
+            d, log_f = _kernels.forward_step(model, weights, log_w, top, scaled)
             log_f -= log_c
     curve = np.exp(log_curve)
     return Evaluation(
@@ -226,6 +248,10 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     for t, _, log_probs in _steps(model, pol, horizon):
         log_w = log_f[t][:, None] + log_probs + model.reward
         log_c = bk.log_total(log_w)
+        if log_c == -np.inf:  # S(t+1) = 0: the filter conditions on a null event; −inf by convention
+            log_curve[t + 1:] = -np.inf
+            log_f[t + 1:] = -np.inf
+            break
         log_curve[t + 1] = log_s.add(log_c)
         log_f[t + 1] = bk.log_push_forward(model, log_w) - log_c
     return ForwardMessages(log_f, log_curve)
@@ -245,6 +271,7 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     for t, _, log_probs in _steps(model, pol, horizon, reverse=True):
         z = bk.logsumexp_actions(log_probs + bk.log_q_values(model, z))
         top = float(np.max(z))
+        top = top if np.isfinite(top) else 0.0  # every βₜ = 0: nothing to shift
         z -= top
         log_beta[t] = z + shift.add(top)
     return log_beta
@@ -260,6 +287,9 @@ def posterior_marginals(model: SurvivalModel, policy, horizon: int) -> np.ndarra
     log_beta = backward_messages(model, pol, horizon)
     fwd = forward_messages(model, pol, horizon)
     log_total = fwd.log_survival_curve[-1]
+    if log_total == -np.inf:
+        raise PolicyError(f"`policy` survives the horizon {horizon} with probability 0: the "
+                          "posterior P(τ | Ā_T, π) does not exist")
     out = np.empty((horizon, model.n_states, model.n_actions))
     for t, _, log_probs in _steps(model, pol, horizon):
         log_alpha = fwd.log_filtered[t] + fwd.log_survival_curve[t]
@@ -319,19 +349,23 @@ def free_energy(model: SurvivalModel, q_policy, policy, horizon: int) -> FreeEne
         log_survival = bk.log_total(model.log_initial + log_beta[0])
         q_t = model.initial.copy()
         reward_q = kl_prior = 0.0
-        kl_post = log_survival - float(np.sum(np.where(model.initial > 0,
-                                                       model.initial * log_beta[0], 0.0)))
+        kl_post = log_survival - _masked_sum(model.initial, log_beta[0])
         for t, q_probs, _ in _steps(model, q_pol, horizon):
             k_t = _local_kl(model, q_pol, p_pol, t, q_probs)
             weights = q_t[:, None] * q_probs
-            r_q = float(np.sum(weights * model.reward))
-            kl_t = float(np.sum(np.where(q_t > 0, q_t * k_t, 0.0)))
+            r_q = _masked_sum(weights, model.reward)
+            kl_t = _masked_sum(q_t, k_t)
             next_log_beta = bk.expected_next(model, log_beta[t + 1])
-            kl_post += kl_t + float(np.sum(q_t * log_beta[t])) - float(
-                np.sum(weights * (model.reward + next_log_beta)))
+            kl_post += kl_t + _masked_sum(q_t, log_beta[t]) - _masked_sum(
+                weights, model.reward + next_log_beta)
             reward_q += r_q
             kl_prior += kl_t
             q_t = bk.push_forward(model, weights)
+    # Extended reals: Q puts mass where P_π has none (KL(Q‖P_π) = +inf) or on a fatal action
+    # (E_Q log P(Ā_T|τ) = −inf), or P(Ā_T|π) = 0: the posterior gives those trajectories 0,
+    # so KL(Q ‖ posterior) = +inf (and the sums above would read −inf − (−inf)).
+    if kl_prior == np.inf or reward_q == -np.inf or log_survival == -np.inf:
+        kl_post = np.inf
     return FreeEnergy(
         neg_free_energy=reward_q - kl_prior,
         q_expected_log_reward=reward_q,

@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from survival_em.core import _backups as bk
+from survival_em.core import _kernels
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, deterministic_policy
@@ -90,15 +91,28 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     if discount is not None:
         return _discounted(model, discount, tol, max_iterations)
     horizon = _check_horizon(horizon)
-    v = np.zeros(model.n_states)
+    # Shifted: z = Vₜ − mₜ with a scalar mₜ (the largest finite entry), the shifts summed with
+    # compensation. Vₜ grows like (T − t)·|r|, and a product P·Vₜ₊₁ rounds relative to |Vₜ₊₁|:
+    # unshifted, T = 10⁵ drifted 2.8e-12 relative (issue 10). The shift uses Σ_{s'} P(s'|s,a) = 1,
+    # which each row satisfies to its rounding (the model's atol).
+    z, shift = np.zeros(model.n_states), _Sum()
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        v, actions[t] = bk.greedy_backup(model, v)
+        v, actions[t] = _kernels.hard_backup(model, z)
+        top = _finite_max(v)
+        z = v - top
+        shift.add(top)
     return ValueIteration(
-        value=float(model.initial @ v), state_values=v,
+        value=_kernels._masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,
         policy=deterministic_policy(model, actions), horizon=horizon, discount=None,
         iterations=horizon, error_bound=0.0,
     )
+
+
+def _finite_max(v: np.ndarray) -> float:
+    """max v, or 0 when it is −inf (every state dead for sure: nothing to shift)."""
+    top = float(np.max(v))
+    return top if np.isfinite(top) else 0.0
 
 
 def _discounted(model: SurvivalModel, discount: float, tol: float,
@@ -111,8 +125,10 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
     v = np.zeros(model.n_states)
     stop = tol * (1 - gamma) / gamma
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
-        v_new, _ = bk.greedy_backup(model, v, gamma)
-        delta = float(np.max(np.abs(v_new - v)))
+        v_new, _ = _kernels.hard_backup(model, v, gamma)
+        # −inf stays −inf (V only decreases from V = 0 since r ≤ 0): compare the finite entries.
+        both = np.isfinite(v_new) | np.isfinite(v)
+        delta = float(np.max(np.abs(v_new[both] - v[both]))) if both.any() else 0.0
         v = v_new
         if delta <= stop:
             break
@@ -121,9 +137,9 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
             f"`max_iterations` ({max_iterations}) reached with ‖ΔV‖ = {delta:.3g} > "
             f"{stop:.3g}; raise it or `tol`"
         )
-    _, actions = bk.greedy_backup(model, v, gamma)
+    _, actions = _kernels.hard_backup(model, v, gamma)
     return ValueIteration(
-        value=float(model.initial @ v), state_values=v,
+        value=_kernels._masked_dot(model.initial, v), state_values=v,
         policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
         iterations=it, error_bound=gamma * delta / (1 - gamma),
     )
@@ -144,8 +160,8 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     z, shift = np.zeros(model.n_states), _Sum()
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        z, actions[t] = bk.max_actions(bk.log_q_values(model, z))
-        top = float(np.max(z))
+        z, actions[t] = _kernels.log_hard_backup(model, z)
+        top = _finite_max(z)
         z -= top
         shift.add(top)
     return SurvivalDP(

@@ -1,0 +1,414 @@
+"""Fused per-row kernels of the recursions, numba or pure numpy (private).
+
+Each kernel reads the ``(S*A, S)`` transition matrix (or its transpose) once and
+does all the per-state work of a step while the row is in cache:
+
+* :func:`hard_backup`  Vₜ = max_a [r + γ P z] and the first argmax (value iteration);
+* :func:`log_hard_backup`  log Wₜ = max_a [r + log P e^z] and its argmax (survival DP),
+  with the exact underflow rule of :func:`survival_em.core._sparse.log_matvec`;
+* :func:`em_backup`  one backward step of an E-step (soft-Bellman: Ψ = r + P z; posterior:
+  Ψ = r + log P e^z) in the fast form (log π in; π_Q = e/Σe and log π_Q out), and, when
+  asked, the same step of the new policy's log βₜ and Jₜ (its survival and T·J_T), all
+  from one read of the matrix (a product with two or three columns);
+* :func:`forward_step`  d' = Pᵀ w and log f' = log Pᵀ e^{log w} in one pass (``evaluate``).
+
+The backend: ``SURVIVAL_EM_KERNELS=numba|numpy`` in the environment (read at import; by
+default numba when it imports), or :func:`use_backend` (a context manager, not thread-safe:
+for tests and benchmarks). The numpy path is the reference; tests/core/test_kernels.py
+checks that the two agree (bitwise for the sums, ~1e-15 relative for exp/log).
+
+Extended reals: survival may be 0, so r = −inf; every kernel keeps −inf exact, uses
+0·(−inf) = 0 where a probability is 0 (an event of probability 0 contributes nothing),
+and never forms −inf − (−inf). A state whose every action has Ψ + log π = −inf keeps its
+prior in the E-step (π_Q = π^k there; proofs/recursions.md §8).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+import numpy as np
+
+from survival_em.core import _sparse
+
+__all__ = ["backend", "use_backend", "hard_backup", "log_hard_backup", "em_backup",
+           "forward_step", "HAVE_NUMBA", "BackendError"]
+
+EXACT_BELOW = _sparse._EXACT_BELOW
+
+
+class BackendError(ValueError):
+    """``SURVIVAL_EM_KERNELS`` (or :func:`use_backend`) names no available backend."""
+
+
+try:  # numba is optional (the ``fast`` extra)
+    import numba as _numba
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    _numba = None
+    HAVE_NUMBA = False
+
+
+def _check(name) -> str:
+    if name not in ("numba", "numpy"):
+        raise BackendError(f"`SURVIVAL_EM_KERNELS` is {name!r}: expected 'numba' or 'numpy'")
+    if name == "numba" and not HAVE_NUMBA:
+        raise BackendError("`SURVIVAL_EM_KERNELS` is 'numba' but numba is not installed "
+                           "(pip install survival-em[fast])")
+    return name
+
+
+_BACKEND = _check(os.environ.get("SURVIVAL_EM_KERNELS", "numba" if HAVE_NUMBA else "numpy"))
+
+
+def backend() -> str:
+    """The kernels in use: ``"numba"`` or ``"numpy"``."""
+    return _BACKEND
+
+
+@contextlib.contextmanager
+def use_backend(name: str):
+    """Run a block with the given backend (process-wide; not thread-safe)."""
+    global _BACKEND
+    old, _BACKEND = _BACKEND, _check(name)
+    try:
+        yield
+    finally:
+        _BACKEND = old
+
+
+# ---------------------------------------------------------------------------------------
+# numba kernels (compiled on first use, cached on disk)
+# ---------------------------------------------------------------------------------------
+if HAVE_NUMBA:
+    _jit = _numba.njit(nogil=True, cache=True)
+
+    @_jit
+    def _dot(indptr, indices, data, x, row):
+        acc = 0.0
+        for k in range(indptr[row], indptr[row + 1]):
+            acc += data[k] * x[indices[k]]
+        return acc
+
+    @_jit
+    def _exact_row(indptr, indices, data, log_x, row):
+        top = -np.inf
+        for k in range(indptr[row], indptr[row + 1]):
+            t = np.log(data[k]) + log_x[indices[k]]
+            if t > top:
+                top = t
+        if top == -np.inf:
+            return -np.inf
+        acc = 0.0
+        for k in range(indptr[row], indptr[row + 1]):
+            acc += np.exp(np.log(data[k]) + log_x[indices[k]] - top)
+        return np.log(acc) + top
+
+    @_jit
+    def _log_dot(indptr, indices, data, scaled, log_x, top, row):
+        y = 0.0
+        for k in range(indptr[row], indptr[row + 1]):
+            y += data[k] * scaled[indices[k]]
+        if y >= EXACT_BELOW:
+            return np.log(y) + top
+        return _exact_row(indptr, indices, data, log_x, row)
+
+    @_jit
+    def _nb_hard(indptr, indices, data, z, reward, discount, n_a, s0, s1, out_v, out_arg):
+        for s in range(s0, s1):
+            best = -np.inf
+            arg = 0
+            for a in range(n_a):
+                row = s * n_a + a
+                y = _dot(indptr, indices, data, z, row)
+                if discount != 1.0:
+                    y *= discount
+                q = y + reward[row]
+                if a == 0 or q > best:
+                    best = q
+                    arg = a
+            out_v[s] = best
+            out_arg[s] = arg
+
+    @_jit
+    def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
+        for s in range(s0, s1):
+            best = -np.inf
+            arg = 0
+            for a in range(n_a):
+                row = s * n_a + a
+                q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
+                if a == 0 or q > best:
+                    best = q
+                    arg = a
+            out_v[s] = best
+            out_arg[s] = arg
+
+    @_jit
+    def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
+               zb, sb, topb, zj, reward, prior, log_prior, out_p, out_log, out_v, out_b, out_j):
+        x = np.empty(n_a)
+        lb = np.empty(n_a)
+        pj = np.empty(n_a)
+        change = 0.0
+        for s in range(s0, s1):
+            m = -np.inf
+            for a in range(n_a):
+                row = s * n_a + a
+                if log_space:
+                    psi = _log_dot(indptr, indices, data, scaled, z, top, row)
+                else:
+                    psi = _dot(indptr, indices, data, z, row)
+                xa = (psi + reward[row]) + log_prior[row]
+                x[a] = xa
+                if xa > m:
+                    m = xa
+                if record:
+                    lb[a] = _log_dot(indptr, indices, data, sb, zb, topb, row)
+                    pj[a] = _dot(indptr, indices, data, zj, row)
+            if m == -np.inf:  # every action impossible: keep the prior (never reached by Q)
+                out_v[s] = -np.inf
+                for a in range(n_a):
+                    x[a] = prior[s * n_a + a]
+                    out_log[s * n_a + a] = log_prior[s * n_a + a]
+                    out_p[s * n_a + a] = x[a]
+            else:
+                tot = 0.0
+                for a in range(n_a):
+                    tot += np.exp(x[a] - m)
+                lt = np.log(tot)
+                out_v[s] = m + lt
+                for a in range(n_a):
+                    row = s * n_a + a
+                    e = np.exp(x[a] - m)
+                    p = e / tot
+                    d = abs(p - prior[row])
+                    if d > change:
+                        change = d
+                    out_log[row] = (x[a] - m) - lt
+                    out_p[row] = p
+                    x[a] = p
+            if record:
+                # new policy's log βₜ(s) = log Σ_a π(a) e^{r} (P β)(s,a) and Jₜ(s) = Σ_a π(a)(r + P J)
+                bt = -np.inf
+                for a in range(n_a):
+                    row = s * n_a + a
+                    if x[a] > 0:
+                        u = out_log[row] + reward[row] + lb[a]
+                        if u > bt:
+                            bt = u
+                acc_b = 0.0
+                acc_j = 0.0
+                for a in range(n_a):
+                    row = s * n_a + a
+                    if x[a] > 0:
+                        if bt > -np.inf:
+                            acc_b += np.exp(out_log[row] + reward[row] + lb[a] - bt)
+                        acc_j += x[a] * (reward[row] + pj[a])
+                out_b[s] = np.log(acc_b) + bt if bt > -np.inf else -np.inf
+                out_j[s] = acc_j
+        return change
+
+    @_jit
+    def _nb_forward(indptr, indices, data, w, scaled, log_w, top, r0, r1, out_d, out_lf):
+        for i in range(r0, r1):
+            acc = 0.0
+            y = 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                j = indices[k]
+                p = data[k]
+                acc += p * w[j]
+                y += p * scaled[j]
+            out_d[i] = acc
+            if y >= EXACT_BELOW:
+                out_lf[i] = np.log(y) + top
+            else:
+                out_lf[i] = _exact_row(indptr, indices, data, log_w, i)
+
+
+def _csr(op: _sparse.BlockedCSR):
+    m = op.matrix
+    idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
+    return m.indptr, idx, m.data
+
+
+def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
+    return [(a // align, b // align) for a, b in zip(op.starts[:-1], op.starts[1:], strict=True)]
+
+
+def _run(op: _sparse.BlockedCSR, align: int, fn) -> list:
+    """``[fn(lo, hi)]`` over the row blocks of ``op`` (in units of ``align`` rows), on the pool."""
+    ranges = _ranges(op, align)
+    if len(ranges) == 1:
+        return [fn(*ranges[0])]
+    pool = _sparse._pool()
+    return [f.result() for f in [pool.submit(fn, lo, hi) for lo, hi in ranges]]
+
+
+def _masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
+    """Σ weights·values over weights > 0 (0·(−inf) = 0)."""
+    pos = weights > 0
+    if pos.all():
+        return float(weights @ values)
+    return float(weights[pos] @ values[pos])
+
+
+# ---------------------------------------------------------------------------------------
+# the kernels, dispatched
+# ---------------------------------------------------------------------------------------
+def hard_backup(model, z: np.ndarray, discount: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """``max_a [r + γ P z]`` and its first argmax, shape (S,) each."""
+    if _BACKEND == "numpy":
+        from survival_em.core._backups import greedy_backup
+
+        return greedy_backup(model, z, discount)
+    n_s, n_a = model.n_states, model.n_actions
+    v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
+    indptr, idx, data = _csr(model._backward_op)
+    reward = model.reward.reshape(-1)
+    _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
+        indptr, idx, data, z, reward, float(discount), n_a, lo, hi, v, arg))
+    return v, arg
+
+
+def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``max_a [r + log P e^z]`` and its first argmax, exact in log space."""
+    top = float(np.max(z))
+    n_s, n_a = model.n_states, model.n_actions
+    if top == -np.inf:
+        return np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)
+    if _BACKEND == "numpy":
+        from survival_em.core import _backups as bk
+
+        return bk.max_actions(bk.log_q_values(model, z))
+    scaled = np.exp(z - top)
+    v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
+    indptr, idx, data = _csr(model._backward_op)
+    reward = model.reward.reshape(-1)
+    _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
+        indptr, idx, data, scaled, z, top, reward, n_a, lo, hi, v, arg))
+    return v, arg
+
+
+def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
+    top = float(np.max(z))
+    if top == -np.inf:
+        return np.zeros_like(z), 0.0
+    return np.exp(z - top), top
+
+
+def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prior: np.ndarray,
+              out_p: np.ndarray, out_log: np.ndarray, record: tuple | None = None):
+    """One backward E-step: ``x = Ψ + log π``, ``V = log Σ_a e^x``, ``π_Q = e^{x−max}/Σ``.
+
+    ``z``: Vₜ₊₁ (soft-Bellman, Ψ = r + P z) or log βₜ₊₁ (posterior, ``log_space``), shifted.
+    ``prior``, ``log_prior``: π^k_t and log π^k_t, (S, A); ``out_p``, ``out_log`` receive
+    π_Q,t and log π_Q,t and may be the same arrays (each state is read before it is written).
+    ``record = (zb, zj)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
+    Jₜ are returned too (unshifted by this step).
+
+    Returns ``(V, max |π_Q − π^k|, log β or None, J or None)``.
+    """
+    n_s, n_a = model.n_states, model.n_actions
+    v = np.empty(n_s)
+    out_b = np.empty(n_s) if record is not None else None
+    out_j = np.empty(n_s) if record is not None else None
+    if _BACKEND == "numpy":
+        change = _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v,
+                           out_b, out_j)
+        return v, change, out_b, out_j
+    scaled, top = _scaled(z) if log_space else (z, 0.0)
+    if record is not None:
+        zb, zj = record
+        sb, topb = _scaled(zb)
+    else:
+        zb = sb = zj = z
+        topb = 0.0
+        out_b = out_j = v  # not written
+    indptr, idx, data = _csr(model._backward_op)
+    reward = model.reward.reshape(-1)
+    args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
+    changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
+        indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
+        zb, sb, topb, zj, reward, *args, v, out_b, out_j))
+    if record is None:
+        out_b = out_j = None
+    return v, max(changes), out_b, out_j
+
+
+def _log_column(model, y: np.ndarray, z: np.ndarray, top: float) -> np.ndarray:
+    """log of the column ``y = P e^{z − top}`` with the exact rule for low rows."""
+    return _sparse.log_finish(model._backward_op, y, z, top)
+
+
+def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, out_b, out_j):
+    """The reference of :func:`em_backup`: scipy products (2-3 columns at once), numpy rows."""
+    n_s, n_a = model.n_states, model.n_actions
+    cols = []
+    if log_space:
+        scaled, top = _scaled(z)
+        cols.append(scaled)
+    else:
+        cols.append(z)
+    if record is not None:
+        zb, zj = record
+        sb, topb = _scaled(zb)
+        cols += [sb, zj]
+    y = _sparse.matvec(model._backward_op, np.stack(cols, axis=1) if len(cols) > 1 else cols[0])
+    y = y.reshape(n_s * n_a, -1)
+    if log_space:
+        psi = _log_column(model, np.ascontiguousarray(y[:, 0]), z, top)
+    else:
+        psi = y[:, 0].copy()
+    x = psi.reshape(n_s, n_a)
+    x += model.reward
+    x += log_prior
+    m = x.max(axis=1)
+    dead = m == -np.inf
+    shift = np.where(dead, 0.0, m)
+    with np.errstate(invalid="ignore"):
+        x -= shift[:, None]
+    e = np.exp(x)
+    tot = e.sum(axis=1)
+    with np.errstate(divide="ignore"):
+        lt = np.log(tot)
+    v[:] = np.where(dead, -np.inf, m + lt)
+    p = e / np.where(dead, 1.0, tot)[:, None]
+    with np.errstate(invalid="ignore"):
+        lp = x - lt[:, None]
+    p[dead] = prior[dead]
+    lp[dead] = log_prior[dead]
+    change = float(np.max(np.abs(p - prior))) if p.size else 0.0
+    out_p[...] = p
+    out_log[...] = lp
+    if record is not None:
+        lb = _log_column(model, np.ascontiguousarray(y[:, 1]), zb, topb).reshape(n_s, n_a)
+        pj = y[:, 2].reshape(n_s, n_a)
+        pos = p > 0
+        with np.errstate(invalid="ignore"):
+            u = np.where(pos, lp + model.reward + lb, -np.inf)
+        bt = u.max(axis=1)
+        fin = bt > -np.inf
+        with np.errstate(invalid="ignore", divide="ignore"):
+            acc = np.exp(u - np.where(fin, bt, 0.0)[:, None]).sum(axis=1)
+            out_b[:] = np.where(fin, np.log(acc) + bt, -np.inf)
+        with np.errstate(invalid="ignore"):
+            out_j[:] = np.where(pos, p * (model.reward + pj), 0.0).sum(axis=1)
+    return change
+
+
+def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
+                 scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
+    op = model._forward_op
+    if _BACKEND == "numpy":
+        from survival_em.core import _backups as bk
+
+        return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+    n_s = model.n_states
+    d, lf = np.empty(n_s), np.empty(n_s)
+    indptr, idx, data = _csr(op)
+    w, sc, lw = weights.reshape(-1), scaled.reshape(-1), log_w.reshape(-1)
+    _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, w, sc, lw, top, lo, hi, d, lf))
+    return d, lf
