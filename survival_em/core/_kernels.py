@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import weakref
 
 import numpy as np
 
@@ -115,7 +116,8 @@ if HAVE_NUMBA:
         return _exact_row(indptr, indices, data, log_x, row)
 
     @_jit
-    def _nb_hard(indptr, indices, data, z, reward, discount, n_a, s0, s1, out_v, out_arg):
+    def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
+                 out_v, out_arg):
         for s in range(s0, s1):
             best = -np.inf
             arg = 0
@@ -124,6 +126,8 @@ if HAVE_NUMBA:
                 y = _dot(indptr, indices, data, z, row)
                 if discount != 1.0:
                     y *= discount
+                if has_corr:
+                    y += offset * corr[row]
                 q = y + reward[row]
                 if a == 0 or q > best:
                     best = q
@@ -147,7 +151,8 @@ if HAVE_NUMBA:
 
     @_jit
     def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
-               zb, sb, topb, zj, reward, prior, log_prior, out_p, out_log, out_v, out_b, out_j):
+               zb, sb, topb, zj, corr, off_v, off_j, has_corr, reward, prior, log_prior,
+               out_p, out_log, out_v, out_b, out_j):
         x = np.empty(n_a)
         lb = np.empty(n_a)
         pj = np.empty(n_a)
@@ -160,6 +165,8 @@ if HAVE_NUMBA:
                     psi = _log_dot(indptr, indices, data, scaled, z, top, row)
                 else:
                     psi = _dot(indptr, indices, data, z, row)
+                    if has_corr:
+                        psi += off_v * corr[row]
                 xa = (psi + reward[row]) + log_prior[row]
                 x[a] = xa
                 if xa > m:
@@ -167,6 +174,8 @@ if HAVE_NUMBA:
                 if record:
                     lb[a] = _log_dot(indptr, indices, data, sb, zb, topb, row)
                     pj[a] = _dot(indptr, indices, data, zj, row)
+                    if has_corr:
+                        pj[a] += off_j * corr[row]
             if m == -np.inf:  # every action impossible: keep the prior (never reached by Q)
                 out_v[s] = -np.inf
                 for a in range(n_a):
@@ -257,18 +266,60 @@ def _masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------
 # the kernels, dispatched
 # ---------------------------------------------------------------------------------------
-def hard_backup(model, z: np.ndarray, discount: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """``max_a [r + γ P z]`` and its first argmax, shape (S,) each."""
-    if _BACKEND == "numpy":
-        from survival_em.core._backups import greedy_backup
+def row_excess(model) -> np.ndarray | None:
+    """δ(s,a) = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded (extended-precision
+    row sums); None when every row sums to 1 exactly. Cached per model.
 
-        return greedy_backup(model, z, discount)
+    A backward message shifted by a scalar M, z = V − M, needs P V = P z + M(1 + δ): dropping
+    M·δ (|δ| ≤ ~1e-15 for rows normalised in float64) drifts by T²·|r|·|δ|/2 over T steps.
+    """
+    try:
+        return _EXCESS[model]
+    except KeyError:
+        pass
+    m = model.transition_matrix
+    if np.finfo(np.longdouble).eps < 1e-18:
+        rho = np.add.reduceat(m.data.astype(np.longdouble), m.indptr[:-1].astype(np.intp))
+        excess = (rho - 1).astype(np.float64)
+    else:  # pragma: no cover - platforms whose long double is a double
+        import math
+
+        excess = np.array([math.fsum(m.data[a:b]) - 1.0
+                           for a, b in zip(m.indptr[:-1], m.indptr[1:], strict=True)])
+    out = excess if np.any(excess != 0) else None
+    _EXCESS[model] = out
+    return out
+
+
+_EXCESS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_NO_CORR = np.zeros(1)
+
+
+def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``max_a [r + γ P z + offset·δ]`` and its first argmax, shape (S,) each.
+
+    ``offset``: the scalar M that ``z`` is shifted by (z = V − M), so that the result is
+    ``max_a [r + P V] − M`` exactly for rows whose sums are off 1 by δ (:func:`row_excess`).
+    """
     n_s, n_a = model.n_states, model.n_actions
+    corr = row_excess(model) if offset != 0.0 else None
+    if _BACKEND == "numpy":
+        y = _sparse.matvec(model._backward_op, z)
+        if discount != 1.0:
+            y *= discount
+        if corr is not None:
+            y += offset * corr
+        from survival_em.core._backups import max_actions
+
+        return max_actions(y.reshape(n_s, n_a) + model.reward)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
     indptr, idx, data = _csr(model._backward_op)
     reward = model.reward.reshape(-1)
+    c = _NO_CORR if corr is None else corr
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
-        indptr, idx, data, z, reward, float(discount), n_a, lo, hi, v, arg))
+        indptr, idx, data, z, reward, float(discount), c, float(offset), corr is not None,
+        n_a, lo, hi, v, arg))
     return v, arg
 
 
@@ -299,14 +350,17 @@ def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prior: np.ndarray,
-              out_p: np.ndarray, out_log: np.ndarray, record: tuple | None = None):
+              out_p: np.ndarray, out_log: np.ndarray, record: tuple | None = None,
+              offsets: tuple[float, float] = (0.0, 0.0)):
     """One backward E-step: ``x = Ψ + log π``, ``V = log Σ_a e^x``, ``π_Q = e^{x−max}/Σ``.
 
     ``z``: Vₜ₊₁ (soft-Bellman, Ψ = r + P z) or log βₜ₊₁ (posterior, ``log_space``), shifted.
     ``prior``, ``log_prior``: π^k_t and log π^k_t, (S, A); ``out_p``, ``out_log`` receive
     π_Q,t and log π_Q,t and may be the same arrays (each state is read before it is written).
     ``record = (zb, zj)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
-    Jₜ are returned too (unshifted by this step).
+    Jₜ are returned too (unshifted by this step). ``offsets``: the shifts of the additive
+    columns (Vₜ₊₁ when not ``log_space``, and Jₜ₊₁), for the row-sum correction of
+    :func:`hard_backup`.
 
     Returns ``(V, max |π_Q − π^k|, log β or None, J or None)``.
     """
@@ -314,9 +368,10 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     v = np.empty(n_s)
     out_b = np.empty(n_s) if record is not None else None
     out_j = np.empty(n_s) if record is not None else None
+    corr = row_excess(model) if any(o != 0.0 for o in offsets) else None
     if _BACKEND == "numpy":
         change = _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v,
-                           out_b, out_j)
+                           out_b, out_j, corr, offsets)
         return v, change, out_b, out_j
     scaled, top = _scaled(z) if log_space else (z, 0.0)
     if record is not None:
@@ -331,7 +386,8 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
-        zb, sb, topb, zj, reward, *args, v, out_b, out_j))
+        zb, sb, topb, zj, _NO_CORR if corr is None else corr, float(offsets[0]),
+        float(offsets[1]), corr is not None, reward, *args, v, out_b, out_j))
     if record is None:
         out_b = out_j = None
     return v, max(changes), out_b, out_j
@@ -342,7 +398,8 @@ def _log_column(model, y: np.ndarray, z: np.ndarray, top: float) -> np.ndarray:
     return _sparse.log_finish(model._backward_op, y, z, top)
 
 
-def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, out_b, out_j):
+def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, out_b, out_j,
+              corr, offsets):
     """The reference of :func:`em_backup`: scipy products (2-3 columns at once), numpy rows."""
     n_s, n_a = model.n_states, model.n_actions
     cols = []
@@ -361,6 +418,8 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
         psi = _log_column(model, np.ascontiguousarray(y[:, 0]), z, top)
     else:
         psi = y[:, 0].copy()
+        if corr is not None:
+            psi += offsets[0] * corr
     x = psi.reshape(n_s, n_a)
     x += model.reward
     x += log_prior
@@ -384,7 +443,10 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
     out_log[...] = lp
     if record is not None:
         lb = _log_column(model, np.ascontiguousarray(y[:, 1]), zb, topb).reshape(n_s, n_a)
-        pj = y[:, 2].reshape(n_s, n_a)
+        pj = y[:, 2].copy()
+        if corr is not None:
+            pj += offsets[1] * corr
+        pj = pj.reshape(n_s, n_a)
         pos = p > 0
         with np.errstate(invalid="ignore"):
             u = np.where(pos, lp + model.reward + lb, -np.inf)

@@ -184,6 +184,8 @@ def log_finish(op: BlockedCSR, y: np.ndarray, log_x: np.ndarray, top: float) -> 
         finite = np.isfinite(log_x)
         if finite.all():
             pass  # y = 0 can only be underflow: every low row gets the exact sum
+        elif not finite.any():
+            low = low[:0]  # every input is −inf: every row is exactly −inf (log 0 + top)
         elif float(log_x[finite].min()) - top + op.log_min_coefficient > -700.0:
             # No product M[i, j]·exp(log_x[j] − top) with a finite input underflows,
             # so a row with y = 0 has only -inf inputs and is exactly -inf.

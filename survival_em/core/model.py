@@ -174,8 +174,9 @@ class SurvivalModel:
     transitions : array (A, S, S) or sequence of A sparse (S, S) matrices
         ``transitions[a][s, s'] = P(s' | s, a)``; every row sums to 1 within ``atol``.
     survival : array (S,) or (S, A)
-        ``P(A_{t+1} = 1 | s_t)`` (or ``| s_t, a_t``), each in (0, 1]: the
-        reward is ``log survival`` and ``log 0`` has none.
+        ``P(A_{t+1} = 1 | s_t)`` (or ``| s_t, a_t``), each in [0, 1]: the
+        reward is ``log survival``, and 0 (sure death) has reward ``log 0 = -inf``
+        (every recursion is exact in the extended reals: proofs/recursions.md §8).
     initial : array (S,)
         ``P(s_0)``, on the simplex within ``atol``.
     observations : array or sparse (S, O), optional
@@ -237,13 +238,13 @@ class SurvivalModel:
                 f"({n_states}, {n_actions})"
             )
         flat = p.ravel()
-        bad = ~np.isfinite(flat) | (flat <= 0) | (flat > 1)
+        bad = ~np.isfinite(flat) | (flat < 0) | (flat > 1)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             idx = np.unravel_index(k, p.shape)
             raise ModelError(
-                f"`survival[{_fmt_index(idx)}]` is {float(flat[k])!r}: must lie in (0, 1] "
-                "(the reward is log survival, and log 0 has no reward)"
+                f"`survival[{_fmt_index(idx)}]` is {float(flat[k])!r}: must lie in [0, 1] "
+                "(the reward is log survival; 0 is sure death, reward log 0 = -inf)"
             )
         return p
 
@@ -325,7 +326,8 @@ class SurvivalModel:
     def reward(self) -> np.ndarray:
         """``reward[s, a] = log P(A_{t+1} = 1 | s_t = s[, a_t = a])``, always (S, A)."""
         p = self._survival if self._survival.ndim == 2 else self._survival[:, None]
-        r = np.broadcast_to(np.log(p), (self._n_states, self._n_actions)).copy()
+        with np.errstate(divide="ignore"):  # survival 0 (sure death): reward log 0 = -inf
+            r = np.broadcast_to(np.log(p), (self._n_states, self._n_actions)).copy()
         r.flags.writeable = False
         return r
 

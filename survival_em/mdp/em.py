@@ -135,8 +135,9 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
             probs = state_policy_at(model, pol, t)
             log_probs = bk.log_of(probs)
         out_log = scratch if log_table is None else log_table[t]
-        v, change, b, j = _kernels.em_backup(model, z, log_space, probs, log_probs, table[t],
-                                             out_log, (zb, zj) if record else None)
+        v, change, b, j = _kernels.em_backup(
+            model, z, log_space, probs, log_probs, table[t], out_log,
+            (zb, zj) if record else None, (0.0 if log_space else shift.value, shift_j.value))
         top = _shift(v)
         z = v - top
         shift.add(top)

@@ -93,12 +93,12 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     horizon = _check_horizon(horizon)
     # Shifted: z = Vₜ − mₜ with a scalar mₜ (the largest finite entry), the shifts summed with
     # compensation. Vₜ grows like (T − t)·|r|, and a product P·Vₜ₊₁ rounds relative to |Vₜ₊₁|:
-    # unshifted, T = 10⁵ drifted 2.8e-12 relative (issue 10). The shift uses Σ_{s'} P(s'|s,a) = 1,
-    # which each row satisfies to its rounding (the model's atol).
+    # unshifted, T = 10⁵ drifted 2.8e-12 relative (issue 10). P Vₜ₊₁ = P z + M(1 + δ) with δ the
+    # rows' excess over 1 (kept: a row off by 1e-15 would otherwise drift by T²|r|·1e-15/2).
     z, shift = np.zeros(model.n_states), _Sum()
     actions = np.empty((horizon, model.n_states), dtype=np.int32)
     for t in range(horizon - 1, -1, -1):
-        v, actions[t] = _kernels.hard_backup(model, z)
+        v, actions[t] = _kernels.hard_backup(model, z, offset=shift.value)
         top = _finite_max(v)
         z = v - top
         shift.add(top)

@@ -234,6 +234,8 @@ def _expect(log_w: np.ndarray, f: np.ndarray) -> float:
     """Σ_τ w(τ) f(τ) over the support of w (0·f = 0, even where f = ±inf)."""
     support = np.isfinite(log_w)
     f = np.broadcast_to(f, log_w.shape)
+    if np.any(f[support] == -np.inf):  # w(τ) > 0 (even if exp underflows) with f(τ) = −inf
+        return -math.inf
     return float(np.sum(np.exp(log_w[support]) * f[support]))
 
 
@@ -300,6 +302,8 @@ def brute_force(
         * q_expected_log_reward = Σ_τ Q(τ) R(τ)
 
         Terms with Q(τ) = 0 are 0; Q(τ) > 0 = P(τ) makes both KL +inf and -F -inf.
+        Survival 0 gives R(τ) = −inf (exact, in the extended reals); when P(Ā_T|π) = 0
+        there is no posterior: its marginals are 0 and ``kl_posterior`` is +inf.
 
     Raises
     ------
@@ -335,9 +339,11 @@ def brute_force(
     reward = np.broadcast_to(_log_survival_given_trajectory(model, horizon, space), space.shape)
     log_joint = log_p_tau + reward  # log P(Ā_T, τ|π)
     log_survival = float(logsumexp(log_joint))
-    log_posterior = log_joint - log_survival  # log P(τ|Ā_T, π)
-
     prior = np.exp(log_p_tau)
+    if log_survival == -math.inf:  # sure death: no posterior; its marginals are reported as 0
+        log_posterior = np.full(space.shape, -np.inf)
+    else:
+        log_posterior = log_joint - log_survival  # log P(τ|Ā_T, π)
     posterior = np.exp(log_posterior)
     state_marginals = np.stack([_marginal(prior, (i,)) for i in space.s_axis])
     posterior_marginals = np.stack(
@@ -363,7 +369,7 @@ def brute_force(
     return result._replace(
         neg_free_energy=neg_free_energy,
         kl_prior=kl_prior,
-        kl_posterior=_kl(log_q, log_posterior),
+        kl_posterior=_kl(log_q, log_posterior),  # +inf when P(Ā_T|π) = 0 (Q has support)
         q_expected_log_reward=q_reward,
     )
 
@@ -448,8 +454,12 @@ def best_deterministic(
             a_t = d[:, t, paths[t]]  # [policy, path]
             log_path += log_trans[a_t, paths[t], paths[t + 1]]
             reward += log_p[paths[t]] if log_p.ndim == 1 else log_p[paths[t], a_t]
-        weight = np.exp(log_path)  # exactly 0 off the support; reward is finite
-        j_values[start:stop] = np.sum(weight * reward, axis=1)
+        weight = np.exp(log_path)  # exactly 0 off the support
+        on = np.isfinite(log_path)
+        with np.errstate(invalid="ignore"):  # 0·(−inf) off the support, masked to 0
+            contrib = np.where(on, weight * reward, 0.0)
+        contrib[on & (reward == -np.inf)] = -np.inf  # survival 0 on a path of positive weight
+        j_values[start:stop] = np.sum(contrib, axis=1)
         s_values[start:stop] = logsumexp(log_path + reward, axis=1)
 
     def pick(values: np.ndarray) -> tuple[float, Policy]:

@@ -15,13 +15,16 @@ code must handle:
 * near-deterministic rows, like (1 − 1e-9, 1e-9);
 * survival in (0, 1], sometimes exactly 1 and sometimes tiny (1e-300, 1e-150)
   or near 1 (1 − 1e-9), per state or per (state, action);
-* an initial distribution that is sometimes a point mass.
+* an initial distribution that is sometimes a point mass;
+* with ``zeros=True`` (never by default): survival exactly 0 (sure death) at some
+  states or (state, action) pairs, down to every action of a state.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 from hypothesis import strategies as st
 
 from survival_em.core.model import SurvivalModel
@@ -38,6 +41,7 @@ __all__ = [
     "model_and_policy",
     "ModelPolicy",
     "ROW_SUM_TOLERANCE",
+    "with_sure_death",
 ]
 
 class ModelPolicy(NamedTuple):
@@ -72,6 +76,7 @@ def models(
     survival_per_action: bool | None = None,
     near_deterministic: bool | None = None,
     extreme_survival: bool | None = None,
+    zeros: bool | None = False,
 ) -> SurvivalModel:
     """Random tiny :class:`SurvivalModel` s via :func:`random_model`.
 
@@ -86,6 +91,9 @@ def models(
         with 1 .. ``max_observations`` observations; None: either.
     survival_per_action, near_deterministic, extreme_survival : bool, optional
         Passed to :func:`random_model`; None lets hypothesis choose.
+    zeros : bool, optional
+        True: set some survival entries to exactly 0 (sure death; at least one); None:
+        hypothesis chooses; False (the default): none.
 
     Sparse rows and a point-mass initial distribution are drawn too; the
     integer seed is drawn last but one, so a failure shrinks to small sizes.
@@ -94,7 +102,7 @@ def models(
     n_actions = draw(st.integers(min_value=1, max_value=max_actions))
     fully = _flag(draw, observed)
     n_obs = None if fully else draw(st.integers(min_value=1, max_value=max_observations))
-    return random_model(
+    model = random_model(
         draw(_seeds()),
         n_states,
         n_actions,
@@ -105,6 +113,20 @@ def models(
         extreme_survival=_flag(draw, extreme_survival),
         point_initial=draw(st.booleans()),
     )
+    if not _flag(draw, zeros):
+        return model
+    return with_sure_death(model, draw(st.lists(st.booleans(), min_size=model.survival.size,
+                                                max_size=model.survival.size)))
+
+
+def with_sure_death(model: SurvivalModel, mask) -> SurvivalModel:
+    """``model`` with survival 0 where ``mask`` (flat over ``model.survival``) is True; at
+    least the first entry is zeroed when none is."""
+    mask = np.asarray(mask, dtype=bool).reshape(model.survival.shape)
+    if not mask.any():
+        mask.flat[0] = True
+    survival = np.where(mask, 0.0, model.survival)
+    return SurvivalModel(model.transition_matrix, survival, model.initial, model.observations)
 
 
 @st.composite
@@ -160,6 +182,7 @@ def model_and_policy(
     survival_per_action: bool | None = None,
     near_deterministic: bool | None = None,
     extreme_survival: bool | None = None,
+    zeros: bool | None = False,
     max_horizon: int = 4,
     time_varying: bool | None = None,
     deterministic: bool | None = None,
@@ -185,6 +208,7 @@ def model_and_policy(
             survival_per_action=survival_per_action,
             near_deterministic=near_deterministic,
             extreme_survival=extreme_survival,
+            zeros=zeros,
         )
     )
     top = max_horizon

@@ -94,7 +94,7 @@ def test_sparse_sequence_of_mismatched_shapes():
 
 @pytest.mark.parametrize(
     ("value", "reason"),
-    [(0.0, "log 0 has no reward"), (1.5, r"\(0, 1\]"), (-0.2, r"\(0, 1\]"), (np.nan, "nan")],
+    [(1.5, r"\[0, 1\]"), (-0.2, r"\[0, 1\]"), (-1e-300, r"\[0, 1\]"), (np.nan, "nan")],
 )
 def test_survival_outside_unit_interval(value, reason):
     transitions, survival, initial = _chain()
@@ -110,8 +110,8 @@ def test_survival_per_state_action_and_bad_shape():
     with pytest.raises(ModelError, match=r"`survival` has shape \(3, 3\)"):
         SurvivalModel(transitions, np.full((3, 3), 0.5), initial)
     bad = np.full((3, 2), 0.5)
-    bad[1, 1] = 0.0
-    with pytest.raises(ModelError, match=r"`survival\[1, 1\]` is 0\.0"):
+    bad[1, 1] = -0.5
+    with pytest.raises(ModelError, match=r"`survival\[1, 1\]` is -0\.5"):
         SurvivalModel(transitions, bad, initial)
 
 
