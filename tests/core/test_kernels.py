@@ -1,0 +1,164 @@
+"""The numba kernels against their pure-numpy reference (survival_em.core._kernels).
+
+Sums are done in the same order on both paths, so the products and the hard backups agree
+bitwise; the E-step's exp/log and the exact underflow rows agree to ~1e-15 relative
+(the tolerances below: 1e-13 relative, and subnormal probabilities to 1e-300 absolute).
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose, assert_array_equal
+
+from survival_em import evaluate, survival_dp, uniform_policy, value_iteration
+from survival_em.core import _kernels
+from survival_em.core._backups import log_of
+from survival_em.mdp.em import run_em
+from survival_em.verify.testing import models, random_model, random_policy
+
+pytestmark = [
+    pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba is not installed"),
+    pytest.mark.filterwarnings("error"),
+]
+REL = {"rtol": 1e-13, "atol": 0.0}
+mdps = models(max_states=6, max_actions=3, observed=True, zeros=None)
+
+
+def _both(fn):
+    with _kernels.use_backend("numpy"):
+        ref = fn()
+    with _kernels.use_backend("numba"):
+        got = fn()
+    return ref, got
+
+
+def _same(a, b, **tol):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert not np.isnan(a).any() and not np.isnan(b).any()
+    assert_array_equal(np.isinf(a), np.isinf(b))
+    assert_array_equal(a[np.isinf(a)], b[np.isinf(b)])
+    fin = np.isfinite(a)
+    assert_allclose(b[fin], a[fin], **(tol or REL))
+
+
+def _messages(model, rng, spread):
+    """A backward message with a wide spread (and −inf where a state is dead for sure)."""
+    z = -rng.random(model.n_states) * spread
+    z[rng.random(model.n_states) < 0.2] = -np.inf
+    z[0] = 0.0
+    return z
+
+
+@settings(max_examples=80)
+@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 50.0, 2000.0]))
+def test_backups_agree(model, seed, spread):
+    rng = np.random.default_rng(seed)
+    z = _messages(model, rng, spread)
+    finite_z = np.where(np.isfinite(z), z, -spread)
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z))
+    assert_array_equal(v1, v0)
+    assert_array_equal(a1, a0)
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z, 0.9, offset=-123.0))
+    _same(v0, v1)
+    assert_array_equal(a1, a0)
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.log_hard_backup(model, z))
+    _same(v0, v1)
+    assert_array_equal(a1, a0)
+
+
+@settings(max_examples=80)
+@given(mdps, st.integers(0, 2**32 - 1), st.booleans(), st.booleans(),
+       st.sampled_from([1.0, 800.0]))
+def test_em_backup_agrees(model, seed, log_space, record, spread):
+    rng = np.random.default_rng(seed)
+    z = _messages(model, rng, spread)
+    if not log_space:
+        z = np.where(np.isfinite(z), z, -np.inf if seed % 2 else -spread)
+    pol = random_policy(seed, model, zeros=bool(seed % 3 == 0)).table
+    log_pol = log_of(pol)
+    rec = (_messages(model, rng, spread), -rng.random(model.n_states)) if record else None
+
+    def run():
+        out_p, out_log = np.empty_like(pol), np.empty_like(pol)
+        v, change, b, j = _kernels.em_backup(model, z, log_space, pol, log_pol, out_p, out_log,
+                                             rec, (0.0 if log_space else -7.0, -3.0))
+        return v, change, b, j, out_p, out_log
+
+    ref, got = _both(run)
+    _same(ref[0], got[0])
+    assert_allclose(got[1], ref[1], rtol=1e-13, atol=1e-300)
+    if record:
+        _same(ref[2], got[2])
+        _same(ref[3], got[3])
+    else:
+        assert ref[2] is None and got[2] is None
+    assert_allclose(got[4], ref[4], rtol=1e-13, atol=1e-300)
+    _same(ref[5], got[5])
+
+
+@settings(max_examples=60)
+@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]))
+def test_forward_step_agrees(model, seed, spread):
+    rng = np.random.default_rng(seed)
+    shape = (model.n_states, model.n_actions)
+    log_w = -rng.random(shape) * spread
+    log_w[rng.random(shape) < 0.2] = -np.inf
+    log_w.flat[0] = 0.0
+    weights = rng.random(shape)
+    scaled = np.exp(log_w)
+    (d0, f0), (d1, f1) = _both(lambda: _kernels.forward_step(model, weights, log_w, 0.0, scaled))
+    assert_array_equal(d1, d0)
+    _same(f0, f1)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_recursions_agree_on_a_larger_model(seed):
+    # 300 states and 4 actions, sparse rows, tiny survival: the exact-row path is taken.
+    model = random_model(seed, 300, 4, sparse=True, extreme_survival=True,
+                         survival_per_action=True)
+    horizon = 40
+    pol = random_policy(seed, model, horizon)
+    ref, got = _both(lambda: (value_iteration(model, horizon), survival_dp(model, horizon),
+                              evaluate(model, pol, horizon)))
+    assert_allclose(got[0].value, ref[0].value, **REL)
+    assert_array_equal(got[0].policy.table, ref[0].policy.table)
+    assert_allclose(got[1].state_log_survival, ref[1].state_log_survival, **REL)
+    assert_allclose(got[2].log_survival_curve, ref[2].log_survival_curve, **REL)
+    assert_allclose(got[2].expected_log_reward, ref[2].expected_log_reward, **REL)
+    for kind in ("soft-bellman", "posterior"):
+        r0, r1 = _both(lambda kind=kind: run_em(model, horizon, 3, e_step=kind, progress=False))
+        assert_allclose(r1.policy.table, r0.policy.table, rtol=1e-12, atol=1e-300)
+        for a, b in zip(r0.history, r1.history, strict=True):
+            assert_allclose(np.array(b[1:], dtype=float), np.array(a[1:], dtype=float), **REL)
+
+
+def test_backend_selection():
+    assert _kernels.backend() in ("numba", "numpy")
+    with _kernels.use_backend("numpy"):
+        assert _kernels.backend() == "numpy"
+    with pytest.raises(_kernels.BackendError, match="`SURVIVAL_EM_KERNELS` is 'fortran'"):
+        with _kernels.use_backend("fortran"):
+            pass
+
+
+def test_uniform_prior_e_step_is_exact_on_both_backends():
+    model = random_model(3, 20, 3)
+    ref, got = _both(lambda: run_em(model, 5, 1, initial_policy=uniform_policy(model),
+                                    progress=False).history[0])
+    assert_allclose(got.e_step_value, ref.e_step_value, **REL)
+
+
+@pytest.mark.parametrize(("value", "expected"), [("numpy", "numpy"), ("numba", "numba"),
+                                                 ("cuda", "BackendError")])
+def test_environment_variable_selects_the_backend(value, expected):
+    import os
+    import subprocess
+    import sys
+
+    code = ("from survival_em.core import _kernels\n"
+            "print(_kernels.backend())")
+    env = {**os.environ, "SURVIVAL_EM_KERNELS": value}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert expected in (out.stdout if out.returncode == 0 else out.stderr)
+    assert (out.returncode == 0) == (expected != "BackendError")
