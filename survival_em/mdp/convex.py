@@ -154,7 +154,10 @@ def _solve(support_mask, objective_parts, flow, rhs, solver, solver_opts):
     Returns (value, x, status, solver name).
     """
     r_flat, y_map = objective_parts
-    support = np.flatnonzero(support_mask)
+    # Survival 0 (r = −inf): any mass there makes the objective −inf, so those entries are 0
+    # at the optimum; when no feasible x avoids them, the optimum is −inf (an error here).
+    fatal = np.isneginf(r_flat)
+    support = np.flatnonzero(support_mask & ~fatal)
     embed = sp.csr_array((np.ones(support.size), (support, np.arange(support.size))),
                          shape=(support_mask.size, support.size))
     z = cp.Variable(support.size, nonneg=True)
@@ -165,7 +168,11 @@ def _solve(support_mask, objective_parts, flow, rhs, solver, solver_opts):
     opts = {**_DEFAULT_OPTS.get(name, {}), **solver_opts}
     problem.solve(solver=name, **opts)
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
-        raise ConvexSolveError(f"solver {name} returned status {problem.status!r}")
+        hint = ""
+        if fatal.any() and problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            hint = (": every feasible occupancy puts mass on an action with survival 0, so the "
+                    "optimum is -inf (the soft-Bellman E-step returns it exactly)")
+        raise ConvexSolveError(f"solver {name} returned status {problem.status!r}{hint}")
     if problem.status == cp.OPTIMAL_INACCURATE:
         warnings.warn(f"solver {name} reports an inaccurate optimum", RuntimeWarning, stacklevel=3)
     x = np.zeros(support_mask.size)

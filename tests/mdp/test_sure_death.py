@@ -195,3 +195,19 @@ def test_everything_dead_for_sure():
     est = posterior_e_step(model, uniform_policy(model), 4)
     assert est.value == -np.inf
     assert_array_equal(est.policy.table, 0.5)
+
+
+def test_convex_e_step_with_sure_death():
+    from survival_em.mdp.convex import ConvexSolveError, convex_e_step
+
+    model = _trap()
+    # From state 0 and 2 only (state 1 is dead for sure, so P(s₀ = 1) > 0 makes the optimum −inf).
+    alive = SurvivalModel(model.transition_matrix, model.survival, [0.5, 0.0, 0.5])
+    prior = uniform_policy(alive)
+    est = soft_bellman_e_step(alive, prior, 3)
+    convex = convex_e_step(alive, prior, 3)
+    assert np.isfinite(est.value)
+    assert_allclose(convex.value, est.value, atol=1e-7)
+    assert soft_bellman_e_step(model, prior, 3).value == -np.inf
+    with pytest.raises(ConvexSolveError, match="survival 0"):
+        convex_e_step(model, prior, 3)
