@@ -154,6 +154,7 @@ if HAVE_NUMBA:
                zb, sb, topb, zj, corr, off_v, off_j, has_corr, reward, prior, log_prior,
                out_p, out_log, out_v, out_b, out_j):
         x = np.empty(n_a)
+        xs = np.empty(n_a)
         lb = np.empty(n_a)
         pj = np.empty(n_a)
         change = 0.0
@@ -185,17 +186,18 @@ if HAVE_NUMBA:
             else:
                 tot = 0.0
                 for a in range(n_a):
-                    tot += np.exp(x[a] - m)
+                    xs[a] = x[a] - m
+                    x[a] = np.exp(xs[a])
+                    tot += x[a]
                 lt = np.log(tot)
                 out_v[s] = m + lt
                 for a in range(n_a):
                     row = s * n_a + a
-                    e = np.exp(x[a] - m)
-                    p = e / tot
+                    p = x[a] / tot
                     d = abs(p - prior[row])
                     if d > change:
                         change = d
-                    out_log[row] = (x[a] - m) - lt
+                    out_log[row] = xs[a] - lt
                     out_p[row] = p
                     x[a] = p
             if record:

@@ -1,0 +1,213 @@
+"""The recursion engine on the paper grid against its baselines and the bandwidth floor (issue 14).
+
+    python benchmarks/bench_kernels.py [--horizon 100] [--repeats 5] [--no-storm]
+
+One process, every row timed in rounds that interleave the rows (so a noisy neighbour
+slows them alike), each row's figure the median over the rounds:
+
+* floor: a streaming read of the transition matrix's arrays (data, indices, indptr) split
+  over the cores (numpy ``bitwise_xor.reduce`` over 8-byte words: no arithmetic to wait on):
+  the time no step that reads the matrix can beat;
+* per step: the hard backup (VI), the survival-DP step, the soft E-step step (writes π_Q and
+  log π_Q), the soft step with the record columns (EM), one ``evaluate`` forward step; numba
+  and numpy kernels;
+* whole calls at T: the plain stacked-CSR loop ``v = (r + (M @ v).reshape(S, A)).max(1)``,
+  ``value_iteration``, Storm's ``R{"reward"}max=? [C<=T]`` (check time only, model built once),
+  ``run_em(iterations=1)`` (the E-step and the record of the new policy), ``evaluate``;
+* peak memory of ``run_em(iterations=1)`` in a fresh subprocess (VmHWM after the model is
+  built and the counter reset), against the policy tables (π and log π, 2·T·S·A·8 bytes)
+  plus the model's arrays.
+
+Ratios against the goals of issue 14 are printed at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from survival_em import evaluate, uniform_policy, value_iteration  # noqa: E402
+from survival_em.core import _kernels  # noqa: E402
+from survival_em.core._backups import log_of  # noqa: E402
+from survival_em.mdp.em import run_em  # noqa: E402
+from survival_em.worlds.grid import paper_grid  # noqa: E402
+
+MEMORY_CHILD = r"""
+import json, sys, numpy as np
+sys.path.insert(0, sys.argv[2])
+from survival_em.mdp.em import run_em
+from survival_em.worlds.grid import paper_grid
+horizon = int(sys.argv[1])
+model = paper_grid()
+model._backward_op, model._forward_op, model.reward, model.log_initial
+run_em(model, 2, 1, progress=False)  # compile and cache the kernels, build the row excess
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+open("/proc/self/clear_refs", "w").write("5")
+base = status("VmRSS")
+run_em(model, horizon, 1, progress=False)
+print(json.dumps({"peak": status("VmHWM") - base}))
+"""
+
+
+def words(arr: np.ndarray) -> np.ndarray:
+    raw = arr.view(np.uint8)
+    return raw[: raw.size // 8 * 8].view(np.uint64)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--horizon", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--no-storm", action="store_true")
+    args = parser.parse_args()
+    horizon = args.horizon
+    cores = len(os.sched_getaffinity(0))
+    model = paper_grid()
+    n_s, n_a = model.n_states, model.n_actions
+    tm = model.transition_matrix
+    model._backward_op, model._forward_op
+    matrix_bytes = tm.data.nbytes + tm.indices.nbytes + tm.indptr.nbytes
+    fwd = model._forward_op.matrix
+    fwd_bytes = fwd.data.nbytes + fwd.indices.nbytes + fwd.indptr.nbytes
+
+    pool = ThreadPoolExecutor(cores)
+    parts = [p for arr in (tm.data, tm.indices, tm.indptr) for p in np.array_split(words(arr), cores)]
+
+    def floor():
+        list(pool.map(np.bitwise_xor.reduce, parts))
+
+    rng = np.random.default_rng(0)
+    z = -rng.random(n_s) * 10
+    prior = uniform_policy(model).table
+    log_prior = log_of(prior)
+    out_p, out_log = np.empty_like(prior), np.empty_like(prior)
+    rec = (-rng.random(n_s), -rng.random(n_s))
+    weights = rng.random((n_s, n_a))
+    log_w = -rng.random((n_s, n_a)) * 5
+    scaled = np.exp(log_w)
+    r, m_csr = model.reward, tm
+    uniform = uniform_policy(model)
+
+    def plain_vi():
+        v = np.zeros(n_s)
+        for _ in range(horizon):
+            v = (r + (m_csr @ v).reshape(n_s, n_a)).max(1)
+        return v
+
+    def with_backend(name, fn):
+        def run():
+            with _kernels.use_backend(name):
+                return fn()
+        return run
+
+    backends = ["numba", "numpy"] if _kernels.HAVE_NUMBA else ["numpy"]
+    rows = {"floor: stream the matrix arrays": floor}
+    for b in backends:
+        rows[f"[{b}] hard step (VI)"] = with_backend(b, lambda: _kernels.hard_backup(model, z))
+        rows[f"[{b}] survival-DP step"] = with_backend(b, lambda: _kernels.log_hard_backup(model, z))
+        rows[f"[{b}] soft step (E-step)"] = with_backend(b, lambda: _kernels.em_backup(
+            model, z, False, prior, log_prior, out_p, out_log))
+        rows[f"[{b}] soft step + record (EM)"] = with_backend(b, lambda: _kernels.em_backup(
+            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)))
+        rows[f"[{b}] evaluate forward step"] = with_backend(b, lambda: _kernels.forward_step(
+            model, weights, log_w, 0.0, scaled))
+    per_step = list(rows)
+    rows["plain scipy loop VI, T"] = plain_vi
+    for b in backends:
+        rows[f"[{b}] value_iteration, T"] = with_backend(b, lambda: value_iteration(model, horizon))
+        rows[f"[{b}] run_em(iterations=1), T"] = with_backend(
+            b, lambda: run_em(model, horizon, 1, progress=False))
+        rows[f"[{b}] evaluate, T"] = with_backend(b, lambda: evaluate(model, uniform, horizon))
+    storm_model = None
+    if not args.no_storm:
+        try:
+            import stormpy
+
+            from survival_em.verify.storm import storm_model as build_storm
+
+            storm_model = build_storm(model, dead_state=False)
+            reward_name = "reward"
+            prop = stormpy.parse_properties(f'R{{"{reward_name}"}}max=? [C<={horizon}]')[0]
+
+            def storm_vi():
+                return stormpy.model_checking(storm_model, prop, only_initial_states=False)
+
+            rows["Storm Rmax=? [C<=T] (check only), T"] = storm_vi
+        except Exception as err:  # noqa: BLE001 - report and go on without Storm
+            print(f"Storm skipped: {err!r}")
+
+    for fn in rows.values():  # warm-up: compile, cache, build
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in rows}
+    for _ in range(args.repeats):
+        for name, fn in rows.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+
+    child = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(horizon), str(ROOT)],
+                           capture_output=True, text=True)
+    peak = json.loads(child.stdout)["peak"] if child.returncode == 0 else None
+    tables = 2 * horizon * n_s * n_a * 8
+    model_bytes = (matrix_bytes + fwd_bytes + model.reward.nbytes + model.initial.nbytes
+                   + model.survival.nbytes)
+
+    fl = med["floor: stream the matrix arrays"]
+    print(f"paper grid: S={n_s}, A={n_a}, nnz={tm.nnz}; matrix {matrix_bytes / 2**20:.1f} MiB "
+          f"(transpose {fwd_bytes / 2**20:.1f} MiB); {cores} cores; T={horizon}; "
+          f"medians of {args.repeats} interleaved rounds; kernels default: {_kernels.backend()}")
+    print(f"floor: {fl * 1e3:.2f} ms per read of the matrix "
+          f"({matrix_bytes / fl / 1e9:.1f} GB/s on {cores} cores)")
+    print()
+    print(f"{'row':<44} {'median ms':>10} {'× floor':>8} {'per step ms':>12}")
+    print("-" * 78)
+    for name in rows:
+        steps = 1 if name in per_step else horizon
+        ms = med[name] * 1e3
+        print(f"{name:<44} {ms:>10.2f} {med[name] / steps / fl:>8.2f} {ms / steps:>12.3f}")
+    if peak is not None:
+        print(f"\npeak memory of run_em(iterations=1): {peak / 2**20:.0f} MiB; tables (π, log π) "
+              f"{tables / 2**20:.0f} MiB + model {model_bytes / 2**20:.0f} MiB = "
+              f"{(tables + model_bytes) / 2**20:.0f} MiB; ratio {peak / (tables + model_bytes):.2f}")
+    else:
+        print(f"\npeak memory: child failed: {child.stderr[-500:]}")
+
+    b = backends[0]
+    plain = med["plain scipy loop VI, T"]
+    goals = [
+        ("VI ≥ 3× faster than the plain loop", plain / med[f"[{b}] value_iteration, T"], 3.0, "≥"),
+        ("hard step ≤ 1.3× floor", med[f"[{b}] hard step (VI)"] / fl, 1.3, "≤"),
+        ("one EM iteration ≤ 1.0× plain loop VI", med[f"[{b}] run_em(iterations=1), T"] / plain,
+         1.0, "≤"),
+        ("soft step ≤ 1.2× hard step", med[f"[{b}] soft step (E-step)"]
+         / med[f"[{b}] hard step (VI)"], 1.2, "≤"),
+    ]
+    storm_key = "Storm Rmax=? [C<=T] (check only), T"
+    if storm_key in med:
+        goals.insert(1, ("VI ≥ 3× faster than Storm", med[storm_key]
+                         / med[f"[{b}] value_iteration, T"], 3.0, "≥"))
+    if peak is not None:
+        goals.append(("peak memory ≤ 1.5× tables + model", peak / (tables + model_bytes), 1.5, "≤"))
+    print(f"\ngoals of issue 14 ({b} kernels):")
+    for name, ratio, target, sense in goals:
+        met = ratio >= target if sense == "≥" else ratio <= target
+        print(f"  {name:<42} {ratio:>6.2f}   {'met' if met else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
