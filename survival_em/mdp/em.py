@@ -217,15 +217,18 @@ def soft_bellman_e_step_discounted(model: SurvivalModel, prior, discount: float,
     for _ in range(max_iterations):
         psi = model.reward + discount * bk.expected_next(model, v)
         v_new = bk.logsumexp_actions(psi + log_probs)
-        delta = float(np.max(np.abs(v_new - v)))
+        both = np.isfinite(v_new) | np.isfinite(v)  # −inf stays −inf (V decreases from 0)
+        delta = float(np.max(np.abs(v_new[both] - v[both]))) if both.any() else 0.0
         v = v_new
         if delta <= stop:
             break
     else:
         raise HorizonError(f"`max_iterations` ({max_iterations}) reached with ‖ΔV‖ = {delta:.3g}")
     psi = model.reward + discount * bk.expected_next(model, v)
-    new = np.exp(psi + log_probs - v[:, None])
-    return EStep(markov_policy(model, new, atol=1e-9), float(model.initial @ v), v,
+    dead = v == -np.inf  # every action impossible: keep the prior row (never reached by Q)
+    with np.errstate(invalid="ignore"):
+        new = np.where(dead[:, None], probs, np.exp(psi + log_probs - v[:, None]))
+    return EStep(markov_policy(model, new, atol=1e-9), _kernels._masked_dot(model.initial, v), v,
                  float(np.max(np.abs(new - probs))))
 
 

@@ -211,3 +211,19 @@ def test_convex_e_step_with_sure_death():
     assert soft_bellman_e_step(model, prior, 3).value == -np.inf
     with pytest.raises(ConvexSolveError, match="survival 0"):
         convex_e_step(model, prior, 3)
+
+
+def test_discounted_solvers_with_sure_death():
+    from survival_em.mdp.em import soft_bellman_e_step_discounted
+
+    model = _trap()
+    vi = value_iteration(model, discount=0.9)
+    assert_array_equal(vi.state_values[:2], [0.0, -np.inf])
+    assert_allclose(vi.state_values[2], np.log(0.25), rtol=1e-12)
+    assert vi.policy.table[2] == 1
+    est = soft_bellman_e_step_discounted(model, uniform_policy(model), 0.9, tol=1e-12)
+    assert est.state_values[1] == -np.inf
+    assert_array_equal(est.policy.table[1], [0.5, 0.5])  # every action impossible: the prior
+    assert est.policy.table[0, 1] == 0.0 and est.policy.table[2, 0] == 0.0  # fatal: exactly 0
+    assert_allclose(est.policy.table[[0, 2]], [[1.0, 0.0], [0.0, 1.0]], rtol=0, atol=1e-12)
+    assert est.value == -np.inf  # P(s₀ = 1) > 0
