@@ -79,7 +79,7 @@ def main() -> None:
     model = paper_grid()
     n_s, n_a = model.n_states, model.n_actions
     tm = model.transition_matrix
-    model._backward_op, model._forward_op
+    _ = model._backward_op, model._forward_op  # build the cached operators
     matrix_bytes = tm.data.nbytes + tm.indices.nbytes + tm.indptr.nbytes
     fwd = model._forward_op.matrix
     fwd_bytes = fwd.data.nbytes + fwd.indices.nbytes + fwd.indptr.nbytes
