@@ -127,11 +127,11 @@ def main() -> None:
             model, weights, log_w, 0.0, scaled))
     per_step = list(rows)
     rows["plain scipy loop VI, T"] = plain_vi
-    for b in backends:
-        rows[f"[{b}] value_iteration, T"] = with_backend(b, lambda: value_iteration(model, horizon))
-        rows[f"[{b}] run_em(iterations=1), T"] = with_backend(
-            b, lambda: run_em(model, horizon, 1, progress=False))
-        rows[f"[{b}] evaluate, T"] = with_backend(b, lambda: evaluate(model, uniform, horizon))
+    b = backends[0]
+    rows[f"[{b}] value_iteration, T"] = with_backend(b, lambda: value_iteration(model, horizon))
+    rows[f"[{b}] run_em(iterations=1), T"] = with_backend(
+        b, lambda: run_em(model, horizon, 1, progress=False))
+    rows[f"[{b}] evaluate, T"] = with_backend(b, lambda: evaluate(model, uniform, horizon))
     storm_model = None
     if not args.no_storm:
         try:
@@ -150,10 +150,12 @@ def main() -> None:
         except Exception as err:  # noqa: BLE001 - report and go on without Storm
             print(f"Storm skipped: {err!r}")
 
+    print(f"{len(rows)} rows, warming up", flush=True)
     for fn in rows.values():  # warm-up: compile, cache, build
         fn()
     times: dict[str, list[float]] = {k: [] for k in rows}
-    for _ in range(args.repeats):
+    for k in range(args.repeats):
+        print(f"round {k + 1}/{args.repeats}", flush=True)
         for name, fn in rows.items():
             t0 = time.perf_counter()
             fn()
@@ -187,7 +189,6 @@ def main() -> None:
     else:
         print(f"\npeak memory: child failed: {child.stderr[-500:]}")
 
-    b = backends[0]
     plain = med["plain scipy loop VI, T"]
     goals = [
         ("VI ≥ 3× faster than the plain loop", plain / med[f"[{b}] value_iteration, T"], 3.0, "≥"),
