@@ -5,7 +5,6 @@ posterior) comes from extra columns of the E-step's product. Here each number is
 by evaluate (forward), free_energy (forward with backward messages) and the E-steps alone.
 """
 
-import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
