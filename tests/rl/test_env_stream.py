@@ -1,17 +1,18 @@
 """The Gymnasium environment's random stream is pinned: per step, the survival draw
 A_{t+1} first, then (only if alive) s_{t+1} ~ P(·|s, a), then o_{t+1} ~ P(·|s_{t+1}),
-all from ``np_random`` (the order ``rl.simulate`` documents). A replica drawing from a
-copy of the generator in that order must reproduce every state, observation and death.
+all from ``np_random`` (the order ``rl.simulate`` documents). The environment draws its
+uniforms from ``np_random`` in blocks (``reset`` first draws a block of start states), so the
+replica is a fresh generator seeded as Gymnasium seeds ``reset(seed=k)``, drawing in that
+order with ``rl.simulate``'s functions: it must reproduce every state, observation and death.
 """
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
+from gymnasium.utils import seeding
 
-from survival_em.rl.env import SurvivalEnv
-from survival_em.rl.simulate import sample_next, sample_observations, sample_survives
+from survival_em.rl.env import _INITIAL_BATCH, SurvivalEnv
+from survival_em.rl.simulate import sample_initial, sample_next, sample_observations, sample_survives
 from survival_em.worlds.random_models import random_model
 
 
@@ -22,8 +23,9 @@ def test_step_draws_survival_then_next_state_then_observation():
     deaths = steps = 0
     for episode in range(150):
         obs, info = env.reset(seed=episode)
-        rng = copy.deepcopy(env.np_random)
-        s = info["state"]
+        rng = seeding.np_random(episode)[0]
+        s = int(sample_initial(model, _INITIAL_BATCH, rng)[0])
+        assert (info["state"], obs) == (s, int(sample_observations(model, np.array([s]), rng)[0]))
         for _ in range(60):
             a = int(actions.integers(model.n_actions))
             obs, reward, terminated, _, info = env.step(a)
