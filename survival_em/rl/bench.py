@@ -32,6 +32,7 @@ import numpy as np
 
 from survival_em._version import __version__
 from survival_em.core._atomic import output_problem, write_atomic
+from survival_em.core._figures import legend_below
 from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.resources import check_memory, estimate_run_memory
 from survival_em.rl.experiment import ExperimentResult, run_experiment
@@ -204,15 +205,7 @@ def _integer_axes(ax, y: bool = True, nbins: int | str = "auto") -> None:
 
 
 def _legend_below(fig, axes, ncol: int = 3) -> None:
-    """One legend for ``axes`` under the figure: it covers no data."""
-    handles, labels = [], []
-    for ax in axes:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
-               fontsize=8, frameon=False)
+    legend_below(fig, axes, ncol)
 
 
 def plot_lifetime(result: ExperimentResult, path) -> Path:

@@ -4,7 +4,7 @@
 the numbers of A and B eaten (expectations, distributions and medians, the latter by a
 bounded counter carried in the state).
 
-Conventions (``shared/spec/paper-grid.md``; as in :mod:`survival_em.mdp.inference`)
+Conventions (``docs/paper-grid.md``; as in :mod:`survival_em.mdp.inference`)
 ---------------------------------------------------------------------------
 The draw A_{t+1} depends on s_t (and a_t), t = 0 .. T−1.  The lifetime L is the
 number of draws passed before the first failure, P(L ≥ t) = S(t); the median

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from survival_em.core._atomic import write_atomic
+from survival_em.core._figures import legend_below
 
 __all__ = ["plot_em_history", "plot_survival_curves"]
 
@@ -33,15 +34,7 @@ def _integer_ticks(ax) -> None:
 
 
 def _legend_below(fig, axes, ncol: int = 2) -> None:
-    """One legend for ``axes``, under the figure, so that it covers no data."""
-    handles, labels = [], []
-    for ax in axes:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
-               fontsize=8, frameon=False)
+    legend_below(fig, axes, ncol)
 
 
 def plot_em_history(histories: dict, vi_value: float, dp_log_survival: float,
