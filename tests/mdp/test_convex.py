@@ -10,7 +10,7 @@ Two independent checks of :func:`survival_em.mdp.em.soft_bellman_e_step`:
 
 Tolerances. CLARABEL runs with tol_gap_abs = tol_gap_rel = tol_feas = 1e-10
 (tighter settings end in "optimal_inaccurate" on some of these models, see
-survival_em/convex.py). The optimum then agrees with the backward pass to
+survival_em/mdp/convex.py). The optimum then agrees with the backward pass to
 ≤ 2.8e-10 on these seeds (≤ 3.4e-10 over seeds 0..199) in finite horizon and
 ≤ 4.1e-10 relative discounted (|value| up to ~100); the tests allow
 VALUE_ATOL = 3e-9, absolute and relative (about 10x). The maximiser is

@@ -1,4 +1,4 @@
-"""Finite-state controllers (survival_em/fsc.py): exact value, −F and its gradient against the
+"""Finite-state controllers (survival_em/pomdp/fsc.py): exact value, −F and its gradient against the
 product chain (evaluate, free_energy, the brute-force sums), N = 1 against the memoryless
 policies, claims C4 and C5 for controller EM, and a world where memory helps."""
 

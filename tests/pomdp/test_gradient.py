@@ -1,5 +1,5 @@
 """Parametric Algorithm 1, memoryless softmax policies: exact −F(φ, θ), its gradient, the
-L-BFGS E-step, and claims C4, C5 for gradient EM (survival_em/gradient.py)."""
+L-BFGS E-step, and claims C4, C5 for gradient EM (survival_em/pomdp/gradient.py)."""
 
 import numpy as np
 import pytest

@@ -1,5 +1,5 @@
 """Exact-posterior EM for memoryless observation policies and controllers
-(survival_em/observation_em.py): the expected counts against a literal sum over every
+(survival_em/pomdp/observation_em.py): the expected counts against a literal sum over every
 trajectory, monotonicity and the belief-space bound on random POMDPs, the aliased POMDP's
 stochastic optimum, fixed points, controllers through the product chain, and bad input."""
 
