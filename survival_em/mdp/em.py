@@ -31,6 +31,7 @@ from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
+    _trusted,
     as_policy,
     check_horizon,
     markov_policy,
@@ -160,7 +161,10 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
                       _initial_value(model, zj, False) + shift_j.value)
     view = table.view()
     view.flags.writeable = False
-    return EStep(Policy(view, "state", n_a), value, state_values, max_change), rec
+    # The kernel wrote each row as e/Σe (or kept the prior's row): a probability table by
+    # construction. Validating it again would re-read the (T, S, A) table every iteration
+    # (0.55 s on the paper grid at T = 50).
+    return EStep(_trusted(view, "state", n_a), value, state_values, max_change), rec
 
 
 def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
@@ -376,4 +380,4 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     if bar is not None:
         bar.close()
     table.flags.writeable = False  # no other reference to it is left: returned without a copy
-    return EMResult(Policy(table, "state", model.n_actions), history, converged)
+    return EMResult(_trusted(table, "state", model.n_actions), history, converged)

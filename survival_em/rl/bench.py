@@ -37,7 +37,7 @@ from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.resources import check_memory, estimate_run_memory
 from survival_em.rl.experiment import ExperimentResult, run_experiment
 from survival_em.rl.sarsa import DEFAULT_EXACT_HORIZON, SarsaConfig
-from survival_em.worlds.cli_args import MAX_MEMORY_HELP, max_memory_arg
+from survival_em.worlds.cli_args import MAX_MEMORY_HELP, int_arg, max_memory_arg
 
 __all__ = ["main", "result_rows", "summary_lines", "CSV_COLUMNS"]
 
@@ -370,26 +370,6 @@ def summary_lines(result: ExperimentResult, model=None) -> list[str]:
 
 
 # -- the command line ---------------------------------------------------------------------------
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
-    return value
-
-
-def _nonnegative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0")
-    return value
-
-
 def _grid_params(text: str) -> dict:
     """``KEY=VALUE,...`` keywords of ``paper_grid`` (ints where they parse, else floats)."""
     out = {}
@@ -416,17 +396,20 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sarsa", help="the paper's Sarsa(λ) experiment on the paper grid",
                        description="Train tabular Sarsa(λ) on the paper grid; every EVAL_EVERY "
                        "episodes freeze it, test it on EVAL_EPISODES episodes and score it exactly.")
-    p.add_argument("--episodes", type=_positive, required=True, help="training episodes")
-    p.add_argument("--seed", type=_nonnegative, required=True, help="the run's seed")
+    p.add_argument("--episodes", type=int_arg("--episodes"), required=True, help="training episodes")
+    p.add_argument("--seed", type=int_arg("--seed", 0), required=True, help="the run's seed")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--eval-every", type=_positive, default=1000, help="episodes between checkpoints")
-    p.add_argument("--eval-episodes", type=_positive, default=1000, help="test episodes per checkpoint")
-    p.add_argument("--exact-horizon", type=_positive, default=DEFAULT_EXACT_HORIZON,
+    p.add_argument("--eval-every", type=int_arg("--eval-every"), default=1000,
+                   help="episodes between checkpoints")
+    p.add_argument("--eval-episodes", type=int_arg("--eval-episodes"), default=1000,
+                   help="test episodes per checkpoint")
+    p.add_argument("--exact-horizon", type=int_arg("--exact-horizon"), default=DEFAULT_EXACT_HORIZON,
                    help=f"horizon T of the exact scoring (default {DEFAULT_EXACT_HORIZON})")
-    p.add_argument("--exact-every", type=_positive, default=1,
+    p.add_argument("--exact-every", type=int_arg("--exact-every"), default=1,
                    help="score every K-th checkpoint exactly (the first and last always)")
     p.add_argument("--trace", choices=("replacing", "accumulating"), default="replacing")
-    p.add_argument("--max-episode-steps", type=_positive, default=SarsaConfig().max_episode_steps)
+    p.add_argument("--max-episode-steps", type=int_arg("--max-episode-steps"),
+                   default=SarsaConfig().max_episode_steps)
     p.add_argument("--grid", type=_grid_params, default={},
                    help="paper_grid keywords, e.g. width=2,height=2,battery_max=20")
     p.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)

@@ -28,16 +28,16 @@ from survival_em.rl.reference import (
     with_best_memoryless,
 )
 from survival_em.worlds.catalog import (
-    ModelSpecError,
     add_model_file_arguments,
     model_file_options,
-    parse_model_spec,
 )
 from survival_em.worlds.cli_args import (
     MAX_MEMORY_HELP,
     check_run_memory,
+    int_arg,
     load_checked,
     max_memory_arg,
+    model_spec_arg,
     preflight,
 )
 
@@ -46,19 +46,6 @@ __all__ = [
 ]
 
 # -- the command line ----------------------------------------------------------------------------
-def _positive(flag: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"`{flag}` {text!r}: expected an integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"`{flag}` {value}: expected >= 1")
-        return value
-    return parse
-
-
-_positive_int = _positive("--horizon")
 
 #: ``--memoryless-maxiter``'s default: the inner L-BFGS-B iterations of each gradient-EM step.
 DEFAULT_MEMORYLESS_MAXITER = 100
@@ -74,22 +61,15 @@ def _discount(text: str) -> float:
     return value
 
 
-def _model_spec(spec: str) -> tuple[str, dict]:
-    try:
-        return parse_model_spec(spec)
-    except ModelSpecError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m survival_em.rl.groundtruth",
         description="Write the exact optimal policies of a survival model, with their values and "
                     "survival curves, as FILE (.npz) and FILE.json (layout: the module docstring).")
-    parser.add_argument("--model", type=_model_spec, default=("paper-grid", {}),
+    parser.add_argument("--model", type=model_spec_arg, default=("paper-grid", {}),
                         help="paper-grid (default), random:SEED[:S,A[,O]], or a model file "
                              "(.npz, .POMDP, PRISM, JANI, DRN)")
-    parser.add_argument("--horizon", type=_positive_int, required=True, help="horizon T >= 1")
+    parser.add_argument("--horizon", type=int_arg("--horizon"), required=True, help="horizon T >= 1")
     parser.add_argument("--discount", type=_discount, default=DEFAULT_DISCOUNT,
                         help=f"discount γ of the discounted optimum (default {DEFAULT_DISCOUNT})")
     parser.add_argument("--out", type=Path, required=True, metavar="FILE",
@@ -98,14 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
     memoryless = parser.add_mutually_exclusive_group()
     memoryless.add_argument(
-        "--memoryless-em", type=_positive("--memoryless-em"), metavar="K",
+        "--memoryless-em", type=int_arg("--memoryless-em"), metavar="K",
         help="also store the best memoryless policy found by K iterations of gradient EM from the "
              "uniform policy (a local optimum: a lower bound on the best memoryless value)")
     memoryless.add_argument(
         "--memoryless-policy", type=Path, metavar="POLICY.npy",
         help="also store this memoryless policy: an (O, A) probability or (O,) action array")
     parser.add_argument(
-        "--memoryless-maxiter", type=_positive("--memoryless-maxiter"), metavar="N",
+        "--memoryless-maxiter", type=int_arg("--memoryless-maxiter"), metavar="N",
         help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
              f"(default {DEFAULT_MEMORYLESS_MAXITER})")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")

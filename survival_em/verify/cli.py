@@ -21,16 +21,16 @@ from survival_em.core._progress import progress
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
 from survival_em.worlds.catalog import (
-    ModelSpecError,
     add_model_file_arguments,
     model_file_options,
-    parse_model_spec,
 )
 from survival_em.worlds.cli_args import (
     MAX_MEMORY_HELP,
     check_run_memory,
+    int_arg,
     load_checked,
     max_memory_arg,
+    model_spec_arg,
     preflight,
 )
 
@@ -39,14 +39,6 @@ DEFAULT_ITERATIONS = 3
 DEFAULT_RANDOM_MODELS = 8
 E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
            "both": ("soft-bellman", "posterior")}
-
-
-def _parse_model(spec: str) -> tuple[str, dict]:
-    """``--model``: :func:`~survival_em.worlds.catalog.parse_model_spec`; bad specs exit 2."""
-    try:
-        return parse_model_spec(spec)
-    except ModelSpecError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
@@ -76,33 +68,21 @@ def _claim_ids(text: str) -> set[str]:
     return ids
 
 
-def _positive(name):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"`{name}` {text!r}: expected an integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"`{name}` {value}: expected >= 1")
-        return value
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m survival_em.verify",
         description="Check the claims of 'On Reward Function for Survival' numerically.",
     )
-    parser.add_argument("--model", type=_parse_model, default=("paper-grid", {}),
+    parser.add_argument("--model", type=model_spec_arg, default=("paper-grid", {}),
                         help="paper-grid (default), random:SEED[:S,A[,O]], or a model file "
                              "(.npz, .POMDP, PRISM, JANI, DRN)")
-    parser.add_argument("--horizon", type=_positive("--horizon"), default=DEFAULT_HORIZON,
+    parser.add_argument("--horizon", type=int_arg("--horizon"), default=DEFAULT_HORIZON,
                         help=f"horizon T (default {DEFAULT_HORIZON})")
-    parser.add_argument("--random-models", type=_positive("--random-models"),
+    parser.add_argument("--random-models", type=int_arg("--random-models"),
                         default=DEFAULT_RANDOM_MODELS,
                         help="seeded tiny models checked against brute force "
                              f"(default {DEFAULT_RANDOM_MODELS})")
-    parser.add_argument("--iterations", type=_positive("--iterations"),
+    parser.add_argument("--iterations", type=int_arg("--iterations"),
                         default=DEFAULT_ITERATIONS,
                         help=f"EM iterations on the model (default {DEFAULT_ITERATIONS})")
     parser.add_argument("--e-step", choices=sorted(E_STEPS), default="both",

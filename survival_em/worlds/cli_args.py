@@ -14,12 +14,34 @@ from survival_em.core._atomic import output_problem
 from survival_em.core.errors import HorizonError, ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.resources import check_memory, estimate_run_memory, parse_size
-from survival_em.worlds.catalog import ModelSpecError, load_model_spec
+from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
 
-__all__ = ["max_memory_arg", "preflight", "load_checked", "check_run_memory", "MAX_MEMORY_HELP"]
+__all__ = ["int_arg", "model_spec_arg", "max_memory_arg", "preflight", "load_checked",
+           "check_run_memory", "MAX_MEMORY_HELP"]
 
 MAX_MEMORY_HELP = ("refuse (exit 2) a run whose memory estimate exceeds SIZE, e.g. 8G "
                    "(default: the memory available); 'unlimited' insists")
+
+
+def int_arg(flag: str, minimum: int = 1):
+    """An argparse ``type`` for an integer option ``flag`` ≥ ``minimum``; bad values exit 2."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"`{flag}` {text!r}: expected an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"`{flag}` {value}: expected >= {minimum}")
+        return value
+    return parse
+
+
+def model_spec_arg(spec: str) -> tuple[str, dict]:
+    """``--model``: :func:`~survival_em.worlds.catalog.parse_model_spec`; bad specs exit 2."""
+    try:
+        return parse_model_spec(spec)
+    except ModelSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def max_memory_arg(text: str) -> float:
