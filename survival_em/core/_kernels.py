@@ -84,36 +84,73 @@ def use_backend(name: str):
 # ---------------------------------------------------------------------------------------
 if HAVE_NUMBA:
     _jit = _numba.njit(nogil=True, cache=True)
+    # The row helpers are inlined in numba's IR: left to LLVM, a call that is not inlined
+    # passes its arrays with reference counting, and the survival-DP step ran 6× slower.
+    _inline = _numba.njit(nogil=True, cache=True, inline="always")
+    _ONE = np.uint64(1)
 
-    @_jit
+    # Row spans are walked with unsigned counters: with a signed one numba adds a
+    # negative-index wrap-around test to every load, which halves the speed of the loop
+    # (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
+    @_inline
+    def _span(indptr, row):
+        return np.uint64(indptr[row]), np.uint64(indptr[row + 1])
+
+    @_inline
     def _dot(indptr, indices, data, x, row):
+        k, hi = _span(indptr, row)
         acc = 0.0
-        for k in range(indptr[row], indptr[row + 1]):
+        while k < hi:
             acc += data[k] * x[indices[k]]
+            k += _ONE
         return acc
+
+    @_inline
+    def _dot3(indptr, indices, data, x0, x1, x2, row):
+        """Three columns from one walk of the row: the sums in the same order as _dot's."""
+        k, hi = _span(indptr, row)
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        while k < hi:
+            p = data[k]
+            j = indices[k]
+            a0 += p * x0[j]
+            a1 += p * x1[j]
+            a2 += p * x2[j]
+            k += _ONE
+        return a0, a1, a2
 
     @_jit
     def _exact_row(indptr, indices, data, log_x, row):
+        lo, hi = _span(indptr, row)
         top = -np.inf
-        for k in range(indptr[row], indptr[row + 1]):
+        k = lo
+        while k < hi:
             t = np.log(data[k]) + log_x[indices[k]]
             if t > top:
                 top = t
+            k += _ONE
         if top == -np.inf:
             return -np.inf
         acc = 0.0
-        for k in range(indptr[row], indptr[row + 1]):
+        k = lo
+        while k < hi:
             acc += np.exp(np.log(data[k]) + log_x[indices[k]] - top)
+            k += _ONE
         return np.log(acc) + top
 
-    @_jit
-    def _log_dot(indptr, indices, data, scaled, log_x, top, row):
-        y = 0.0
-        for k in range(indptr[row], indptr[row + 1]):
-            y += data[k] * scaled[indices[k]]
+    @_inline
+    def _log_of_sum(indptr, indices, data, y, log_x, top, row):
+        """log y + top for the row's y = Σ P e^{log_x − top}, exactly when y is low."""
         if y >= EXACT_BELOW:
             return np.log(y) + top
         return _exact_row(indptr, indices, data, log_x, row)
+
+    @_inline
+    def _log_dot(indptr, indices, data, scaled, log_x, top, row):
+        return _log_of_sum(indptr, indices, data, _dot(indptr, indices, data, scaled, row),
+                           log_x, top, row)
 
     @_jit
     def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
@@ -151,32 +188,34 @@ if HAVE_NUMBA:
 
     @_jit
     def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
-               zb, sb, topb, zj, corr, off_v, off_j, has_corr, reward, prior, log_prior,
+               zb, sb, topb, zj, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
                out_p, out_log, out_v, out_b, out_j):
         x = np.empty(n_a)
         xs = np.empty(n_a)
-        lb = np.empty(n_a)
+        yb = np.empty(n_a)
         pj = np.empty(n_a)
         change = 0.0
         for s in range(s0, s1):
             m = -np.inf
             for a in range(n_a):
                 row = s * n_a + a
-                if log_space:
-                    psi = _log_dot(indptr, indices, data, scaled, z, top, row)
+                if record:
+                    y0, yb[a], pj[a] = _dot3(indptr, indices, data,
+                                             scaled if log_space else z, sb, zj, row)
+                    if has_corr:
+                        pj[a] += off_j * corr[row]
                 else:
-                    psi = _dot(indptr, indices, data, z, row)
+                    y0 = _dot(indptr, indices, data, scaled if log_space else z, row)
+                if log_space:
+                    psi = _log_of_sum(indptr, indices, data, y0, z, top, row)
+                else:
+                    psi = y0
                     if has_corr:
                         psi += off_v * corr[row]
                 xa = (psi + reward[row]) + log_prior[row]
                 x[a] = xa
                 if xa > m:
                     m = xa
-                if record:
-                    lb[a] = _log_dot(indptr, indices, data, sb, zb, topb, row)
-                    pj[a] = _dot(indptr, indices, data, zj, row)
-                    if has_corr:
-                        pj[a] += off_j * corr[row]
             if m == -np.inf:  # every action impossible: keep the prior (never reached by Q)
                 out_v[s] = -np.inf
                 for a in range(n_a):
@@ -201,41 +240,53 @@ if HAVE_NUMBA:
                     out_p[row] = p
                     x[a] = p
             if record:
-                # new policy's log βₜ(s) = log Σ_a π(a) e^{r} (P β)(s,a) and Jₜ(s) = Σ_a π(a)(r + P J)
-                bt = -np.inf
-                for a in range(n_a):
-                    row = s * n_a + a
-                    if x[a] > 0:
-                        u = out_log[row] + reward[row] + lb[a]
-                        if u > bt:
-                            bt = u
+                # The new policy's βₜ(s) = Σ_a π(a) p(s,a) (P βₜ₊₁)(s,a), in linear scale (one
+                # log per state), and Jₜ(s) = Σ_a π(a) (r + P Jₜ₊₁). Actions with π(a) = 0
+                # contribute nothing (0·(−inf) = 0). A low sum is redone exactly in log space.
                 acc_b = 0.0
                 acc_j = 0.0
                 for a in range(n_a):
-                    row = s * n_a + a
                     if x[a] > 0:
-                        if bt > -np.inf:
-                            acc_b += np.exp(out_log[row] + reward[row] + lb[a] - bt)
+                        row = s * n_a + a
+                        acc_b += x[a] * surv[row] * yb[a]
                         acc_j += x[a] * (reward[row] + pj[a])
-                out_b[s] = np.log(acc_b) + bt if bt > -np.inf else -np.inf
                 out_j[s] = acc_j
+                if acc_b >= EXACT_BELOW:
+                    out_b[s] = np.log(acc_b) + topb
+                else:
+                    bt = -np.inf
+                    for a in range(n_a):
+                        row = s * n_a + a
+                        if x[a] > 0:
+                            yb[a] = _log_of_sum(indptr, indices, data, yb[a], zb, topb, row)
+                            u = out_log[row] + reward[row] + yb[a]
+                            if u > bt:
+                                bt = u
+                    acc_b = 0.0
+                    if bt > -np.inf:
+                        for a in range(n_a):
+                            row = s * n_a + a
+                            if x[a] > 0:
+                                acc_b += np.exp(out_log[row] + reward[row] + yb[a] - bt)
+                        out_b[s] = np.log(acc_b) + bt
+                    else:
+                        out_b[s] = -np.inf
         return change
 
     @_jit
     def _nb_forward(indptr, indices, data, w, scaled, log_w, top, r0, r1, out_d, out_lf):
         for i in range(r0, r1):
+            k, hi = _span(indptr, i)
             acc = 0.0
             y = 0.0
-            for k in range(indptr[i], indptr[i + 1]):
+            while k < hi:
                 j = indices[k]
                 p = data[k]
                 acc += p * w[j]
                 y += p * scaled[j]
+                k += _ONE
             out_d[i] = acc
-            if y >= EXACT_BELOW:
-                out_lf[i] = np.log(y) + top
-            else:
-                out_lf[i] = _exact_row(indptr, indices, data, log_w, i)
+            out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
 
 
 def _csr(op: _sparse.BlockedCSR):
@@ -294,6 +345,21 @@ def row_excess(model) -> np.ndarray | None:
 
 
 _EXCESS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_SURVIVAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def survival_table(model) -> np.ndarray:
+    """P(A = 1 | s, a) as one contiguous (S·A,) array (the model's own numbers, broadcast over
+    the actions when survival is per state). Cached per model."""
+    try:
+        return _SURVIVAL[model]
+    except KeyError:
+        pass
+    p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
+    out = np.ascontiguousarray(np.broadcast_to(p, (model.n_states, model.n_actions)),
+                               dtype=np.float64).reshape(-1)
+    _SURVIVAL[model] = out
+    return out
 _NO_CORR = np.zeros(1)
 
 
@@ -389,7 +455,8 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, sb, topb, zj, _NO_CORR if corr is None else corr, float(offsets[0]),
-        float(offsets[1]), corr is not None, reward, *args, v, out_b, out_j))
+        float(offsets[1]), corr is not None, reward, survival_table(model), *args, v, out_b,
+        out_j))
     if record is None:
         out_b = out_j = None
     return v, max(changes), out_b, out_j

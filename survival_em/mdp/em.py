@@ -353,14 +353,17 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         raise PolicyError("`initial_policy` must be a state policy for the MDP E-steps")
     check_horizon(pol, horizon)
     table = np.empty((horizon, model.n_states, model.n_actions))
-    log_table = np.empty_like(table)  # log π carried between iterations (never exp'd and logged)
+    # log π carried between iterations (never exp'd and logged); not needed when K = 1
+    log_table = np.empty_like(table) if iterations > 1 else None
     history: list[EMRecord] = []
     bar = _progress(iterations, progress)
     converged = False
     prior, prior_log = pol, None
     log_space = e_step == "posterior"
     for k in range(iterations):
-        est, rec = _backward_e_step(model, prior, horizon, table, log_space, log_table, prior_log,
+        # log π^{k+1} is kept only for a next iteration (the last one writes it to scratch).
+        keep_log = log_table if k < iterations - 1 else None
+        est, rec = _backward_e_step(model, prior, horizon, table, log_space, keep_log, prior_log,
                                     record=True)
         new = m_step(est)
         # The record of π^{k+1} from the same pass (C4: −F(Q_{π_Q}, P_{π_Q}) = T·J_T(π_Q); C8:
