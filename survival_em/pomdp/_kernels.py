@@ -25,8 +25,9 @@ scipy (``backend="numpy"`` forces that path; the tests compare the two). The pro
 taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
 in their order (relative differences ~1e-16 per step).
 
-CSR indices are passed as unsigned views: numba then skips the negative-index wraparound
-test on every non-zero.
+CSR indices are passed as unsigned views and the rows are walked with unsigned counters
+(``range`` over them would give a signed one): numba then skips the negative-index
+wrap-around test on every non-zero.
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ def resolve_backend(backend: str) -> str:
 
 
 if HAVE_NUMBA:
+    _ONE = np.uint64(1)
+
     @njit(nogil=True, cache=True)
     def _forward_scatter(indptr, indices, data, d, pi_s, out, s0, s1, n_actions):
         out[:] = 0.0
@@ -71,8 +74,10 @@ if HAVE_NUMBA:
                 if w == 0.0:
                     continue
                 i = s * n_actions + a
-                for k in range(indptr[i], indptr[i + 1]):
+                k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                while k < hi:
                     out[indices[k]] += data[k] * w
+                    k += _ONE
 
     @njit(nogil=True, cache=True)
     def _sum_into(parts, out, dsum):
@@ -93,8 +98,10 @@ if HAVE_NUMBA:
                 i = s * n_actions + a
                 y = 0.0
                 if has_u:
-                    for k in range(indptr[i], indptr[i + 1]):
+                    k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                    while k < hi:
                         y += data[k] * u[indices[k]]
+                        k += _ONE
                 q = y + reward[s, a]
                 if want_acc:
                     acc[s, a] += d_t[s] * q
