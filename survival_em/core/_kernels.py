@@ -12,6 +12,11 @@ does all the per-state work of a step while the row is in cache:
   from one read of the matrix (a product with two or three columns);
 * :func:`forward_step`  d' = Pᵀ w and log f' = log Pᵀ e^{log w} in one pass (``evaluate``).
 
+The coefficients are read through a codebook (:func:`codebook`: one byte per non-zero
+instead of eight when the matrix has at most 256 distinct values, two up to 65,536; the
+same values bit for bit), the rows of a state four in lockstep (independent sums in flight,
+each still in storage order), with unsigned counters (no wrap-around test per load).
+
 The backend: ``SURVIVAL_EM_KERNELS=numba|numpy`` in the environment (read at import; by
 default numba when it imports), or :func:`use_backend` (a context manager, not thread-safe:
 for tests and benchmarks). The numpy path is the reference; tests/core/test_kernels.py
@@ -33,8 +38,8 @@ import numpy as np
 
 from survival_em.core import _sparse
 
-__all__ = ["backend", "use_backend", "hard_backup", "log_hard_backup", "em_backup",
-           "forward_step", "HAVE_NUMBA", "BackendError"]
+__all__ = ["backend", "use_backend", "use_codebook", "codebook", "CODEBOOK_MAX", "hard_backup",
+           "log_hard_backup", "em_backup", "forward_step", "HAVE_NUMBA", "BackendError"]
 
 EXACT_BELOW = _sparse._EXACT_BELOW
 
@@ -45,6 +50,7 @@ class BackendError(ValueError):
 
 try:  # numba is optional (the ``fast`` extra)
     import numba as _numba
+    from numba.extending import overload as _overload
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba
     _numba = None
@@ -89,6 +95,16 @@ if HAVE_NUMBA:
     _inline = _numba.njit(nogil=True, cache=True, inline="always")
     _ONE = np.uint64(1)
 
+    def _val(data, k):  # pragma: no cover - replaced by the overload below inside numba
+        raise NotImplementedError
+
+    @_overload(_val, inline="always")
+    def _val_impl(data, k):
+        """The k-th stored coefficient: ``data[k]``, or ``table[codes[k]]`` for a codebook."""
+        if isinstance(data, _numba.types.Array):
+            return lambda data, k: data[k]
+        return lambda data, k: data[1][data[0][k]]
+
     # Row spans are walked with unsigned counters: with a signed one numba adds a
     # negative-index wrap-around test to every load, which halves the speed of the loop
     # (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
@@ -101,9 +117,52 @@ if HAVE_NUMBA:
         k, hi = _span(indptr, row)
         acc = 0.0
         while k < hi:
-            acc += data[k] * x[indices[k]]
+            acc += _val(data, k) * x[indices[k]]
             k += _ONE
         return acc
+
+    @_inline
+    def _row_tail(indptr, indices, data, x, k, hi, acc):
+        while k < hi:
+            acc += _val(data, k) * x[indices[k]]
+            k += _ONE
+        return acc
+
+    @_inline
+    def _state_dots(indptr, indices, data, x, r0, n, out):
+        """``out[i] = (P x)[r0 + i]`` for i < n, four rows walked in lockstep (four independent
+        sums in flight instead of one chain of dependent additions); each row's terms are
+        still added in storage order, so every sum equals :func:`_dot`'s bit for bit."""
+        g = 0
+        while g < n:
+            m = min(4, n - g)
+            r = r0 + g
+            k0, h0 = _span(indptr, r)
+            # a group of fewer than four rows walks row r again in the unused lanes (valid
+            # memory; those sums are dropped)
+            k1, h1 = _span(indptr, r + 1) if m > 1 else (k0, h0)
+            k2, h2 = _span(indptr, r + 2) if m > 2 else (k0, h0)
+            k3, h3 = _span(indptr, r + 3) if m > 3 else (k0, h0)
+            both = min(min(h0 - k0, h1 - k1), min(h2 - k2, h3 - k3))
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            a3 = 0.0
+            i = np.uint64(0)
+            while i < both:
+                a0 += _val(data, k0 + i) * x[indices[k0 + i]]
+                a1 += _val(data, k1 + i) * x[indices[k1 + i]]
+                a2 += _val(data, k2 + i) * x[indices[k2 + i]]
+                a3 += _val(data, k3 + i) * x[indices[k3 + i]]
+                i += _ONE
+            out[g] = _row_tail(indptr, indices, data, x, k0 + both, h0, a0)
+            if m > 1:
+                out[g + 1] = _row_tail(indptr, indices, data, x, k1 + both, h1, a1)
+            if m > 2:
+                out[g + 2] = _row_tail(indptr, indices, data, x, k2 + both, h2, a2)
+            if m > 3:
+                out[g + 3] = _row_tail(indptr, indices, data, x, k3 + both, h3, a3)
+            g += 4
 
     @_inline
     def _dot3(indptr, indices, data, x0, x1, x2, row):
@@ -113,7 +172,7 @@ if HAVE_NUMBA:
         a1 = 0.0
         a2 = 0.0
         while k < hi:
-            p = data[k]
+            p = _val(data, k)
             j = indices[k]
             a0 += p * x0[j]
             a1 += p * x1[j]
@@ -127,7 +186,7 @@ if HAVE_NUMBA:
         top = -np.inf
         k = lo
         while k < hi:
-            t = np.log(data[k]) + log_x[indices[k]]
+            t = np.log(_val(data, k)) + log_x[indices[k]]
             if t > top:
                 top = t
             k += _ONE
@@ -136,7 +195,7 @@ if HAVE_NUMBA:
         acc = 0.0
         k = lo
         while k < hi:
-            acc += np.exp(np.log(data[k]) + log_x[indices[k]] - top)
+            acc += np.exp(np.log(_val(data, k)) + log_x[indices[k]] - top)
             k += _ONE
         return np.log(acc) + top
 
@@ -155,12 +214,14 @@ if HAVE_NUMBA:
     @_jit
     def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
                  out_v, out_arg):
+        ys = np.empty(n_a)
         for s in range(s0, s1):
+            _state_dots(indptr, indices, data, z, s * n_a, n_a, ys)
             best = -np.inf
             arg = 0
             for a in range(n_a):
                 row = s * n_a + a
-                y = _dot(indptr, indices, data, z, row)
+                y = ys[a]
                 if discount != 1.0:
                     y *= discount
                 if has_corr:
@@ -174,12 +235,14 @@ if HAVE_NUMBA:
 
     @_jit
     def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
+        ys = np.empty(n_a)
         for s in range(s0, s1):
+            _state_dots(indptr, indices, data, scaled, s * n_a, n_a, ys)
             best = -np.inf
             arg = 0
             for a in range(n_a):
                 row = s * n_a + a
-                q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
+                q = _log_of_sum(indptr, indices, data, ys[a], z, top, row) + reward[row]
                 if a == 0 or q > best:
                     best = q
                     arg = a
@@ -281,7 +344,7 @@ if HAVE_NUMBA:
             y = 0.0
             while k < hi:
                 j = indices[k]
-                p = data[k]
+                p = _val(data, k)
                 acc += p * w[j]
                 y += p * scaled[j]
                 k += _ONE
@@ -289,10 +352,63 @@ if HAVE_NUMBA:
             out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
 
 
-def _csr(op: _sparse.BlockedCSR):
+#: Matrices with at most this many distinct coefficients are read through a codebook.
+CODEBOOK_MAX = 65536
+_USE_CODEBOOK = True
+_VALUES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def codebook(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(codes, table)`` with ``table[codes]`` equal to ``data`` bit for bit, or None when
+    ``data`` has more than :data:`CODEBOOK_MAX` distinct values.
+
+    Most models have few distinct transition probabilities (the paper grid: 6 among 8.9
+    million non-zeros), so one byte per non-zero replaces eight: the matrix a step streams
+    shrinks from 12 to 5 bytes per non-zero (with its 4-byte column index), and the
+    coefficient is looked up in a table that stays in L1. The values are compared as bit
+    patterns, so the products are those of ``data`` exactly.
+    """
+    if data.size == 0:
+        return None
+    bits = data.view(np.uint64)
+    # a sample first: a matrix with many distinct values is not sorted in full for nothing
+    if np.unique(bits[:: max(1, bits.size // 65536)]).size > CODEBOOK_MAX // 4:
+        return None
+    table, codes = np.unique(bits, return_inverse=True)
+    if table.size > CODEBOOK_MAX:
+        return None
+    codes = codes.reshape(-1).astype(np.uint8 if table.size <= 256 else np.uint16)
+    return codes, table.view(np.float64)
+
+
+@contextlib.contextmanager
+def use_codebook(flag: bool):
+    """Read the matrices through their codebook (True, the default) or as stored (tests and
+    benchmarks; process-wide, not thread-safe)."""
+    global _USE_CODEBOOK
+    old, _USE_CODEBOOK = _USE_CODEBOOK, bool(flag)
+    try:
+        yield
+    finally:
+        _USE_CODEBOOK = old
+
+
+def _csr(model, which: str = "backward", codes: bool = True):
+    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
+    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
+    one and ``codes`` is true."""
+    op = model._backward_op if which == "backward" else model._forward_op
     m = op.matrix
     idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
-    return m.indptr, idx, m.data
+    if not (_USE_CODEBOOK and codes):
+        return m.indptr, idx, m.data
+    cache = _VALUES.get(model)
+    if cache is None:
+        cache = _VALUES.setdefault(model, {})
+    if which not in cache:
+        cache[which] = codebook(m.data)
+    book = cache[which]
+    return m.indptr, idx, (m.data if book is None else book)
 
 
 def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
@@ -382,7 +498,7 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
 
         return max_actions(y.reshape(n_s, n_a) + model.reward)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = _csr(model._backward_op)
+    indptr, idx, data = _csr(model)
     reward = model.reward.reshape(-1)
     c = _NO_CORR if corr is None else corr
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
@@ -403,7 +519,7 @@ def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return bk.max_actions(bk.log_q_values(model, z))
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = _csr(model._backward_op)
+    indptr, idx, data = _csr(model)
     reward = model.reward.reshape(-1)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
         indptr, idx, data, scaled, z, top, reward, n_a, lo, hi, v, arg))
@@ -449,7 +565,10 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         zb = sb = zj = z
         topb = 0.0
         out_b = out_j = v  # not written
-    indptr, idx, data = _csr(model._backward_op)
+    # The E-step kernel reads the stored float64 coefficients: through the codebook it ran
+    # 2.6x slower (measured on the paper grid, numba 0.68; the cause is in the generated
+    # code of this larger kernel, not in the memory traffic, which the codebook lowers).
+    indptr, idx, data = _csr(model, codes=False)
     reward = model.reward.reshape(-1)
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
@@ -539,7 +658,7 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
-    indptr, idx, data = _csr(op)
+    indptr, idx, data = _csr(model, "forward")
     w, sc, lw = weights.reshape(-1), scaled.reshape(-1), log_w.reshape(-1)
     _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, w, sc, lw, top, lo, hi, d, lf))
     return d, lf

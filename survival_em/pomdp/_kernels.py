@@ -25,7 +25,9 @@ scipy (``backend="numpy"`` forces that path; the tests compare the two). The pro
 taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
 in their order (relative differences ~1e-16 per step).
 
-CSR indices are passed as unsigned views and the rows are walked with unsigned counters
+The coefficients are read through the matrix's codebook when it has one
+(:func:`survival_em.core._kernels.codebook`: the same values, fewer bytes streamed). CSR
+indices are passed as unsigned views and the rows are walked with unsigned counters
 (``range`` over them would give a signed one): numba then skips the negative-index
 wrap-around test on every non-zero.
 """
@@ -35,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from survival_em.core import _sparse
+from survival_em.core._kernels import _csr
 from survival_em.core.model import SurvivalModel
 
 __all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step"]
@@ -62,6 +65,8 @@ def resolve_backend(backend: str) -> str:
 
 
 if HAVE_NUMBA:
+    from survival_em.core._kernels import _val  # the coefficient, stored or through a codebook
+
     _ONE = np.uint64(1)
 
     @njit(nogil=True, cache=True)
@@ -76,7 +81,7 @@ if HAVE_NUMBA:
                 i = s * n_actions + a
                 k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
                 while k < hi:
-                    out[indices[k]] += data[k] * w
+                    out[indices[k]] += _val(data, k) * w
                     k += _ONE
 
     @njit(nogil=True, cache=True)
@@ -100,7 +105,7 @@ if HAVE_NUMBA:
                 if has_u:
                     k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
                     while k < hi:
-                        y += data[k] * u[indices[k]]
+                        y += _val(data, k) * u[indices[k]]
                         k += _ONE
                 q = y + reward[s, a]
                 if want_acc:
@@ -136,8 +141,7 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
         dsum += out
         return
     op = model._backward_op
-    m = op.matrix
-    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    indptr, indices, data = _csr(model)
     n_actions = model.n_actions
     ranges = [(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)]
     parts = np.empty((len(ranges), model.n_states))
@@ -163,8 +167,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
         u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
         return
     op = model._backward_op
-    m = op.matrix
-    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    indptr, indices, data = _csr(model)
     n_actions = model.n_actions
     has_u = u is not None
     u_arg = u if has_u else u_out  # never read when has_u is False

@@ -25,10 +25,11 @@ REL = {"rtol": 1e-13, "atol": 0.0}
 mdps = models(max_states=6, max_actions=3, observed=True, zeros=None)
 
 
-def _both(fn):
+def _both(fn, codebook=True):
+    """The numpy reference and the numba kernels (through the codebook, or not)."""
     with _kernels.use_backend("numpy"):
         ref = fn()
-    with _kernels.use_backend("numba"):
+    with _kernels.use_backend("numba"), _kernels.use_codebook(codebook):
         got = fn()
     return ref, got
 
@@ -51,20 +52,59 @@ def _messages(model, rng, spread):
 
 
 @settings(max_examples=80)
-@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 50.0, 2000.0]))
-def test_backups_agree(model, seed, spread):
+@given(models(max_states=6, max_actions=6, observed=True, zeros=None), st.integers(0, 2**32 - 1),
+       st.sampled_from([1.0, 50.0, 2000.0]), st.booleans())
+def test_backups_agree(model, seed, spread, codebook):
+    # Up to 6 actions: the state's rows are walked four in lockstep, then the rest.
     rng = np.random.default_rng(seed)
     z = _messages(model, rng, spread)
     finite_z = np.where(np.isfinite(z), z, -spread)
-    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z))
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z), codebook)
     assert_array_equal(v1, v0)
     assert_array_equal(a1, a0)
-    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z, 0.9, offset=-123.0))
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.hard_backup(model, finite_z, 0.9, offset=-123.0),
+                               codebook)
     _same(v0, v1)
     assert_array_equal(a1, a0)
-    (v0, a0), (v1, a1) = _both(lambda: _kernels.log_hard_backup(model, z))
+    (v0, a0), (v1, a1) = _both(lambda: _kernels.log_hard_backup(model, z), codebook)
     _same(v0, v1)
     assert_array_equal(a1, a0)
+
+
+def test_codebook_reproduces_the_coefficients_bit_for_bit():
+    rng = np.random.default_rng(5)
+    values = np.array([0.1, 0.2, 0.30000000000000004, 0.3, 1e-300, 5e-324, 1.0])
+    data = rng.choice(values, 1000)
+    codes, table = _kernels.codebook(data)
+    assert codes.dtype == np.uint8
+    assert_array_equal(table[codes].view(np.uint64), data.view(np.uint64))
+    assert len(table) == len(np.unique(data))  # 0.3 and 0.30000000000000004 kept apart
+    many = rng.random(70_000)  # more distinct values than uint16 codes can name
+    assert _kernels.codebook(many) is None
+    mid = rng.choice(rng.random(3000), 100_000)
+    codes, table = _kernels.codebook(mid)
+    assert codes.dtype == np.uint16
+    assert_array_equal(table[codes], mid)
+    assert _kernels.codebook(np.empty(0)) is None
+
+
+def test_a_broken_codebook_is_caught():
+    # The agreement tests above read through the codebook: a table whose entries are each
+    # one ulp off makes the hard backup differ from the reference.
+    model = random_model(2, 30, 4, sparse=True)
+    z = -np.random.default_rng(2).random(model.n_states)
+    ref, got = _both(lambda: _kernels.hard_backup(model, z)[0])
+    assert_array_equal(got, ref)
+    with _kernels.use_backend("numba"):
+        _kernels._csr(model)  # build the cache
+        codes, table = _kernels._VALUES[model]["backward"]
+        broken = np.nextafter(table, 2.0)
+        _kernels._VALUES[model]["backward"] = (codes, broken)
+        try:
+            bad = _kernels.hard_backup(model, z)[0]
+        finally:
+            _kernels._VALUES[model]["backward"] = (codes, table)
+    assert not np.array_equal(bad, ref)
 
 
 @settings(max_examples=80)
@@ -98,8 +138,8 @@ def test_em_backup_agrees(model, seed, log_space, record, spread):
 
 
 @settings(max_examples=60)
-@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]))
-def test_forward_step_agrees(model, seed, spread):
+@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]), st.booleans())
+def test_forward_step_agrees(model, seed, spread, codebook):
     rng = np.random.default_rng(seed)
     shape = (model.n_states, model.n_actions)
     log_w = -rng.random(shape) * spread
@@ -107,20 +147,22 @@ def test_forward_step_agrees(model, seed, spread):
     log_w.flat[0] = 0.0
     weights = rng.random(shape)
     scaled = np.exp(log_w)
-    (d0, f0), (d1, f1) = _both(lambda: _kernels.forward_step(model, weights, log_w, 0.0, scaled))
+    (d0, f0), (d1, f1) = _both(lambda: _kernels.forward_step(model, weights, log_w, 0.0, scaled),
+                               codebook)
     assert_array_equal(d1, d0)
     _same(f0, f1)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_recursions_agree_on_a_larger_model(seed):
-    # 300 states and 4 actions, sparse rows, tiny survival: the exact-row path is taken.
-    model = random_model(seed, 300, 4, sparse=True, extreme_survival=True,
+@pytest.mark.parametrize(("seed", "n_actions", "codebook"), [(0, 4, True), (1, 4, False),
+                                                              (2, 7, True)])
+def test_recursions_agree_on_a_larger_model(seed, n_actions, codebook):
+    # 300 states and 4 or 7 actions, sparse rows, tiny survival: the exact-row path is taken.
+    model = random_model(seed, 300, n_actions, sparse=True, extreme_survival=True,
                          survival_per_action=True)
     horizon = 40
     pol = random_policy(seed, model, horizon)
     ref, got = _both(lambda: (value_iteration(model, horizon), survival_dp(model, horizon),
-                              evaluate(model, pol, horizon)))
+                              evaluate(model, pol, horizon)), codebook)
     assert_allclose(got[0].value, ref[0].value, **REL)
     assert_array_equal(got[0].policy.table, ref[0].policy.table)
     assert_allclose(got[1].state_log_survival, ref[1].state_log_survival, **REL)
