@@ -90,8 +90,9 @@ def use_backend(name: str):
 # ---------------------------------------------------------------------------------------
 if HAVE_NUMBA:
     _jit = _numba.njit(nogil=True, cache=True)
-    # The row helpers are inlined in numba's IR: left to LLVM, a call that is not inlined
-    # passes its arrays with reference counting, and the survival-DP step ran 6× slower.
+    # Every helper is inlined in numba's IR: a call left to LLVM passes its arrays with
+    # reference counting, and even a call on a rare branch (the exact row) slowed the
+    # steps around it (measured: the survival-DP step 6x, the E-step 2.6x on the grid).
     _inline = _numba.njit(nogil=True, cache=True, inline="always")
     _ONE = np.uint64(1)
 
@@ -180,7 +181,7 @@ if HAVE_NUMBA:
             k += _ONE
         return a0, a1, a2
 
-    @_jit
+    @_inline
     def _exact_row(indptr, indices, data, log_x, row):
         lo, hi = _span(indptr, row)
         top = -np.inf
@@ -565,10 +566,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         zb = sb = zj = z
         topb = 0.0
         out_b = out_j = v  # not written
-    # The E-step kernel reads the stored float64 coefficients: through the codebook it ran
-    # 2.6x slower (measured on the paper grid, numba 0.68; the cause is in the generated
-    # code of this larger kernel, not in the memory traffic, which the codebook lowers).
-    indptr, idx, data = _csr(model, codes=False)
+    indptr, idx, data = _csr(model)
     reward = model.reward.reshape(-1)
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
