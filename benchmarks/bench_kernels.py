@@ -7,10 +7,12 @@ slows them alike), each row's figure the median over the rounds:
 
 * floor: a streaming read of the transition matrix's arrays (data, indices, indptr) split
   over the cores (numpy ``bitwise_xor.reduce`` over 8-byte words: no arithmetic to wait on):
-  the time no step that reads the matrix can beat;
+  the time no step that reads the matrix as stored can beat; and the same for the arrays the
+  numba kernels stream when the matrix has a codebook (one- or two-byte codes instead of the
+  8-byte coefficients: ``survival_em.core._kernels.codebook``);
 * per step: the hard backup (VI), the survival-DP step, the soft E-step step (writes π_Q and
   log π_Q), the soft step with the record columns (EM), one ``evaluate`` forward step; numba
-  and numpy kernels;
+  kernels (through the codebook, and reading the stored coefficients) and numpy;
 * whole calls at T: the plain stacked-CSR loop ``v = (r + (M @ v).reshape(S, A)).max(1)``,
   ``value_iteration``, Storm's ``R{"reward"}max=? [C<=T]`` (check time only, model built once),
   ``run_em(iterations=1)`` (the E-step and the record of the new policy), ``evaluate``;
@@ -90,6 +92,14 @@ def main() -> None:
     def floor():
         list(pool.map(np.bitwise_xor.reduce, parts))
 
+    book = _kernels.codebook(tm.data) if _kernels.HAVE_NUMBA else None
+    coded = [] if book is None else [
+        p for arr in (book[0], tm.indices, tm.indptr) for p in np.array_split(words(arr), cores)]
+    coded_bytes = 0 if book is None else book[0].nbytes + tm.indices.nbytes + tm.indptr.nbytes
+
+    def coded_floor():
+        list(pool.map(np.bitwise_xor.reduce, coded))
+
     rng = np.random.default_rng(0)
     z = -rng.random(n_s) * 10
     prior = uniform_policy(model).table
@@ -116,6 +126,19 @@ def main() -> None:
 
     backends = ["numba", "numpy"] if _kernels.HAVE_NUMBA else ["numpy"]
     rows = {"floor: stream the matrix arrays": floor}
+    if book is not None:
+        rows["floor: stream the codebook arrays"] = coded_floor
+
+    def stored(fn):
+        def run():
+            with _kernels.use_backend("numba"), _kernels.use_codebook(False):
+                return fn()
+        return run
+
+    if _kernels.HAVE_NUMBA:
+        rows["[numba, stored f64] hard step"] = stored(lambda: _kernels.hard_backup(model, z))
+        rows["[numba, stored f64] soft step + record"] = stored(lambda: _kernels.em_backup(
+            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)))
     for b in backends:
         rows[f"[{b}] hard step (VI)"] = with_backend(b, lambda: _kernels.hard_backup(model, z))
         rows[f"[{b}] survival-DP step"] = with_backend(b, lambda: _kernels.log_hard_backup(model, z))
@@ -154,13 +177,16 @@ def main() -> None:
     for fn in rows.values():  # warm-up: compile, cache, build
         fn()
     times: dict[str, list[float]] = {k: [] for k in rows}
+    cpu: dict[str, list[float]] = {k: [] for k in rows}
     for k in range(args.repeats):
         print(f"round {k + 1}/{args.repeats}", flush=True)
         for name, fn in rows.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
     med = {k: float(np.median(v)) for k, v in times.items()}
+    med_cpu = {k: float(np.median(v)) for k, v in cpu.items()}
 
     child = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(horizon), str(ROOT)],
                            capture_output=True, text=True)
@@ -175,13 +201,23 @@ def main() -> None:
           f"medians of {args.repeats} interleaved rounds; kernels default: {_kernels.backend()}")
     print(f"floor: {fl * 1e3:.2f} ms per read of the matrix "
           f"({matrix_bytes / fl / 1e9:.1f} GB/s on {cores} cores)")
+    if book is not None:
+        cf = med["floor: stream the codebook arrays"]
+        print(f"codebook: {len(book[1])} distinct coefficients, {book[0].dtype} codes; the kernels "
+              f"stream {coded_bytes / 2**20:.1f} MiB per step: {cf * 1e3:.2f} ms")
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # pragma: no cover - platforms without a load average
+        load = float("nan")
+    print(f"load average (1 min) at the end: {load:.2f}")
     print()
-    print(f"{'row':<44} {'median ms':>10} {'× floor':>8} {'per step ms':>12}")
-    print("-" * 78)
+    print(f"{'row':<44} {'median ms':>10} {'× floor':>8} {'per step ms':>12} {'CPU ms/step':>12}")
+    print("-" * 91)
     for name in rows:
         steps = 1 if name in per_step else horizon
         ms = med[name] * 1e3
-        print(f"{name:<44} {ms:>10.2f} {med[name] / steps / fl:>8.2f} {ms / steps:>12.3f}")
+        print(f"{name:<44} {ms:>10.2f} {med[name] / steps / fl:>8.2f} {ms / steps:>12.3f} "
+              f"{med_cpu[name] * 1e3 / steps:>12.3f}")
     if peak is not None:
         print(f"\npeak memory of run_em(iterations=1): {peak / 2**20:.0f} MiB; tables (π, log π) "
               f"{tables / 2**20:.0f} MiB + model {model_bytes / 2**20:.0f} MiB = "
@@ -193,6 +229,8 @@ def main() -> None:
     goals = [
         ("VI ≥ 3× faster than the plain loop", plain / med[f"[{b}] value_iteration, T"], 3.0, "≥"),
         ("hard step ≤ 1.3× floor", med[f"[{b}] hard step (VI)"] / fl, 1.3, "≤"),
+        *([("(hard step ≤ 1.3× the codebook arrays' floor)", med[f"[{b}] hard step (VI)"]
+            / med["floor: stream the codebook arrays"], 1.3, "≤")] if book is not None else []),
         ("one EM iteration ≤ 1.0× plain loop VI", med[f"[{b}] run_em(iterations=1), T"] / plain,
          1.0, "≤"),
         ("soft step ≤ 1.2× hard step", med[f"[{b}] soft step (E-step)"]
