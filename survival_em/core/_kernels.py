@@ -166,8 +166,11 @@ if HAVE_NUMBA:
             g += 4
 
     @_inline
-    def _dot3(indptr, indices, data, x0, x1, x2, row):
-        """Three columns from one walk of the row: the sums in the same order as _dot's."""
+    def _dot3(indptr, indices, data, x3, row):
+        """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
+        reads the three values of a column index from one cache line (three separate vectors
+        of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
+        order."""
         k, hi = _span(indptr, row)
         a0 = 0.0
         a1 = 0.0
@@ -175,9 +178,9 @@ if HAVE_NUMBA:
         while k < hi:
             p = _val(data, k)
             j = indices[k]
-            a0 += p * x0[j]
-            a1 += p * x1[j]
-            a2 += p * x2[j]
+            a0 += p * x3[j, 0]
+            a1 += p * x3[j, 1]
+            a2 += p * x3[j, 2]
             k += _ONE
         return a0, a1, a2
 
@@ -252,7 +255,7 @@ if HAVE_NUMBA:
 
     @_jit
     def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
-               zb, sb, topb, zj, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
+               zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
                out_p, out_log, out_v, out_b, out_j):
         x = np.empty(n_a)
         xs = np.empty(n_a)
@@ -264,8 +267,7 @@ if HAVE_NUMBA:
             for a in range(n_a):
                 row = s * n_a + a
                 if record:
-                    y0, yb[a], pj[a] = _dot3(indptr, indices, data,
-                                             scaled if log_space else z, sb, zj, row)
+                    y0, yb[a], pj[a] = _dot3(indptr, indices, data, x3, row)
                     if has_corr:
                         pj[a] += off_j * corr[row]
                 else:
@@ -338,7 +340,8 @@ if HAVE_NUMBA:
         return change
 
     @_jit
-    def _nb_forward(indptr, indices, data, w, scaled, log_w, top, r0, r1, out_d, out_lf):
+    def _nb_forward(indptr, indices, data, x2, log_w, top, r0, r1, out_d, out_lf):
+        # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather
         for i in range(r0, r1):
             k, hi = _span(indptr, i)
             acc = 0.0
@@ -346,8 +349,8 @@ if HAVE_NUMBA:
             while k < hi:
                 j = indices[k]
                 p = _val(data, k)
-                acc += p * w[j]
-                y += p * scaled[j]
+                acc += p * x2[j, 0]
+                y += p * x2[j, 1]
                 k += _ONE
             out_d[i] = acc
             out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
@@ -478,6 +481,7 @@ def survival_table(model) -> np.ndarray:
     _SURVIVAL[model] = out
     return out
 _NO_CORR = np.zeros(1)
+_NO_X3 = np.zeros((1, 3))
 
 
 def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
@@ -562,8 +566,11 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     if record is not None:
         zb, zj = record
         sb, topb = _scaled(zb)
+        x3 = np.empty((n_s, 3))
+        x3[:, 0], x3[:, 1], x3[:, 2] = (scaled if log_space else z), sb, zj
     else:
-        zb = sb = zj = z
+        zb = z
+        x3 = _NO_X3
         topb = 0.0
         out_b = out_j = v  # not written
     indptr, idx, data = _csr(model)
@@ -571,7 +578,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
-        zb, sb, topb, zj, _NO_CORR if corr is None else corr, float(offsets[0]),
+        zb, x3, topb, _NO_CORR if corr is None else corr, float(offsets[0]),
         float(offsets[1]), corr is not None, reward, survival_table(model), *args, v, out_b,
         out_j))
     if record is None:
@@ -657,6 +664,8 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
     indptr, idx, data = _csr(model, "forward")
-    w, sc, lw = weights.reshape(-1), scaled.reshape(-1), log_w.reshape(-1)
-    _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, w, sc, lw, top, lo, hi, d, lf))
+    x2 = np.empty((weights.size, 2))
+    x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
+    lw = log_w.reshape(-1)
+    _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, x2, lw, top, lo, hi, d, lf))
     return d, lf
