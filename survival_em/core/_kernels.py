@@ -186,20 +186,26 @@ if HAVE_NUMBA:
 
     @_inline
     def _exact_row(indptr, indices, data, log_x, row):
+        # terms with log_x = −inf are skipped before the log of their coefficient: a row that
+        # reaches only impossible states (common in a forward pass) costs no log at all
         lo, hi = _span(indptr, row)
         top = -np.inf
         k = lo
         while k < hi:
-            t = np.log(_val(data, k)) + log_x[indices[k]]
-            if t > top:
-                top = t
+            lx = log_x[indices[k]]
+            if lx > -np.inf:
+                t = np.log(_val(data, k)) + lx
+                if t > top:
+                    top = t
             k += _ONE
         if top == -np.inf:
             return -np.inf
         acc = 0.0
         k = lo
         while k < hi:
-            acc += np.exp(np.log(_val(data, k)) + log_x[indices[k]] - top)
+            lx = log_x[indices[k]]
+            if lx > -np.inf:
+                acc += np.exp(np.log(_val(data, k)) + lx - top)
             k += _ONE
         return np.log(acc) + top
 
