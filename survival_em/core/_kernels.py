@@ -14,8 +14,8 @@ does all the per-state work of a step while the row is in cache:
 
 The coefficients are read through a codebook (:func:`codebook`: one byte per non-zero
 instead of eight when the matrix has at most 256 distinct values, two up to 65,536; the
-same values bit for bit), the rows of a state four in lockstep (independent sums in flight,
-each still in storage order), with unsigned counters (no wrap-around test per load).
+same values bit for bit), with unsigned counters (no wrap-around test per load); the
+E-step's three columns and the forward step's two are gathered from one interleaved array.
 
 The backend: ``SURVIVAL_EM_KERNELS=numba|numpy`` in the environment (read at import; by
 default numba when it imports), or :func:`use_backend` (a context manager, not thread-safe:
@@ -123,49 +123,6 @@ if HAVE_NUMBA:
         return acc
 
     @_inline
-    def _row_tail(indptr, indices, data, x, k, hi, acc):
-        while k < hi:
-            acc += _val(data, k) * x[indices[k]]
-            k += _ONE
-        return acc
-
-    @_inline
-    def _state_dots(indptr, indices, data, x, r0, n, out):
-        """``out[i] = (P x)[r0 + i]`` for i < n, four rows walked in lockstep (four independent
-        sums in flight instead of one chain of dependent additions); each row's terms are
-        still added in storage order, so every sum equals :func:`_dot`'s bit for bit."""
-        g = 0
-        while g < n:
-            m = min(4, n - g)
-            r = r0 + g
-            k0, h0 = _span(indptr, r)
-            # a group of fewer than four rows walks row r again in the unused lanes (valid
-            # memory; those sums are dropped)
-            k1, h1 = _span(indptr, r + 1) if m > 1 else (k0, h0)
-            k2, h2 = _span(indptr, r + 2) if m > 2 else (k0, h0)
-            k3, h3 = _span(indptr, r + 3) if m > 3 else (k0, h0)
-            both = min(min(h0 - k0, h1 - k1), min(h2 - k2, h3 - k3))
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
-            a3 = 0.0
-            i = np.uint64(0)
-            while i < both:
-                a0 += _val(data, k0 + i) * x[indices[k0 + i]]
-                a1 += _val(data, k1 + i) * x[indices[k1 + i]]
-                a2 += _val(data, k2 + i) * x[indices[k2 + i]]
-                a3 += _val(data, k3 + i) * x[indices[k3 + i]]
-                i += _ONE
-            out[g] = _row_tail(indptr, indices, data, x, k0 + both, h0, a0)
-            if m > 1:
-                out[g + 1] = _row_tail(indptr, indices, data, x, k1 + both, h1, a1)
-            if m > 2:
-                out[g + 2] = _row_tail(indptr, indices, data, x, k2 + both, h2, a2)
-            if m > 3:
-                out[g + 3] = _row_tail(indptr, indices, data, x, k3 + both, h3, a3)
-            g += 4
-
-    @_inline
     def _dot3(indptr, indices, data, x3, row):
         """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
         reads the three values of a column index from one cache line (three separate vectors
@@ -224,14 +181,12 @@ if HAVE_NUMBA:
     @_jit
     def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
                  out_v, out_arg):
-        ys = np.empty(n_a)
         for s in range(s0, s1):
-            _state_dots(indptr, indices, data, z, s * n_a, n_a, ys)
             best = -np.inf
             arg = 0
             for a in range(n_a):
                 row = s * n_a + a
-                y = ys[a]
+                y = _dot(indptr, indices, data, z, row)
                 if discount != 1.0:
                     y *= discount
                 if has_corr:
@@ -245,14 +200,12 @@ if HAVE_NUMBA:
 
     @_jit
     def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
-        ys = np.empty(n_a)
         for s in range(s0, s1):
-            _state_dots(indptr, indices, data, scaled, s * n_a, n_a, ys)
             best = -np.inf
             arg = 0
             for a in range(n_a):
                 row = s * n_a + a
-                q = _log_of_sum(indptr, indices, data, ys[a], z, top, row) + reward[row]
+                q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
                 if a == 0 or q > best:
                     best = q
                     arg = a

@@ -55,7 +55,6 @@ def _messages(model, rng, spread):
 @given(models(max_states=6, max_actions=6, observed=True, zeros=None), st.integers(0, 2**32 - 1),
        st.sampled_from([1.0, 50.0, 2000.0]), st.booleans())
 def test_backups_agree(model, seed, spread, codebook):
-    # Up to 6 actions: the state's rows are walked four in lockstep, then the rest.
     rng = np.random.default_rng(seed)
     z = _messages(model, rng, spread)
     finite_z = np.where(np.isfinite(z), z, -spread)
