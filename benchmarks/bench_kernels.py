@@ -15,7 +15,8 @@ slows them alike), each row's figure the median over the rounds:
   kernels (through the codebook, and reading the stored coefficients) and numpy;
 * whole calls at T: the plain stacked-CSR loop ``v = (r + (M @ v).reshape(S, A)).max(1)``,
   ``value_iteration``, Storm's ``R{"reward"}max=? [C<=T]`` (check time only, model built once),
-  ``run_em(iterations=1)`` (the E-step and the record of the new policy), ``evaluate``;
+  ``run_em(iterations=1)`` (the E-step and the record of the new policy), ``evaluate``, one
+  exact value and gradient of −F for memoryless logits (``neg_free_energy_and_grad``);
 * peak memory of ``run_em(iterations=1)`` in a fresh subprocess (VmHWM after the model is
   built and the counter reset), against the policy tables (π and log π, 2·T·S·A·8 bytes)
   plus the model's arrays.
@@ -43,6 +44,7 @@ from survival_em import evaluate, uniform_policy, value_iteration  # noqa: E402
 from survival_em.core import _kernels  # noqa: E402
 from survival_em.core._backups import log_of  # noqa: E402
 from survival_em.mdp.em import run_em  # noqa: E402
+from survival_em.pomdp.gradient import neg_free_energy_and_grad  # noqa: E402
 from survival_em.worlds.grid import paper_grid  # noqa: E402
 
 MEMORY_CHILD = r"""
@@ -155,6 +157,10 @@ def main() -> None:
     rows[f"[{b}] run_em(iterations=1), T"] = with_backend(
         b, lambda: run_em(model, horizon, 1, progress=False))
     rows[f"[{b}] evaluate, T"] = with_backend(b, lambda: evaluate(model, uniform, horizon))
+    phi = 0.1 * rng.standard_normal((model.n_observations, n_a))  # memoryless logits
+    theta = np.zeros_like(phi)
+    rows["[numba] value + gradient (memoryless), T"] = lambda: neg_free_energy_and_grad(
+        model, phi, theta, horizon, backend="auto")
     storm_model = None
     if not args.no_storm:
         try:
@@ -233,6 +239,8 @@ def main() -> None:
             / med["floor: stream the codebook arrays"], 1.3, "≤")] if book is not None else []),
         ("one EM iteration ≤ 1.0× plain loop VI", med[f"[{b}] run_em(iterations=1), T"] / plain,
          1.0, "≤"),
+        ("value + gradient ≤ 0.6× plain loop VI",
+         med["[numba] value + gradient (memoryless), T"] / plain, 0.6, "≤"),
         ("soft step ≤ 1.2× hard step", med[f"[{b}] soft step (E-step)"]
          / med[f"[{b}] hard step (VI)"], 1.2, "≤"),
     ]
