@@ -5,7 +5,9 @@
 that name argument, index and value), ``resources`` (the memory estimate and budget every
 command line checks before work), ``_checks`` (real dtypes, tolerances, discounts), ``_csr``
 (raw sparse arrays checked before scipy runs), ``_sparse`` and ``_backups`` (the row-block
-kernels every recursion runs on), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing
+products every recursion runs on), ``_kernels`` (the fused step kernels: numba in
+``_numba_kernels``, numpy as the reference) and ``_operands`` (the arrays they read: the
+matrix's codebook, row excess, survival table), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing
 else of the package.
 
 Reproducibility: the same inputs with the same numpy/scipy/BLAS build, CPU and BLAS thread count

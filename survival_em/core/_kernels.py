@@ -12,7 +12,8 @@ does all the per-state work of a step while the row is in cache:
   from one read of the matrix (a product with two or three columns);
 * :func:`forward_step`  d' = Pᵀ w and log f' = log Pᵀ e^{log w} in one pass (``evaluate``).
 
-The coefficients are read through a codebook (:func:`codebook`: one byte per non-zero
+The numba kernels (:mod:`survival_em.core._numba_kernels`) read the coefficients through
+a codebook (:func:`survival_em.core._operands.codebook`: one byte per non-zero
 instead of eight when the matrix has at most 256 distinct values, two up to 65,536; the
 same values bit for bit), with unsigned counters (no wrap-around test per load); the
 E-step's three columns and the forward step's two are gathered from one interleaved array.
@@ -32,11 +33,19 @@ from __future__ import annotations
 
 import contextlib
 import os
-import weakref
 
 import numpy as np
 
 from survival_em.core import _sparse
+from survival_em.core._operands import (  # noqa: F401 - re-exported for the kernels' users
+    _VALUES,
+    CODEBOOK_MAX,
+    codebook,
+    matrix_operands,
+    row_excess,
+    survival_table,
+    use_codebook,
+)
 
 __all__ = ["backend", "use_backend", "use_codebook", "codebook", "CODEBOOK_MAX", "hard_backup",
            "log_hard_backup", "em_backup", "forward_step", "HAVE_NUMBA", "BackendError"]
@@ -49,11 +58,9 @@ class BackendError(ValueError):
 
 
 try:  # numba is optional (the ``fast`` extra)
-    import numba as _numba
-    from numba.extending import overload as _overload
+    import numba  # noqa: F401
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba
-    _numba = None
     HAVE_NUMBA = False
 
 
@@ -89,289 +96,7 @@ def use_backend(name: str):
 # numba kernels (compiled on first use, cached on disk)
 # ---------------------------------------------------------------------------------------
 if HAVE_NUMBA:
-    _jit = _numba.njit(nogil=True, cache=True)
-    # Every helper is inlined in numba's IR: a call left to LLVM passes its arrays with
-    # reference counting, and even a call on a rare branch (the exact row) slowed the
-    # steps around it (measured: the survival-DP step 6x, the E-step 2.6x on the grid).
-    _inline = _numba.njit(nogil=True, cache=True, inline="always")
-    _ONE = np.uint64(1)
-
-    def _val(data, k):  # pragma: no cover - replaced by the overload below inside numba
-        raise NotImplementedError
-
-    @_overload(_val, inline="always")
-    def _val_impl(data, k):
-        """The k-th stored coefficient: ``data[k]``, or ``table[codes[k]]`` for a codebook."""
-        if isinstance(data, _numba.types.Array):
-            return lambda data, k: data[k]
-        return lambda data, k: data[1][data[0][k]]
-
-    # Row spans are walked with unsigned counters: with a signed one numba adds a
-    # negative-index wrap-around test to every load, which halves the speed of the loop
-    # (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
-    @_inline
-    def _span(indptr, row):
-        return np.uint64(indptr[row]), np.uint64(indptr[row + 1])
-
-    @_inline
-    def _dot(indptr, indices, data, x, row):
-        k, hi = _span(indptr, row)
-        acc = 0.0
-        while k < hi:
-            acc += _val(data, k) * x[indices[k]]
-            k += _ONE
-        return acc
-
-    @_inline
-    def _dot3(indptr, indices, data, x3, row):
-        """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
-        reads the three values of a column index from one cache line (three separate vectors
-        of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
-        order."""
-        k, hi = _span(indptr, row)
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        while k < hi:
-            p = _val(data, k)
-            j = indices[k]
-            a0 += p * x3[j, 0]
-            a1 += p * x3[j, 1]
-            a2 += p * x3[j, 2]
-            k += _ONE
-        return a0, a1, a2
-
-    @_inline
-    def _exact_row(indptr, indices, data, log_x, row):
-        # terms with log_x = −inf are skipped before the log of their coefficient: a row that
-        # reaches only impossible states (common in a forward pass) costs no log at all
-        lo, hi = _span(indptr, row)
-        top = -np.inf
-        k = lo
-        while k < hi:
-            lx = log_x[indices[k]]
-            if lx > -np.inf:
-                t = np.log(_val(data, k)) + lx
-                if t > top:
-                    top = t
-            k += _ONE
-        if top == -np.inf:
-            return -np.inf
-        acc = 0.0
-        k = lo
-        while k < hi:
-            lx = log_x[indices[k]]
-            if lx > -np.inf:
-                acc += np.exp(np.log(_val(data, k)) + lx - top)
-            k += _ONE
-        return np.log(acc) + top
-
-    @_inline
-    def _log_of_sum(indptr, indices, data, y, log_x, top, row):
-        """log y + top for the row's y = Σ P e^{log_x − top}, exactly when y is low."""
-        if y >= EXACT_BELOW:
-            return np.log(y) + top
-        return _exact_row(indptr, indices, data, log_x, row)
-
-    @_inline
-    def _log_dot(indptr, indices, data, scaled, log_x, top, row):
-        return _log_of_sum(indptr, indices, data, _dot(indptr, indices, data, scaled, row),
-                           log_x, top, row)
-
-    @_jit
-    def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
-                 out_v, out_arg):
-        for s in range(s0, s1):
-            best = -np.inf
-            arg = 0
-            for a in range(n_a):
-                row = s * n_a + a
-                y = _dot(indptr, indices, data, z, row)
-                if discount != 1.0:
-                    y *= discount
-                if has_corr:
-                    y += offset * corr[row]
-                q = y + reward[row]
-                if a == 0 or q > best:
-                    best = q
-                    arg = a
-            out_v[s] = best
-            out_arg[s] = arg
-
-    @_jit
-    def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
-        for s in range(s0, s1):
-            best = -np.inf
-            arg = 0
-            for a in range(n_a):
-                row = s * n_a + a
-                q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
-                if a == 0 or q > best:
-                    best = q
-                    arg = a
-            out_v[s] = best
-            out_arg[s] = arg
-
-    @_jit
-    def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
-               zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
-               out_p, out_log, out_v, out_b, out_j):
-        x = np.empty(n_a)
-        xs = np.empty(n_a)
-        yb = np.empty(n_a)
-        pj = np.empty(n_a)
-        change = 0.0
-        for s in range(s0, s1):
-            m = -np.inf
-            for a in range(n_a):
-                row = s * n_a + a
-                if record:
-                    y0, yb[a], pj[a] = _dot3(indptr, indices, data, x3, row)
-                    if has_corr:
-                        pj[a] += off_j * corr[row]
-                else:
-                    y0 = _dot(indptr, indices, data, scaled if log_space else z, row)
-                if log_space:
-                    psi = _log_of_sum(indptr, indices, data, y0, z, top, row)
-                else:
-                    psi = y0
-                    if has_corr:
-                        psi += off_v * corr[row]
-                xa = (psi + reward[row]) + log_prior[row]
-                x[a] = xa
-                if xa > m:
-                    m = xa
-            if m == -np.inf:  # every action impossible: keep the prior (never reached by Q)
-                out_v[s] = -np.inf
-                for a in range(n_a):
-                    x[a] = prior[s * n_a + a]
-                    out_log[s * n_a + a] = log_prior[s * n_a + a]
-                    out_p[s * n_a + a] = x[a]
-            else:
-                tot = 0.0
-                for a in range(n_a):
-                    xs[a] = x[a] - m
-                    x[a] = np.exp(xs[a])
-                    tot += x[a]
-                lt = np.log(tot)
-                out_v[s] = m + lt
-                for a in range(n_a):
-                    row = s * n_a + a
-                    p = x[a] / tot
-                    d = abs(p - prior[row])
-                    if d > change:
-                        change = d
-                    out_log[row] = xs[a] - lt
-                    out_p[row] = p
-                    x[a] = p
-            if record:
-                # The new policy's βₜ(s) = Σ_a π(a) p(s,a) (P βₜ₊₁)(s,a), in linear scale (one
-                # log per state), and Jₜ(s) = Σ_a π(a) (r + P Jₜ₊₁). Actions with π(a) = 0
-                # contribute nothing (0·(−inf) = 0). A low sum is redone exactly in log space.
-                acc_b = 0.0
-                acc_j = 0.0
-                for a in range(n_a):
-                    if x[a] > 0:
-                        row = s * n_a + a
-                        acc_b += x[a] * surv[row] * yb[a]
-                        acc_j += x[a] * (reward[row] + pj[a])
-                out_j[s] = acc_j
-                if acc_b >= EXACT_BELOW:
-                    out_b[s] = np.log(acc_b) + topb
-                else:
-                    bt = -np.inf
-                    for a in range(n_a):
-                        row = s * n_a + a
-                        if x[a] > 0:
-                            yb[a] = _log_of_sum(indptr, indices, data, yb[a], zb, topb, row)
-                            u = out_log[row] + reward[row] + yb[a]
-                            if u > bt:
-                                bt = u
-                    acc_b = 0.0
-                    if bt > -np.inf:
-                        for a in range(n_a):
-                            row = s * n_a + a
-                            if x[a] > 0:
-                                acc_b += np.exp(out_log[row] + reward[row] + yb[a] - bt)
-                        out_b[s] = np.log(acc_b) + bt
-                    else:
-                        out_b[s] = -np.inf
-        return change
-
-    @_jit
-    def _nb_forward(indptr, indices, data, x2, log_w, top, r0, r1, out_d, out_lf):
-        # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather
-        for i in range(r0, r1):
-            k, hi = _span(indptr, i)
-            acc = 0.0
-            y = 0.0
-            while k < hi:
-                j = indices[k]
-                p = _val(data, k)
-                acc += p * x2[j, 0]
-                y += p * x2[j, 1]
-                k += _ONE
-            out_d[i] = acc
-            out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
-
-
-#: Matrices with at most this many distinct coefficients are read through a codebook.
-CODEBOOK_MAX = 65536
-_USE_CODEBOOK = True
-_VALUES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def codebook(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(codes, table)`` with ``table[codes]`` equal to ``data`` bit for bit, or None when
-    ``data`` has more than :data:`CODEBOOK_MAX` distinct values.
-
-    Most models have few distinct transition probabilities (the paper grid: 6 among 8.9
-    million non-zeros), so one byte per non-zero replaces eight: the matrix a step streams
-    shrinks from 12 to 5 bytes per non-zero (with its 4-byte column index), and the
-    coefficient is looked up in a table that stays in L1. The values are compared as bit
-    patterns, so the products are those of ``data`` exactly.
-    """
-    if data.size == 0:
-        return None
-    bits = data.view(np.uint64)
-    # a sample first: a matrix with many distinct values is not sorted in full for nothing
-    if np.unique(bits[:: max(1, bits.size // 65536)]).size > CODEBOOK_MAX // 4:
-        return None
-    table, codes = np.unique(bits, return_inverse=True)
-    if table.size > CODEBOOK_MAX:
-        return None
-    codes = codes.reshape(-1).astype(np.uint8 if table.size <= 256 else np.uint16)
-    return codes, table.view(np.float64)
-
-
-@contextlib.contextmanager
-def use_codebook(flag: bool):
-    """Read the matrices through their codebook (True, the default) or as stored (tests and
-    benchmarks; process-wide, not thread-safe)."""
-    global _USE_CODEBOOK
-    old, _USE_CODEBOOK = _USE_CODEBOOK, bool(flag)
-    try:
-        yield
-    finally:
-        _USE_CODEBOOK = old
-
-
-def _csr(model, which: str = "backward", codes: bool = True):
-    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
-    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
-    one and ``codes`` is true."""
-    op = model._backward_op if which == "backward" else model._forward_op
-    m = op.matrix
-    idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
-    if not (_USE_CODEBOOK and codes):
-        return m.indptr, idx, m.data
-    cache = _VALUES.get(model)
-    if cache is None:
-        cache = _VALUES.setdefault(model, {})
-    if which not in cache:
-        cache[which] = codebook(m.data)
-    book = cache[which]
-    return m.indptr, idx, (m.data if book is None else book)
+    from survival_em.core._numba_kernels import _nb_em, _nb_forward, _nb_hard, _nb_log_hard
 
 
 def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
@@ -398,47 +123,6 @@ def _masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------
 # the kernels, dispatched
 # ---------------------------------------------------------------------------------------
-def row_excess(model) -> np.ndarray | None:
-    """δ(s,a) = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded (extended-precision
-    row sums); None when every row sums to 1 exactly. Cached per model.
-
-    A backward message shifted by a scalar M, z = V − M, needs P V = P z + M(1 + δ): dropping
-    M·δ (|δ| ≤ ~1e-15 for rows normalised in float64) drifts by T²·|r|·|δ|/2 over T steps.
-    """
-    try:
-        return _EXCESS[model]
-    except KeyError:
-        pass
-    m = model.transition_matrix
-    if np.finfo(np.longdouble).eps < 1e-18:
-        rho = np.add.reduceat(m.data.astype(np.longdouble), m.indptr[:-1].astype(np.intp))
-        excess = (rho - 1).astype(np.float64)
-    else:  # pragma: no cover - platforms whose long double is a double
-        import math
-
-        excess = np.array([math.fsum(m.data[a:b]) - 1.0
-                           for a, b in zip(m.indptr[:-1], m.indptr[1:], strict=True)])
-    out = excess if np.any(excess != 0) else None
-    _EXCESS[model] = out
-    return out
-
-
-_EXCESS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_SURVIVAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def survival_table(model) -> np.ndarray:
-    """P(A = 1 | s, a) as one contiguous (S·A,) array (the model's own numbers, broadcast over
-    the actions when survival is per state). Cached per model."""
-    try:
-        return _SURVIVAL[model]
-    except KeyError:
-        pass
-    p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
-    out = np.ascontiguousarray(np.broadcast_to(p, (model.n_states, model.n_actions)),
-                               dtype=np.float64).reshape(-1)
-    _SURVIVAL[model] = out
-    return out
 _NO_CORR = np.zeros(1)
 _NO_X3 = np.zeros((1, 3))
 
@@ -462,7 +146,7 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
 
         return max_actions(y.reshape(n_s, n_a) + model.reward)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = _csr(model)
+    indptr, idx, data = matrix_operands(model)
     reward = model.reward.reshape(-1)
     c = _NO_CORR if corr is None else corr
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
@@ -483,7 +167,7 @@ def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return bk.max_actions(bk.log_q_values(model, z))
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = _csr(model)
+    indptr, idx, data = matrix_operands(model)
     reward = model.reward.reshape(-1)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
         indptr, idx, data, scaled, z, top, reward, n_a, lo, hi, v, arg))
@@ -532,7 +216,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         x3 = _NO_X3
         topb = 0.0
         out_b = out_j = v  # not written
-    indptr, idx, data = _csr(model)
+    indptr, idx, data = matrix_operands(model)
     reward = model.reward.reshape(-1)
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
@@ -622,7 +306,7 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
-    indptr, idx, data = _csr(model, "forward")
+    indptr, idx, data = matrix_operands(model, "forward")
     x2 = np.empty((weights.size, 2))
     x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
     lw = log_w.reshape(-1)

@@ -37,7 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from survival_em.core import _sparse
-from survival_em.core._kernels import _csr
+from survival_em.core._operands import matrix_operands
 from survival_em.core.model import SurvivalModel
 
 __all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step"]
@@ -65,7 +65,7 @@ def resolve_backend(backend: str) -> str:
 
 
 if HAVE_NUMBA:
-    from survival_em.core._kernels import _val  # the coefficient, stored or through a codebook
+    from survival_em.core._numba_kernels import _val  # the coefficient, stored or coded
 
     _ONE = np.uint64(1)
 
@@ -141,7 +141,7 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
         dsum += out
         return
     op = model._backward_op
-    indptr, indices, data = _csr(model)
+    indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
     ranges = [(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)]
     parts = np.empty((len(ranges), model.n_states))
@@ -167,7 +167,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
         u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
         return
     op = model._backward_op
-    indptr, indices, data = _csr(model)
+    indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
     has_u = u is not None
     u_arg = u if has_u else u_out  # never read when has_u is False

@@ -95,7 +95,7 @@ def test_a_broken_codebook_is_caught():
     ref, got = _both(lambda: _kernels.hard_backup(model, z)[0])
     assert_array_equal(got, ref)
     with _kernels.use_backend("numba"):
-        _kernels._csr(model)  # build the cache
+        _kernels.matrix_operands(model)  # build the cache
         codes, table = _kernels._VALUES[model]["backward"]
         broken = np.nextafter(table, 2.0)
         _kernels._VALUES[model]["backward"] = (codes, broken)

@@ -1,0 +1,240 @@
+"""The numba kernels of :mod:`survival_em.core._kernels` (private; imported only when numba is).
+
+Row helpers (inlined in numba's IR) and the four step kernels, each over a range of states
+(or of the transpose's rows): the hard backup, the survival DP, the E-step with the record
+columns, ``evaluate``'s forward step. ``data`` is the stored float64 coefficient array or a
+codebook ``(codes, table)`` (:func:`survival_em.core._operands.codebook`); :func:`_val`
+reads either. The formulas and the extended-real rules are those of the dispatching
+module's docstring; its numpy path is the reference the tests compare with.
+"""
+
+import numba as _numba
+import numpy as np
+from numba.extending import overload as _overload
+
+from survival_em.core._sparse import _EXACT_BELOW as EXACT_BELOW
+
+_jit = _numba.njit(nogil=True, cache=True)
+# Every helper is inlined in numba's IR: a call left to LLVM passes its arrays with
+# reference counting, and even a call on a rare branch (the exact row) slowed the
+# steps around it (measured: the survival-DP step 6x, the E-step 2.6x on the grid).
+_inline = _numba.njit(nogil=True, cache=True, inline="always")
+_ONE = np.uint64(1)
+
+def _val(data, k):  # pragma: no cover - replaced by the overload below inside numba
+    raise NotImplementedError
+
+@_overload(_val, inline="always")
+def _val_impl(data, k):
+    """The k-th stored coefficient: ``data[k]``, or ``table[codes[k]]`` for a codebook."""
+    if isinstance(data, _numba.types.Array):
+        return lambda data, k: data[k]
+    return lambda data, k: data[1][data[0][k]]
+
+# Row spans are walked with unsigned counters: with a signed one numba adds a
+# negative-index wrap-around test to every load, which halves the speed of the loop
+# (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
+@_inline
+def _span(indptr, row):
+    return np.uint64(indptr[row]), np.uint64(indptr[row + 1])
+
+@_inline
+def _dot(indptr, indices, data, x, row):
+    k, hi = _span(indptr, row)
+    acc = 0.0
+    while k < hi:
+        acc += _val(data, k) * x[indices[k]]
+        k += _ONE
+    return acc
+
+@_inline
+def _dot3(indptr, indices, data, x3, row):
+    """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
+    reads the three values of a column index from one cache line (three separate vectors
+    of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
+    order."""
+    k, hi = _span(indptr, row)
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    while k < hi:
+        p = _val(data, k)
+        j = indices[k]
+        a0 += p * x3[j, 0]
+        a1 += p * x3[j, 1]
+        a2 += p * x3[j, 2]
+        k += _ONE
+    return a0, a1, a2
+
+@_inline
+def _exact_row(indptr, indices, data, log_x, row):
+    # terms with log_x = −inf are skipped before the log of their coefficient: a row that
+    # reaches only impossible states (common in a forward pass) costs no log at all
+    lo, hi = _span(indptr, row)
+    top = -np.inf
+    k = lo
+    while k < hi:
+        lx = log_x[indices[k]]
+        if lx > -np.inf:
+            t = np.log(_val(data, k)) + lx
+            if t > top:
+                top = t
+        k += _ONE
+    if top == -np.inf:
+        return -np.inf
+    acc = 0.0
+    k = lo
+    while k < hi:
+        lx = log_x[indices[k]]
+        if lx > -np.inf:
+            acc += np.exp(np.log(_val(data, k)) + lx - top)
+        k += _ONE
+    return np.log(acc) + top
+
+@_inline
+def _log_of_sum(indptr, indices, data, y, log_x, top, row):
+    """log y + top for the row's y = Σ P e^{log_x − top}, exactly when y is low."""
+    if y >= EXACT_BELOW:
+        return np.log(y) + top
+    return _exact_row(indptr, indices, data, log_x, row)
+
+@_inline
+def _log_dot(indptr, indices, data, scaled, log_x, top, row):
+    return _log_of_sum(indptr, indices, data, _dot(indptr, indices, data, scaled, row),
+                       log_x, top, row)
+
+@_jit
+def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
+             out_v, out_arg):
+    for s in range(s0, s1):
+        best = -np.inf
+        arg = 0
+        for a in range(n_a):
+            row = s * n_a + a
+            y = _dot(indptr, indices, data, z, row)
+            if discount != 1.0:
+                y *= discount
+            if has_corr:
+                y += offset * corr[row]
+            q = y + reward[row]
+            if a == 0 or q > best:
+                best = q
+                arg = a
+        out_v[s] = best
+        out_arg[s] = arg
+
+@_jit
+def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
+    for s in range(s0, s1):
+        best = -np.inf
+        arg = 0
+        for a in range(n_a):
+            row = s * n_a + a
+            q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
+            if a == 0 or q > best:
+                best = q
+                arg = a
+        out_v[s] = best
+        out_arg[s] = arg
+
+@_jit
+def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
+           zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
+           out_p, out_log, out_v, out_b, out_j):
+    x = np.empty(n_a)
+    xs = np.empty(n_a)
+    yb = np.empty(n_a)
+    pj = np.empty(n_a)
+    change = 0.0
+    for s in range(s0, s1):
+        m = -np.inf
+        for a in range(n_a):
+            row = s * n_a + a
+            if record:
+                y0, yb[a], pj[a] = _dot3(indptr, indices, data, x3, row)
+                if has_corr:
+                    pj[a] += off_j * corr[row]
+            else:
+                y0 = _dot(indptr, indices, data, scaled if log_space else z, row)
+            if log_space:
+                psi = _log_of_sum(indptr, indices, data, y0, z, top, row)
+            else:
+                psi = y0
+                if has_corr:
+                    psi += off_v * corr[row]
+            xa = (psi + reward[row]) + log_prior[row]
+            x[a] = xa
+            if xa > m:
+                m = xa
+        if m == -np.inf:  # every action impossible: keep the prior (never reached by Q)
+            out_v[s] = -np.inf
+            for a in range(n_a):
+                x[a] = prior[s * n_a + a]
+                out_log[s * n_a + a] = log_prior[s * n_a + a]
+                out_p[s * n_a + a] = x[a]
+        else:
+            tot = 0.0
+            for a in range(n_a):
+                xs[a] = x[a] - m
+                x[a] = np.exp(xs[a])
+                tot += x[a]
+            lt = np.log(tot)
+            out_v[s] = m + lt
+            for a in range(n_a):
+                row = s * n_a + a
+                p = x[a] / tot
+                d = abs(p - prior[row])
+                if d > change:
+                    change = d
+                out_log[row] = xs[a] - lt
+                out_p[row] = p
+                x[a] = p
+        if record:
+            # The new policy's βₜ(s) = Σ_a π(a) p(s,a) (P βₜ₊₁)(s,a), in linear scale (one
+            # log per state), and Jₜ(s) = Σ_a π(a) (r + P Jₜ₊₁). Actions with π(a) = 0
+            # contribute nothing (0·(−inf) = 0). A low sum is redone exactly in log space.
+            acc_b = 0.0
+            acc_j = 0.0
+            for a in range(n_a):
+                if x[a] > 0:
+                    row = s * n_a + a
+                    acc_b += x[a] * surv[row] * yb[a]
+                    acc_j += x[a] * (reward[row] + pj[a])
+            out_j[s] = acc_j
+            if acc_b >= EXACT_BELOW:
+                out_b[s] = np.log(acc_b) + topb
+            else:
+                bt = -np.inf
+                for a in range(n_a):
+                    row = s * n_a + a
+                    if x[a] > 0:
+                        yb[a] = _log_of_sum(indptr, indices, data, yb[a], zb, topb, row)
+                        u = out_log[row] + reward[row] + yb[a]
+                        if u > bt:
+                            bt = u
+                acc_b = 0.0
+                if bt > -np.inf:
+                    for a in range(n_a):
+                        row = s * n_a + a
+                        if x[a] > 0:
+                            acc_b += np.exp(out_log[row] + reward[row] + yb[a] - bt)
+                    out_b[s] = np.log(acc_b) + bt
+                else:
+                    out_b[s] = -np.inf
+    return change
+
+@_jit
+def _nb_forward(indptr, indices, data, x2, log_w, top, r0, r1, out_d, out_lf):
+    # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather
+    for i in range(r0, r1):
+        k, hi = _span(indptr, i)
+        acc = 0.0
+        y = 0.0
+        while k < hi:
+            j = indices[k]
+            p = _val(data, k)
+            acc += p * x2[j, 0]
+            y += p * x2[j, 1]
+            k += _ONE
+        out_d[i] = acc
+        out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)

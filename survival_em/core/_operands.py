@@ -1,0 +1,118 @@
+"""The arrays the kernels read, derived once per model and cached (private).
+
+* :func:`codebook` / :func:`matrix_operands`: the (S·A, S) matrix or its transpose as the kernels walk
+  it: ``indptr``, the column indices as an unsigned view, and the coefficients either as
+  stored or as one- or two-byte codes into a table of the distinct values (bitwise the same);
+* :func:`row_excess`: δ = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded;
+* :func:`survival_table`: P(A = 1 | s, a) as one (S·A,) array.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import weakref
+
+import numpy as np
+
+__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "row_excess", "survival_table"]
+
+#: Matrices with at most this many distinct coefficients are read through a codebook.
+CODEBOOK_MAX = 65536
+_USE_CODEBOOK = True
+_VALUES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def codebook(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(codes, table)`` with ``table[codes]`` equal to ``data`` bit for bit, or None when
+    ``data`` has more than :data:`CODEBOOK_MAX` distinct values.
+
+    Most models have few distinct transition probabilities (the paper grid: 6 among 8.9
+    million non-zeros), so one byte per non-zero replaces eight: the matrix a step streams
+    shrinks from 12 to 5 bytes per non-zero (with its 4-byte column index), and the
+    coefficient is looked up in a table that stays in L1. The values are compared as bit
+    patterns, so the products are those of ``data`` exactly.
+    """
+    if data.size == 0:
+        return None
+    bits = data.view(np.uint64)
+    # a sample first: a matrix with many distinct values is not sorted in full for nothing
+    if np.unique(bits[:: max(1, bits.size // 65536)]).size > CODEBOOK_MAX // 4:
+        return None
+    table, codes = np.unique(bits, return_inverse=True)
+    if table.size > CODEBOOK_MAX:
+        return None
+    codes = codes.reshape(-1).astype(np.uint8 if table.size <= 256 else np.uint16)
+    return codes, table.view(np.float64)
+
+
+@contextlib.contextmanager
+def use_codebook(flag: bool):
+    """Read the matrices through their codebook (True, the default) or as stored (tests and
+    benchmarks; process-wide, not thread-safe)."""
+    global _USE_CODEBOOK
+    old, _USE_CODEBOOK = _USE_CODEBOOK, bool(flag)
+    try:
+        yield
+    finally:
+        _USE_CODEBOOK = old
+
+
+def matrix_operands(model, which: str = "backward", codes: bool = True):
+    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
+    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
+    one and ``codes`` is true."""
+    op = model._backward_op if which == "backward" else model._forward_op
+    m = op.matrix
+    idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
+    if not (_USE_CODEBOOK and codes):
+        return m.indptr, idx, m.data
+    cache = _VALUES.get(model)
+    if cache is None:
+        cache = _VALUES.setdefault(model, {})
+    if which not in cache:
+        cache[which] = codebook(m.data)
+    book = cache[which]
+    return m.indptr, idx, (m.data if book is None else book)
+
+
+def row_excess(model) -> np.ndarray | None:
+    """δ(s,a) = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded (extended-precision
+    row sums); None when every row sums to 1 exactly. Cached per model.
+
+    A backward message shifted by a scalar M, z = V − M, needs P V = P z + M(1 + δ): dropping
+    M·δ (|δ| ≤ ~1e-15 for rows normalised in float64) drifts by T²·|r|·|δ|/2 over T steps.
+    """
+    try:
+        return _EXCESS[model]
+    except KeyError:
+        pass
+    m = model.transition_matrix
+    if np.finfo(np.longdouble).eps < 1e-18:
+        rho = np.add.reduceat(m.data.astype(np.longdouble), m.indptr[:-1].astype(np.intp))
+        excess = (rho - 1).astype(np.float64)
+    else:  # pragma: no cover - platforms whose long double is a double
+        import math
+
+        excess = np.array([math.fsum(m.data[a:b]) - 1.0
+                           for a, b in zip(m.indptr[:-1], m.indptr[1:], strict=True)])
+    out = excess if np.any(excess != 0) else None
+    _EXCESS[model] = out
+    return out
+
+
+_EXCESS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_SURVIVAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def survival_table(model) -> np.ndarray:
+    """P(A = 1 | s, a) as one contiguous (S·A,) array (the model's own numbers, broadcast over
+    the actions when survival is per state). Cached per model."""
+    try:
+        return _SURVIVAL[model]
+    except KeyError:
+        pass
+    p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
+    out = np.ascontiguousarray(np.broadcast_to(p, (model.n_states, model.n_actions)),
+                               dtype=np.float64).reshape(-1)
+    _SURVIVAL[model] = out
+    return out
