@@ -36,7 +36,8 @@ import numpy as np
 from survival_em.core import _sparse
 from survival_em.core.model import SurvivalModel
 
-__all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step"]
+__all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step",
+           "survival_backward_step"]
 
 try:  # numba is optional: the numpy path below computes the same numbers
     from numba import njit
@@ -100,6 +101,24 @@ if HAVE_NUMBA:
                     acc[s, a] += d_t[s] * q
                 tot += pi_s[s, a] * q
             u_out[s] = tot - kappa[s]
+
+    @njit(nogil=True, cache=True)
+    def _survival_backward_states(indptr, indices, data, beta, has_beta, surv, pi_s, alpha_t,
+                                  weight, acc, beta_out, s0, s1, n_actions):
+        for s in range(s0, s1):
+            tot = 0.0
+            ws = weight * alpha_t[s]
+            for a in range(n_actions):
+                i = s * n_actions + a
+                y = 1.0
+                if has_beta:
+                    y = 0.0
+                    for k in range(indptr[i], indptr[i + 1]):
+                        y += data[k] * beta[indices[k]]
+                q = surv[s, a] * y
+                acc[s, a] += ws * q
+                tot += pi_s[s, a] * q
+            beta_out[s] = tot
 
 
 def _unsigned(a: np.ndarray) -> np.ndarray:
@@ -169,5 +188,35 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
     def fn(s0, s1):
         _backward_states(indptr, indices, data, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
                          want_acc, u_out, s0, s1, n_actions)
+
+    _run([(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)], fn)
+
+
+def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: np.ndarray,
+                           pi_s: np.ndarray, alpha_t: np.ndarray, weight: float, acc: np.ndarray,
+                           beta_out: np.ndarray, backend: str) -> None:
+    """The multiplicative step of the survival gradient (:mod:`survival_em.pomdp.memoryless_grad`)::
+
+        q(s,a)       = p(s,a) · Σ_{s'} P[s·A + a, s'] β(s')     (q = p when ``beta`` is None)
+        acc(s,a)    += weight · α(s) · q(s,a)
+        β_out(s)     = Σ_a π(s,a) q(s,a)
+
+    ``surv`` is p(s,a) as an (S, A) float64 array; one pass over P."""
+    if backend == "numpy":
+        q = surv.copy() if beta is None else _sparse.matvec(
+            model._backward_op, beta).reshape(model.n_states, model.n_actions) * surv
+        acc += (weight * alpha_t)[:, None] * q
+        beta_out[:] = np.einsum("sa,sa->s", pi_s, q)
+        return
+    op = model._backward_op
+    m = op.matrix
+    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    n_actions = model.n_actions
+    has_beta = beta is not None
+    beta_arg = beta if has_beta else beta_out  # never read when has_beta is False
+
+    def fn(s0, s1):
+        _survival_backward_states(indptr, indices, data, beta_arg, has_beta, surv, pi_s, alpha_t,
+                                  float(weight), acc, beta_out, s0, s1, n_actions)
 
     _run([(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)], fn)
