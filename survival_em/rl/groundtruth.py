@@ -21,6 +21,7 @@ from survival_em._version import __version__
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.discounted import DEFAULT_DISCOUNT
+from survival_em.pomdp.memoryless_opt import DEFAULT_GTOL
 from survival_em.rl.groundtruth_file import read_ground_truth, sidecar_path, write_ground_truth
 from survival_em.rl.reference import (
     _as_memoryless,
@@ -49,6 +50,22 @@ __all__ = [
 
 #: ``--memoryless-maxiter``'s default: the inner L-BFGS-B iterations of each gradient-EM step.
 DEFAULT_MEMORYLESS_MAXITER = 100
+#: ``--memoryless-method``'s choices: the log P optimisers of
+#: :mod:`survival_em.pomdp.memoryless_opt`, and "gradient-em" (parametric Algorithm 1, T·J_T).
+MEMORYLESS_METHODS = ("mirror", "squarem", "em", "lbfgs", "gradient-em")
+#: ``--memoryless-method``'s default: the fastest to a KKT point of log P on the paper grid
+#: (benchmarks/bench_memoryless.py).
+DEFAULT_MEMORYLESS_METHOD = "mirror"
+
+
+def _gtol(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"`--memoryless-gtol` {text!r}: expected a number") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"`--memoryless-gtol` {value!r}: expected a finite number >= 0")
+    return value
 
 
 def _discount(text: str) -> float:
@@ -79,15 +96,25 @@ def build_parser() -> argparse.ArgumentParser:
     memoryless = parser.add_mutually_exclusive_group()
     memoryless.add_argument(
         "--memoryless-em", type=int_arg("--memoryless-em"), metavar="K",
-        help="also store the best memoryless policy found by K iterations of gradient EM from the "
-             "uniform policy (a local optimum: a lower bound on the best memoryless value)")
+        help="also store the best memoryless policy found by at most K iterations of "
+             "--memoryless-method from the uniform policy (a local optimum: a lower bound on the "
+             "best memoryless value; the KKT residual is recorded)")
     memoryless.add_argument(
         "--memoryless-policy", type=Path, metavar="POLICY.npy",
         help="also store this memoryless policy: an (O, A) probability or (O,) action array")
     parser.add_argument(
         "--memoryless-maxiter", type=int_arg("--memoryless-maxiter"), metavar="N",
-        help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em "
-             f"(default {DEFAULT_MEMORYLESS_MAXITER})")
+        help="inner L-BFGS-B iterations per gradient-EM step, with --memoryless-em and "
+             f"--memoryless-method gradient-em (default {DEFAULT_MEMORYLESS_MAXITER})")
+    parser.add_argument(
+        "--memoryless-method", choices=MEMORYLESS_METHODS, metavar="METHOD",
+        help="the search of --memoryless-em: " + ", ".join(MEMORYLESS_METHODS) +
+             f" (default {DEFAULT_MEMORYLESS_METHOD}: safeguarded mirror ascent on "
+             "log P(Ā_T); gradient-em: parametric Algorithm 1 on T·J_T)")
+    parser.add_argument(
+        "--memoryless-gtol", type=_gtol, metavar="GAP",
+        help="stop --memoryless-em once the KKT residual (Frank–Wolfe gap of log P) is <= GAP "
+             f"(default {DEFAULT_GTOL:g}; not with gradient-em)")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     add_model_file_arguments(parser)
     return parser
@@ -125,8 +152,12 @@ def _load_memoryless_policy(parser: argparse.ArgumentParser, model: SurvivalMode
         parser.error(str(exc))
 
 
-def _memoryless_em(model: SurvivalModel, horizon: int, iterations: int, maxiter: int, quiet: bool):
-    """Gradient EM from the uniform policy: the policy and how it was found, in words."""
+def _memoryless_em(model: SurvivalModel, horizon: int, iterations: int, maxiter: int, quiet: bool,
+                   method: str = "gradient-em", gtol: float | None = None):
+    """The ``--memoryless-em`` search from the uniform policy: (policy, how it was found in
+    words, the certificate dict or None)."""
+    if method != "gradient-em":
+        return _memoryless_log_p(model, horizon, iterations, method, gtol)
     from survival_em.pomdp.gradient_em import gradient_em
 
     result = gradient_em(model, horizon, iterations, policy_class="memoryless",
@@ -137,7 +168,33 @@ def _memoryless_em(model: SurvivalModel, horizon: int, iterations: int, maxiter:
               f"the best memoryless value); survival_em.pomdp.gradient_em.gradient_em over softmax "
               f"memoryless policies, inner L-BFGS-B maxiter {maxiter}, last max policy change {change:.3g}, "
               f"C5 chain {certified}")
-    return result.policy, method
+    return result.policy, method, None
+
+
+def _memoryless_log_p(model: SurvivalModel, horizon: int, iterations: int, method: str,
+                      gtol: float | None):
+    """:func:`~survival_em.pomdp.memoryless_opt.optimise_memoryless` from uniform."""
+    from survival_em.pomdp.memoryless_opt import optimise_memoryless
+
+    gtol = DEFAULT_GTOL if gtol is None else gtol
+    res = optimise_memoryless(model, horizon, method, max_iter=iterations, gtol=gtol)
+    status = (f"a KKT point of log P to gtol {gtol:g}" if res.converged
+              else f"NOT a KKT point to gtol {gtol:g}: stopped by {res.message}")
+    words = (f"{method} on log P(Ā_T) over stationary memoryless policies π(a|o) "
+             f"(survival_em.pomdp.memoryless_opt.optimise_memoryless), {res.iterations} iterations "
+             f"(at most {iterations}), {res.evaluations} evaluations from uniform: log P = "
+             f"{res.log_survival!r}, KKT residual (Frank–Wolfe gap Σ_o max_a ∂log P/∂π(a|o) − ρ(o)) "
+             f"= {res.kkt_residual:.3g}, {status}; monotone {res.monotone}. A local optimum at best: "
+             "a lower bound on the best memoryless value, not the optimum")
+    certificate = {"objective": "log_survival", "method": method, "value": res.log_survival,
+                   "kkt_residual": res.kkt_residual, "kkt_residual_definition":
+                   "sum over o of max_a dlogP/dpi(a|o) - sum_a pi(a|o) dlogP/dpi(a|o) (Frank-Wolfe gap; "
+                   "0 exactly at a KKT point on the product of simplices)",
+                   "max_logit_gradient": res.max_logit_grad, "gtol": gtol,
+                   "converged": res.converged, "monotone": res.monotone,
+                   "iterations": res.iterations, "max_iterations": iterations,
+                   "evaluations": res.evaluations, "local_optimum_only": True}
+    return res.policy, words, certificate
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -147,6 +204,16 @@ def main(argv: list[str] | None = None) -> int:
     out: Path = args.out
     if args.memoryless_maxiter is not None and args.memoryless_em is None:
         parser.error("`--memoryless-maxiter` only applies with `--memoryless-em`")
+    for flag, given in (("--memoryless-method", args.memoryless_method),
+                        ("--memoryless-gtol", args.memoryless_gtol)):
+        if given is not None and args.memoryless_em is None:
+            parser.error(f"`{flag}` only applies with `--memoryless-em`")
+    method = args.memoryless_method or DEFAULT_MEMORYLESS_METHOD
+    if args.memoryless_em is not None and args.memoryless_maxiter is not None and method != "gradient-em":
+        parser.error(f"`--memoryless-maxiter` only applies with `--memoryless-method gradient-em`, "
+                     f"not {method!r}")
+    if args.memoryless_em is not None and args.memoryless_gtol is not None and method == "gradient-em":
+        parser.error("`--memoryless-gtol` does not apply to `--memoryless-method gradient-em`")
     preflight(parser, files=[("--out", out), ("--out", sidecar_path(out))])
     kind, opts = args.model
     model = load_checked(parser, kind, opts, args.max_memory,  # exits 2 on bad input
@@ -156,16 +223,18 @@ def main(argv: list[str] | None = None) -> int:
     memoryless = None
     if args.memoryless_policy is not None:
         memoryless = (_load_memoryless_policy(parser, model, args.memoryless_policy),
-                      f"supplied: {args.memoryless_policy}")
+                      f"supplied: {args.memoryless_policy}", None)
     source = {"paper-grid": "paper-grid", "file": opts.get("path")}.get(kind)
     if kind == "random":
         source = "random:" + str(opts["seed"]) + ":" + ",".join(map(str, opts["sizes"]))
     truth = ground_truth(model, args.horizon, args.discount)
     if args.memoryless_em is not None:
         maxiter = args.memoryless_maxiter or DEFAULT_MEMORYLESS_MAXITER
-        memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet)
+        memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet,
+                                    method, args.memoryless_gtol)
     if memoryless is not None:
-        truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1])
+        truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1],
+                                     certificate=memoryless[2])
     try:
         write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
     except OSError as exc:

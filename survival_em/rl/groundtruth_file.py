@@ -278,6 +278,8 @@ def _header(model: SurvivalModel, gt: GroundTruth, described: dict, source: str 
         policies[name] = {"description": _POLICIES[name], "arrays": keys, "values": _values(ref)}
     if gt.best_memoryless is not None:
         policies["best_memoryless"]["method"] = gt.best_memoryless_method
+        if gt.best_memoryless_certificate is not None:
+            policies["best_memoryless"]["certificate"] = gt.best_memoryless_certificate
     return {
         "format": FORMAT,
         "version": FORMAT_VERSION,

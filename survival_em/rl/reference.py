@@ -101,6 +101,9 @@ class GroundTruth(NamedTuple):
         T·J_T and log P(Ā_T) need not both be the class's best.
     best_memoryless_method: how ``best_memoryless`` was found, in words (e.g. "gradient EM,
         20 iterations from uniform"); None when ``best_memoryless`` is None.
+    best_memoryless_certificate: what the search certified, as a JSON-ready dict (e.g. from
+        :func:`survival_em.pomdp.memoryless_opt.optimise_memoryless`: the objective, its value,
+        the KKT residual and gtol, converged), or None.
     """
 
     horizon: int
@@ -121,6 +124,7 @@ class GroundTruth(NamedTuple):
     uniform: Reference
     best_memoryless: Reference | None = None
     best_memoryless_method: str | None = None
+    best_memoryless_certificate: dict | None = None
 
     def __repr__(self) -> str:
         from survival_em.core._display import table
@@ -193,7 +197,7 @@ def _as_memoryless(model: SurvivalModel, policy, name: str) -> Policy:
 
 
 def with_best_memoryless(gt: GroundTruth, model: SurvivalModel, policy, *, tol: float = 1e-10,
-                         found_by: str) -> GroundTruth:
+                         found_by: str, certificate: dict | None = None) -> GroundTruth:
     """``gt`` with ``best_memoryless`` set to ``policy`` and its exact values (pure: a new tuple).
 
     The reference is whatever stationary memoryless policy the caller *found*, e.g.
@@ -221,6 +225,9 @@ def with_best_memoryless(gt: GroundTruth, model: SurvivalModel, policy, *, tol: 
     found_by : str
         How the policy was found, stored as ``best_memoryless_method`` (required: a reader
         must be able to tell a local optimum from an exhaustive one).
+    certificate : dict, optional
+        What the search certified (JSON-ready: str keys; str, bool, int, float or None
+        values), stored as ``best_memoryless_certificate``.
 
     Raises
     ------
@@ -239,9 +246,15 @@ def with_best_memoryless(gt: GroundTruth, model: SurvivalModel, policy, *, tol: 
                          f"{(gt.n_states, gt.n_actions, gt.n_observations)}, this model has {sizes}")
     if not isinstance(found_by, str) or not found_by.strip():
         raise PolicyError(f"`found_by` is {found_by!r}: expected a non-empty description of the search")
+    if certificate is not None and not (isinstance(certificate, dict) and all(
+            isinstance(k, str) and (v is None or isinstance(v, str | bool | int | float))
+            for k, v in certificate.items())):
+        raise PolicyError(f"`certificate` is {certificate!r}: expected a dict of str keys and "
+                          "str / bool / int / float / None values")
     pol = _as_memoryless(model, policy, "policy")
     ref = _reference(model, pol, gt.horizon, gt.discount, tol)
-    return gt._replace(best_memoryless=ref, best_memoryless_method=found_by)
+    return gt._replace(best_memoryless=ref, best_memoryless_method=found_by,
+                       best_memoryless_certificate=None if certificate is None else dict(certificate))
 
 
 def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_DISCOUNT, *,

@@ -281,7 +281,8 @@ MEMORYLESS_MODEL = ["--model", "random:3:4,2,3", "--horizon", "5", "--discount",
 @pytest.fixture(scope="module")
 def memoryless_em_file(tmp_path_factory):
     out = tmp_path_factory.mktemp("gt_memoryless") / "em.npz"
-    assert main([*MEMORYLESS_MODEL, "--memoryless-em", "2", "--out", str(out), "--quiet"]) == 0
+    assert main([*MEMORYLESS_MODEL, "--memoryless-em", "2", "--memoryless-method", "gradient-em",
+                 "--out", str(out), "--quiet"]) == 0
     return out
 
 
@@ -355,7 +356,8 @@ def test_cli_memoryless_policy_round_trips_a_stored_policy(tmp_path, memoryless_
 def test_cli_memoryless_em_on_a_fully_observed_model_searches_the_stationary_markov_policies(tmp_path):
     out = tmp_path / "mdp.npz"
     assert main(["--model", "random:4:3,2", "--horizon", "4", "--memoryless-em", "2",
-                 "--memoryless-maxiter", "20", "--out", str(out), "--quiet"]) == 0
+                 "--memoryless-method", "gradient-em", "--memoryless-maxiter", "20",
+                 "--out", str(out), "--quiet"]) == 0
     header, arrays = _check_best_memoryless(out, random_model(4, 3, 2), 4, DEFAULT_DISCOUNT)
     assert arrays["best_memoryless_policy"].shape == (3, 2)
     assert "maxiter 20" in header["policies"]["best_memoryless"]["method"]
