@@ -2,7 +2,8 @@
 
     python -m survival_em.rl.groundtruth --model paper-grid|PATH.npz|random:SEED[:S,A[,O]]
                                       --horizon T [--discount 0.95] --out FILE [--quiet]
-                                      [--memoryless-em K [--memoryless-maxiter 100]
+                                      [--memoryless-em K [--memoryless-method mirror]
+                                         [--memoryless-gtol 1e-6] [--memoryless-maxiter 100]
                                        | --memoryless-policy POLICY.npy]
 
 writes ``FILE`` and ``FILE.json`` (the name ``FILE`` exactly as given, ``.json``
@@ -18,14 +19,21 @@ There is no exact optimiser over memoryless observation policies π(a|o) for a
 large POMDP (A^O deterministic policies, and the optimum may be stochastic), so
 the file can hold the best one *found*, with how it was found:
 
-* ``--memoryless-em K`` runs parametric Algorithm 1,
-  :func:`survival_em.pomdp.gradient_em.gradient_em` with ``policy_class="memoryless"``, for
-  K iterations from the uniform policy (logits θ⁰ = 0), each inner L-BFGS-B ascent
-  capped at ``--memoryless-maxiter`` iterations (default 100).  It climbs to a local
-  optimum of T·J_T over softmax memoryless policies: its values are lower bounds on
-  the best memoryless ones.  On a fully observed model o = s, so it searches the
-  stationary Markov policies (whose best T·J_T can still be below finite-horizon
-  value iteration's time-varying optimum).
+* ``--memoryless-em K`` runs at most K iterations of ``--memoryless-method`` from the
+  uniform policy.  The default, ``mirror``, and ``squarem``, ``em``, ``lbfgs`` climb
+  log P(Ā_T) over stationary memoryless policies
+  (:func:`survival_em.pomdp.memoryless_opt.optimise_memoryless`) and stop once the KKT
+  residual — the Frank–Wolfe gap Σ_o [max_a ∂log P/∂π(a|o) − Σ_a π(a|o) ∂log P/∂π(a|o)],
+  0 exactly at a KKT point (proofs/memoryless_kkt.md) — is ≤ ``--memoryless-gtol``
+  (default 1e-6).  ``policies.best_memoryless.certificate`` records the objective, the
+  method, the value, the residual, gtol, ``converged``, ``monotone``, the iterations and
+  evaluations; a KKT point is a local optimum: its values are lower bounds on the best
+  memoryless ones.  ``gradient-em`` runs parametric Algorithm 1 instead,
+  :func:`survival_em.pomdp.gradient_em.gradient_em` with ``policy_class="memoryless"``,
+  each inner L-BFGS-B ascent capped at ``--memoryless-maxiter`` iterations (default 100):
+  it climbs T·J_T and records no certificate.  On a fully observed model o = s, so these
+  search the stationary Markov policies (whose best value can still be below the
+  time-varying optima).
 * ``--memoryless-policy POLICY.npy`` stores a policy computed elsewhere (e.g. a
   long offline run): an (O, A) float array of probabilities (rows sum to 1 within
   1e-12) or an (O,) integer array of actions, read with ``allow_pickle=False``.
@@ -94,8 +102,9 @@ appear for a log-probability that is -inf; null for an absent value):
   process without death), ``discounted_horizon`` (null: the infinite sum, for a
   stationary policy; T: the sum over t < T, for a time-varying one) and
   ``discounted_error_bound``; ``best_memoryless`` also has a ``method``: how it was
-  found ("gradient EM, K iterations from uniform, ... (a local optimum: a lower
-  bound on the best memoryless value)" or "supplied: POLICY.npy");
+  found ("mirror on log P(Ā_T) ..., KKT residual ..., a lower bound on the best
+  memoryless value, not the optimum", "gradient EM, K iterations from uniform, ..." or
+  "supplied: POLICY.npy"), and, from the log P methods, a ``certificate`` (above);
 * ``arrays``: for every key of ``FILE`` but ``header``, its ``shape``, ``dtype``
   (NumPy's ``dtype.str``, e.g. ``"|i1"``, ``"<f8"``) and ``description``.
 """

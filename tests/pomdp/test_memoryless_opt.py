@@ -203,3 +203,22 @@ def test_bad_arguments_name_themselves():
         optimise_memoryless(model, 3, initial=np.full((4, 3), 0.3))
     with pytest.raises(PolicyError, match="`probs` has shape"):
         memoryless_log_survival(model, np.ones((2, 3)) / 3, 3)
+
+
+# -- the paper grid ---------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_mirror_ascent_certifies_a_kkt_point_on_the_paper_grid():
+    """Issue 14 item 3: on the full grid at T = 50, a KKT point of log P over memoryless
+    policies within the default gtol (≈ 20 evaluations; benchmarks/bench_memoryless.py has
+    the timings), below the fully observed optimum that contains the class."""
+    from survival_em.mdp.planning import survival_dp
+    from survival_em.worlds.grid import paper_grid
+
+    model, horizon = paper_grid(), 50
+    res = optimise_memoryless(model, horizon, "mirror", max_iter=200)
+    assert res.converged and res.monotone and res.kkt_residual <= memoryless_opt.DEFAULT_GTOL
+    ev = evaluate(model, res.policy, horizon)
+    assert_allclose(res.log_survival, ev.log_survival, rtol=1e-12, atol=1e-12)
+    assert res.log_survival <= survival_dp(model, horizon).log_survival + 1e-12
