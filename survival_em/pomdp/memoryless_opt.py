@@ -241,8 +241,9 @@ def _mirror_step(run: _Run, eta0: float = 1.0):
         direction[seen] = state.ev.grad[seen] / state.ev.visits[seen, None] - 1.0
         while True:
             cand = _normalise(state.log_pi + eta[0] * direction)
-            ev_c = run.evaluate(cand)
-            if _accepts(ev_c.log_survival, state.ev.log_survival):
+            ok = not np.isnan(cand).any()  # η so large that a row's logits overflowed
+            ev_c = run.evaluate(cand) if ok else None
+            if ok and _accepts(ev_c.log_survival, state.ev.log_survival):
                 eta[0] *= 2.0
                 return _State(cand, ev_c), refused
             refused += 1
