@@ -301,7 +301,13 @@ def _start(model: SurvivalModel, initial, method: str) -> np.ndarray:
     shape = (model.n_observations, model.n_actions)
     if initial is None:
         return np.full(shape, -np.log(model.n_actions))
-    p = np.array(initial.table if isinstance(initial, Policy) else initial, dtype=np.float64)
+    if isinstance(initial, Policy):
+        if initial.over != "observation" or initial.time_varying:
+            raise PolicyError(f"`initial` is a {'time-varying ' if initial.time_varying else ''}"
+                              f"policy over {initial.over}s: expected a stationary observation policy")
+        table = np.asarray(initial.table)
+        initial = np.eye(model.n_actions)[table] if initial.deterministic else table
+    p = np.array(initial, dtype=np.float64)
     if p.shape != shape:
         raise PolicyError(f"`initial` has shape {p.shape}: expected {shape}")
     bad = ~np.isfinite(p) | (p < 0) | ((p == 0) if method == "lbfgs" else False)

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import observation_policy
+from survival_em.core.policy import deterministic_policy, observation_policy, uniform_policy
 from survival_em.mdp.inference import evaluate
 from survival_em.pomdp import memoryless_opt
 from survival_em.pomdp._kernels import HAVE_NUMBA
@@ -201,6 +201,8 @@ def test_bad_arguments_name_themselves():
         optimise_memoryless(model, 3, "lbfgs", initial=np.eye(3)[[0, 0, 0, 0]])
     with pytest.raises(PolicyError, match=r"`initial\[0\]` sums to"):
         optimise_memoryless(model, 3, initial=np.full((4, 3), 0.3))
+    with pytest.raises(PolicyError, match="policy over states"):
+        optimise_memoryless(model, 3, initial=uniform_policy(model))
     with pytest.raises(PolicyError, match="`probs` has shape"):
         memoryless_log_survival(model, np.ones((2, 3)) / 3, 3)
 
@@ -222,3 +224,14 @@ def test_mirror_ascent_certifies_a_kkt_point_on_the_paper_grid():
     ev = evaluate(model, res.policy, horizon)
     assert_allclose(res.log_survival, ev.log_survival, rtol=1e-12, atol=1e-12)
     assert res.log_survival <= survival_dp(model, horizon).log_survival + 1e-12
+
+
+def test_a_policy_start_is_used_as_given():
+    """A deterministic observation Policy starts EM at its one-hot table, a fixed point of EM
+    (n = 0 off the support), so EM stops there unless it is a KKT point — it reports that."""
+    model, horizon = _model(*MODELS[0]), 6
+    start = deterministic_policy(model, np.zeros(model.n_observations, dtype=int), over="observation")
+    res = optimise_memoryless(model, horizon, "em", initial=start, max_iter=3, gtol=0.0)
+    assert np.array_equal(res.probs, np.eye(model.n_actions)[np.zeros(model.n_observations, dtype=int)])
+    ev = memoryless_log_survival(model, np.asarray(res.probs), horizon)
+    assert not res.converged and res.kkt_residual == kkt_residual(ev) > 0
