@@ -3,6 +3,7 @@
 Runs :func:`survival_em.pomdp.memoryless_opt.optimise_memoryless` with each ``--methods`` entry
 from the uniform policy on ``paper_grid()`` (196,344 states, 38,880 observations) at
 ``--horizon`` T, each for at most ``--budget`` wall seconds (checked between iterations), and
+first times one value-and-gradient sweep against observation EM's E-step (side by side), then
 prints one row per method: log P reached, seconds, evaluations, the KKT residual (the
 Frank–Wolfe gap Σ_o max_a g − ρ), the logit-gradient sup norm, converged (residual ≤ gtol)
 and monotone, then the value each method had reached at fixed times (the value-per-second
@@ -26,7 +27,9 @@ import time
 import numpy as np
 
 from survival_em.mdp.planning import survival_dp
+from survival_em.pomdp.memoryless_grad import memoryless_log_survival
 from survival_em.pomdp.memoryless_opt import DEFAULT_GTOL, METHODS, optimise_memoryless
+from survival_em.pomdp.observation_em import posterior_observation_counts
 from survival_em.worlds.grid import paper_grid
 
 
@@ -45,6 +48,7 @@ def main() -> None:
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--gtol", type=float, default=DEFAULT_GTOL)
     parser.add_argument("--max-iter", type=int, default=100_000)
+    parser.add_argument("--repeats", type=int, default=3, help="timings of one sweep vs one E-step")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     methods = args.methods.split(",")
@@ -57,6 +61,18 @@ def main() -> None:
     full_value = float(full.log_survival)
     print(f"fully observed optimum (survival_dp): log P = {full_value:.6f} "
           f"({time.perf_counter() - t0:.1f} s)")
+    uniform = np.full((model.n_observations, model.n_actions), 1.0 / model.n_actions)
+    sweep, e_step = [], []
+    for _ in range(args.repeats):  # interleaved, so that both see the same load
+        t = time.perf_counter()
+        memoryless_log_survival(model, uniform, args.horizon)
+        sweep.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        posterior_observation_counts(model, uniform, args.horizon)
+        e_step.append(time.perf_counter() - t)
+    print(f"one value + gradient (memoryless_log_survival): median {np.median(sweep):.2f} s; "
+          f"observation EM's E-step (posterior_observation_counts): median {np.median(e_step):.2f} s "
+          f"({args.repeats} runs each, interleaved; ratio {np.median(e_step) / np.median(sweep):.2f})")
     results = []
     for method in methods:
         res = optimise_memoryless(model, args.horizon, method, max_iter=args.max_iter,
