@@ -125,16 +125,14 @@ if HAVE_NUMBA:
                 y = 1.0
                 if has_beta:
                     y = 0.0
-                    for k in range(indptr[i], indptr[i + 1]):
-                        y += data[k] * beta[indices[k]]
+                    k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                    while k < hi:
+                        y += _val(data, k) * beta[indices[k]]
+                        k += _ONE
                 q = surv[s, a] * y
                 acc[s, a] += ws * q
                 tot += pi_s[s, a] * q
             beta_out[s] = tot
-
-
-def _unsigned(a: np.ndarray) -> np.ndarray:
-    return a.view(np.uint32 if a.dtype == np.int32 else np.uint64)
 
 
 def _run(ranges, fn) -> None:
@@ -219,8 +217,7 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         beta_out[:] = np.einsum("sa,sa->s", pi_s, q)
         return
     op = model._backward_op
-    m = op.matrix
-    indptr, indices, data = _unsigned(m.indptr), _unsigned(m.indices), m.data
+    indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
     has_beta = beta is not None
     beta_arg = beta if has_beta else beta_out  # never read when has_beta is False
