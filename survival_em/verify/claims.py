@@ -29,6 +29,7 @@ from survival_em.verify.independent import (
     star_residual,
 )
 from survival_em.verify.oracle import brute_force
+from survival_em.verify.timing import Timings
 from survival_em.worlds.random_models import random_model, random_policy
 
 __all__ = ["Claim", "CLAIMS", "MainRun", "TinyRun", "main_run", "tiny_runs", "check_claims"]
@@ -116,10 +117,12 @@ class TinyRun(NamedTuple):
 
 
 def main_run(base: ModelRun, iterations: int, variants=("soft-bellman", "posterior"),
-             progress: bool | None = None) -> MainRun:
+             progress: bool | None = None, timings: Timings | None = None) -> MainRun:
     """Run the EM variants on ``base.model`` for ``iterations`` iterations."""
     model, horizon = base.model, base.horizon
-    runs = {v: run_em(model, horizon, iterations, e_step=v, progress=progress) for v in variants}
+    timings = Timings() if timings is None else timings
+    runs = {v: timings.shared(f"EM on the model: {v}, {iterations} iterations", run_em, model,
+                           horizon, iterations, e_step=v, progress=progress) for v in variants}
     return MainRun(base, runs.get("soft-bellman"), runs.get("posterior"),
                    base.uniform.log_survival)
 
@@ -374,9 +377,10 @@ def check_c12(seeds) -> CheckResult:
     return _result("C12", worst)
 
 
-def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = None
-                 ) -> list[CheckResult]:
-    """Run the ledger (or the claims in ``only``)."""
+def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = None,
+                 timings: Timings | None = None) -> list[CheckResult]:
+    """Run the ledger (or the claims in ``only``); each claim's check timed in ``timings``."""
+    timings = Timings() if timings is None else timings
     have = {"soft-bellman": main.soft is not None, "posterior": main.posterior is not None}
 
     def want(cid):
@@ -384,17 +388,17 @@ def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = Non
 
     out: list[CheckResult] = []
     if want("C1") or want("C2"):
-        out += [r for r in check_c1_c2(main, tiny) if want(r.id)]
+        out += [r for r in timings.run("claims C1, C2", check_c1_c2, main, tiny) if want(r.id)]
     steps = [("C3", lambda: check_c3(tiny)), ("C4", lambda: check_c4(main, tiny)),
              ("C5", lambda: check_c5(main, tiny)), ("C6", lambda: check_c6(tiny)),
              ("C7", lambda: check_c7(main, tiny)), ("C8", lambda: check_c8(main))]
     for cid, fn in steps:
         if want(cid):
-            out.append(fn())
+            out.append(timings.run(f"claim {cid}", fn))
     if want("C9"):
-        out += check_c9(main, tiny)
+        out += timings.run("claim C9", check_c9, main, tiny)
     for cid, fn in [("C10", lambda: check_c10(main, tiny)), ("C11", lambda: check_c11(main)),
                     ("C12", lambda: check_c12(range(4))), ("D1", check_d1), ("G1", check_g1)]:
         if want(cid):
-            out.append(fn())
+            out.append(timings.run(f"claim {cid}", fn))
     return out

@@ -20,6 +20,7 @@ from survival_em.core._atomic import write_atomic_file
 from survival_em.core._progress import progress
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
+from survival_em.verify.timing import Timings, format_timings
 from survival_em.worlds.catalog import (
     add_model_file_arguments,
     model_file_options,
@@ -103,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="write a machine-readable report (atomically)")
     parser.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
     parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
+    parser.add_argument("--timings", action="store_true",
+                        help="also print the wall and CPU seconds of each stage and the rows it "
+                             "produced (the --json report always has them)")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     add_model_file_arguments(parser)
     return parser
@@ -224,37 +228,45 @@ def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
     return row._replace(about=about)
 
 
-def _run(args, model, say=None) -> tuple[list[CheckResult], object]:
+def _run(args, model, say=None, timings=None) -> tuple[list[CheckResult], object]:
     from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
     from survival_em.verify.experiment import experiment_rows, experiment_run, is_paper_grid
     from survival_em.verify.rows import label
+    from survival_em.verify.timing import Timings
 
     say = say or progress(enabled=False)
+    timings = Timings() if timings is None else timings
     only = args.claims
     self_check, worlds = _scope(args)
     say.set_description("verify: planning on the model (VI, survival DP, uniform π)")
-    run = run_model(model, args.horizon)
-    results = grid_checks(model, run) + model_checks(run)
+    run = timings.shared("planning on the model: VI, survival DP, 3 evaluations", run_model, model,
+                      args.horizon)
+    results = (timings.run("grid facts", grid_checks, model, run)
+               + timings.run("model checks", model_checks, run))
     if self_check:
         say.set_description("verify: self-checks on tiny models")
-        results += random_model_checks(range(args.random_models))
-        results += storm_checks(range(min(3, args.random_models)))
+        results += timings.run("brute force on tiny models", random_model_checks,
+                               range(args.random_models))
+        results += timings.run("Storm on tiny models", storm_checks, range(min(3, args.random_models)))
     say.set_description("verify: EM on the model")
-    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=False if args.quiet else None)
+    main = main_run(run, args.iterations, E_STEPS[args.e_step], progress=False if args.quiet else None,
+                    timings=timings)
     say.set_description("verify: the claims")
-    tiny = tiny_runs(range(args.random_models)) if self_check else []
+    tiny = timings.shared("EM on tiny models", tiny_runs, range(args.random_models)) if self_check else []
     claim_ids = set(CLAIMS) if only is None else only
     if not self_check:
         claim_ids = claim_ids - SELF_CHECK_IDS
-    results += check_claims(main, tiny, claim_ids)
+    results += check_claims(main, tiny, claim_ids, timings)
     if worlds and (only is None or only & WORLD_IDS):
         from survival_em.verify.pomdp_checks import pomdp_checks
 
         say.set_description("verify: built-in worlds (POMDP rows)")
-        results += pomdp_checks(args.policy_class)
+        results += pomdp_checks(args.policy_class, timings=timings)
     if is_paper_grid(model) and (only is None or any(i.startswith("X") for i in only)):
         # X1–X5: the paper's experiment, a short seeded Sarsa(λ) run scored exactly.
-        results += experiment_rows(experiment_run(model))
+        say.set_description("verify: the paper's experiment (X rows)")
+        ex = timings.shared("experiment: Sarsa(λ) training, exact scoring", experiment_run, model)
+        results += timings.run("experiment rows", experiment_rows, ex)
     if only is not None:
         results = [r for r in results if r.id in only]
     name = model_name(model)
@@ -295,8 +307,10 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             parser.error("`--plot` needs matplotlib: pip install 'survival-em[plot]'")
     say = progress(None, "verify: building the model", "", False if args.quiet else None)
+    timings = Timings()
     try:
-        model = load_checked(parser, kind, opts, args.max_memory, **model_file_options(args))
+        model = timings.shared("build the model", load_checked, parser, kind, opts, args.max_memory,
+                            **model_file_options(args))
         check_run_memory(parser, model, args.horizon, args.max_memory,
                          f"`--horizon` {args.horizon} on {model!r}")
     except SystemExit:
@@ -306,13 +320,13 @@ def main(argv: list[str] | None = None) -> int:
     figures = []
     try:
         try:
-            results, main_run_ = _run(args, model, say)
+            results, main_run_ = _run(args, model, say, timings)
         except MemoryError:
             parser.error("the run ran out of memory (the estimate was too low: lower `--horizon`)")
         if args.plot is not None:
             say.set_description("verify: figures")
             try:
-                figures = _plots(args.plot, main_run_)
+                figures = timings.run("figures", _plots, args.plot, main_run_)
             except (OSError, RuntimeError, ValueError) as exc:
                 output_errors.append(f"`--plot` {str(args.plot)!r}: {type(exc).__name__}: {exc}")
     finally:
@@ -321,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     failed = [r for r in results if not r.passed]
     if not args.quiet:
         _print_summary(args, model, main_run_, results, figures)
+    if args.timings and not args.quiet:
+        print(format_timings(timings, elapsed))
+        print()
     skipped = sum(_verdict(r) == "skipped" for r in results)
     print(f"{len(results) - len(failed) - skipped} passed, {len(failed)} failed, {skipped} skipped "
           f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
@@ -338,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                 "figures": figures,
                 "output_errors": output_errors,
                 "elapsed_s": elapsed,
+                "timings": timings.as_json(),
             })
         except OSError as exc:
             output_errors.append(f"`--json` {str(args.json)!r}: {type(exc).__name__}: {exc}")

@@ -139,8 +139,16 @@ def _belief_planner_row(horizon: int) -> CheckResult:
 
 
 def pomdp_checks(policy_class: str = "memoryless", horizon: int = 6,
-                 iterations: int = 80) -> list[CheckResult]:
-    """All POMDP rows for the chosen policy class."""
-    rows = ([_gradient_check()] + _em_rows(policy_class, horizon, iterations)
-            + _ordering_rows(horizon) + [_belief_planner_row(horizon)])
+                 iterations: int = 80, timings=None) -> list[CheckResult]:
+    """All POMDP rows for the chosen policy class (each producer timed in ``timings``, a
+    :class:`~survival_em.verify.timing.Timings`)."""
+    from survival_em.verify.timing import Timings
+
+    timings = Timings() if timings is None else timings
+    rows = ([timings.run("POMDP gradient vs finite differences", _gradient_check)]
+            + timings.run(f"POMDP {policy_class} EM on the aliased rooms", _em_rows, policy_class,
+                          horizon, iterations)
+            + timings.run("POMDP policy-class ordering (tiger, rooms, random), small grid",
+                          _ordering_rows, horizon)
+            + [timings.run("POMDP belief planners, o = s", _belief_planner_row, horizon)])
     return sorted(rows, key=lambda r: int(r.id[1:]))

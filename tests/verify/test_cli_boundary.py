@@ -112,7 +112,7 @@ def test_random_build_budget_in_the_library():
 
 
 def _fake_run(passed: bool):
-    def run(args, model, say=None):
+    def run(args, model, say=None, timings=None):
         row = CheckResult("C1", "a claim", 0.0 if passed else 1.0, 0.5, passed, False, {})
         return [row], SimpleNamespace(soft=None, posterior=None, base=None)
     return run

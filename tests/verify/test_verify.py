@@ -136,3 +136,18 @@ def test_every_claim_of_the_ledger_has_its_proof_file_and_a_row():
         assert (root / claim.proof).is_file(), claim.proof
         assert claim.id in KNOWN_IDS
         assert claim.id in (root / "proofs" / "README.md").read_text()
+
+
+def test_timings_name_each_row_once_and_add_up(tmp_path, capsys):
+    """--timings: every row of the table is produced by exactly one timed stage, the stages'
+    seconds are non-negative, and they add up to no more than the run's elapsed time."""
+    report = tmp_path / "r.json"
+    assert main(["--model", "random:1", "--horizon", "4", "--timings", "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    assert "stages in all" in out and "whole run" in out
+    data = json.loads(report.read_text())
+    produced = [rid for stage in data["timings"] for rid in stage["rows"]]
+    assert sorted(produced) == sorted(c["id"] for c in data["checks"])
+    assert all(s["wall_s"] >= 0 and s["cpu_s"] >= 0 for s in data["timings"])
+    assert all(not s["rows"] for s in data["timings"] if s["shared"])
+    assert sum(s["wall_s"] for s in data["timings"]) <= data["elapsed_s"]
