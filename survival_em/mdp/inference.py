@@ -177,6 +177,22 @@ def median_lifetime(survival_curve: np.ndarray) -> int | None:
     return int(below[0]) if below.size else None
 
 
+def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
+                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}``: the fused kernel when every (s, a) has weight,
+    else the scipy products and :func:`survival_em.core._sparse.log_finish`.
+
+    A state that no weighted (s, a) reaches has y = 0 in the log column; the kernel's exact
+    fallback then takes log of every non-zero of its row, while ``log_finish`` sees that such a
+    row is exactly −inf. With a deterministic policy on the paper grid ~196,000 of 196,344
+    states are unreachable at every step, and the two scipy products are 2× faster than the one
+    fused pass (the same sums in the same order: equal bitwise, tests/mdp/test_evaluate_paths.py).
+    """
+    if not np.isneginf(log_w).any():
+        return _kernels.forward_step(model, weights, log_w, top, scaled)
+    return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+
+
 def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     """Exact log P(Ā_T | π), T·J_T(π) and the survival curve of a policy.
 
@@ -237,7 +253,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
         log_c = float(np.log(sum(_sparse.map_ranges(model.n_states, scale)))) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
-            d, log_f = _kernels.forward_step(model, weights, log_w, top, scaled)
+            d, log_f = _forward_step(model, weights, log_w, top, scaled)
             log_f -= log_c
     curve = np.exp(log_curve)
     return Evaluation(
