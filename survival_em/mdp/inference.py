@@ -186,7 +186,7 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
     fallback then takes log of every non-zero of its row, while ``log_finish`` sees that such a
     row is exactly −inf. With a deterministic policy on the paper grid ~196,000 of 196,344
     states are unreachable at every step, and the two scipy products are 2× faster than the one
-    fused pass (the same sums in the same order: equal bitwise, tests/mdp/test_evaluate_paths.py).
+    fused pass (the same sums in the same order: equal bitwise, tests/mdp/test_inference_shortcuts.py).
     """
     if not np.isneginf(log_w).any():
         return _kernels.forward_step(model, weights, log_w, top, scaled)
@@ -365,7 +365,8 @@ def _kl_rows(q: np.ndarray, p: np.ndarray) -> np.ndarray:
     return terms.sum(axis=1)
 
 
-def free_energy(model: SurvivalModel, q_policy, policy, horizon: int) -> FreeEnergy:
+def free_energy(model: SurvivalModel, q_policy, policy, horizon: int, *,
+                log_beta: np.ndarray | None = None) -> FreeEnergy:
     """−F(Q_{π_Q}, P_π), KL(Q || P_π) and KL(Q || P(·|Ā_T, π)) by recursions.
 
     With qₜ the state marginals of Q (no death) and βₜ the backward messages of π
@@ -379,17 +380,29 @@ def free_energy(model: SurvivalModel, q_policy, policy, horizon: int) -> FreeEne
 
     the last being the KL between the two Markov chains Q and the posterior
     chain (initial ∝ P(s₀)β₀, actions ∝ π e^{r} Pβₜ₊₁ / βₜ, transitions ∝ P βₜ₊₁).
+
+    ``log_beta``: ``backward_messages(model, policy, horizon)`` when the caller has it (several
+    q policies against one prior read one backward pass); shape (T+1, S).
     """
     q_pol, horizon = _prepare(model, q_policy, horizon)
     p_pol, _ = _prepare(model, policy, horizon)
-    log_beta = backward_messages(model, p_pol, horizon)
+    if log_beta is None:
+        log_beta = backward_messages(model, p_pol, horizon)
+    elif np.shape(log_beta) != (horizon + 1, model.n_states):
+        raise HorizonError(f"`log_beta` has shape {np.shape(log_beta)}: expected "
+                           f"({horizon + 1}, {model.n_states}) (T + 1, S)")
+    stationary = not (q_pol.time_varying or p_pol.time_varying)
+    k_stationary = None
     with np.errstate(invalid="ignore"):
         log_survival = bk.log_total(model.log_initial + log_beta[0])
         q_t = model.initial.copy()
         reward_q = kl_prior = 0.0
         kl_post = log_survival - _masked_sum(model.initial, log_beta[0])
         for t, q_probs, _ in _steps(model, q_pol, horizon):
-            k_t = _local_kl(model, q_pol, p_pol, t, q_probs)
+            if not stationary:
+                k_t = _local_kl(model, q_pol, p_pol, t, q_probs)
+            elif k_stationary is None:  # two stationary policies: kₜ is the same every step
+                k_t = k_stationary = _local_kl(model, q_pol, p_pol, t, q_probs)
             weights = q_t[:, None] * q_probs
             r_q = _masked_sum(weights, model.reward)
             kl_t = _masked_sum(q_t, k_t)

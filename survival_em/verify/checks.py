@@ -14,7 +14,7 @@ import numpy as np
 
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import uniform_policy
-from survival_em.mdp.inference import Evaluation, evaluate, free_energy
+from survival_em.mdp.inference import Evaluation, backward_messages, evaluate, free_energy
 from survival_em.mdp.planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
 from survival_em.verify.oracle import best_deterministic, brute_force
 from survival_em.worlds.random_models import random_model, random_policy
@@ -73,14 +73,20 @@ class ModelRun(NamedTuple):
     vi_eval: Evaluation
     dp: SurvivalDP
     dp_eval: Evaluation
+    #: log βₜ of the uniform policy (T+1, S): the backward pass that P4, P5 and C1 read (as the
+    #: prior's side of free_energy, set against the forward filter); None: computed there.
+    uniform_log_beta: np.ndarray | None = None
 
 
 def run_model(model: SurvivalModel, horizon: int) -> ModelRun:
-    """Evaluate the uniform policy, value iteration and the survival DP once."""
+    """Evaluate the uniform policy, value iteration and the survival DP once, and the uniform
+    policy's backward messages."""
     vi = value_iteration(model, horizon)
     dp = survival_dp(model, horizon)
-    return ModelRun(model, horizon, evaluate(model, uniform_policy(model), horizon), vi,
-                    evaluate(model, vi.policy, horizon), dp, evaluate(model, dp.policy, horizon))
+    uniform = uniform_policy(model)
+    return ModelRun(model, horizon, evaluate(model, uniform, horizon), vi,
+                    evaluate(model, vi.policy, horizon), dp, evaluate(model, dp.policy, horizon),
+                    backward_messages(model, uniform, horizon))
 
 
 def _rel(a: float, b: float) -> float:
@@ -105,7 +111,8 @@ def model_checks(run: ModelRun, rtol: float = 1e-10) -> list[CheckResult]:
          "log_survival_dp": run.dp.log_survival, "gap_nats": dp_gap,
          "survival_ratio_dp_over_vi": float(np.exp(dp_gap))},
     ))
-    fe = free_energy(model, uniform_policy(model), uniform_policy(model), horizon)
+    fe = free_energy(model, uniform_policy(model), uniform_policy(model), horizon,
+                     log_beta=run.uniform_log_beta)
     out.append(_check("P4", "backward log Σ P(s₀)β₀ = forward log S(T) (uniform π)",
                       _rel(fe.log_survival, run.uniform.log_survival), rtol))
     gap = run.uniform.log_survival - run.uniform.expected_log_reward

@@ -162,14 +162,15 @@ def check_c1_c2(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
     worst_eq, worst_le = 0.0, 0.0
     pairs = []
     model, horizon = main.base.model, main.base.horizon
+    # The model under study: the uniform prior's backward pass from run_model (P4, P5 read it).
     pairs.append((model, main.soft.policy, uniform_policy(model), horizon,
-                  main.base.uniform.log_survival))
+                  main.base.uniform.log_survival, main.base.uniform_log_beta))
     for run in tiny:
         rng = np.random.default_rng(run.seed)
         pairs.append((run.model, random_policy(rng, run.model, run.horizon),
-                      random_policy(rng, run.model, run.horizon), run.horizon, None))
-    for m, q, p, h, known_log_p in pairs:
-        fe = free_energy(m, q, p, h)
+                      random_policy(rng, run.model, run.horizon), run.horizon, None, None))
+    for m, q, p, h, known_log_p, log_beta in pairs:
+        fe = free_energy(m, q, p, h, log_beta=log_beta)
         # log P(Ā_T|π) by the forward filter (evaluate), not the backward pass of free_energy.
         log_p = evaluate(m, p, h).log_survival if known_log_p is None else known_log_p
         worst_eq = max(worst_eq, abs(log_p - fe.neg_free_energy - fe.kl_posterior))

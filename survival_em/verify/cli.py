@@ -265,7 +265,11 @@ def _run(args, model, say=None, timings=None) -> tuple[list[CheckResult], object
     if is_paper_grid(model) and (only is None or any(i.startswith("X") for i in only)):
         # X1–X5: the paper's experiment, a short seeded Sarsa(λ) run scored exactly.
         say.set_description("verify: the paper's experiment (X rows)")
-        ex = timings.shared("experiment: Sarsa(λ) training, exact scoring", experiment_run, model)
+        from survival_em.verify.experiment import X_HORIZON, dp_tail
+
+        dp = dp_tail(model, run.dp.policy, X_HORIZON) if run.horizon >= X_HORIZON else None
+        ex = timings.shared("experiment: Sarsa(λ) training, exact scoring", experiment_run, model,
+                            dp_policy=dp)
         results += timings.run("experiment rows", experiment_rows, ex)
     if only is not None:
         results = [r for r in results if r.id in only]

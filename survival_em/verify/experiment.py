@@ -35,8 +35,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import as_policy, state_policy_at, uniform_policy
+from survival_em.core.policy import as_policy, deterministic_policy, state_policy_at, uniform_policy
 from survival_em.mdp.inference import forward_messages
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.rl.lifetime import grid_lifetime_stats
@@ -195,13 +196,15 @@ def score_policy_exact(model: SurvivalModel, policy, horizon: int, name: str, *,
 def experiment_run(model: SurvivalModel, *, horizon: int = X_HORIZON, seed: int = X_SEED,
                    checkpoints=X_CHECKPOINTS, config: SarsaConfig | None = None,
                    mc_episodes: int = MC_EPISODES, discounted: bool = False,
-                   chain_all: bool = False) -> ExperimentRun:
+                   chain_all: bool = False, dp_policy=None) -> ExperimentRun:
     """Train Sarsa(λ) (the paper's parameters) with ``seed``, freeze it at ``checkpoints`` and
     score each frozen policy, the uniform agent and the optimal policies exactly.
 
     The lifetime chain runs on the last checkpoint (on every policy with ``chain_all``); the
     optimal policies are the survival DP's and, with ``discounted``, the γ = ``config.gamma``
     value iteration's (a solve of about 200 sweeps on the paper grid, left to the long run).
+    ``dp_policy``: the survival DP's policy over ``horizon`` when the caller has it (the last
+    ``horizon`` steps of a longer horizon's DP policy are that policy: :func:`dp_tail`).
     """
     config = SarsaConfig() if config is None else config
     seconds = {}
@@ -231,7 +234,9 @@ def experiment_run(model: SurvivalModel, *, horizon: int = X_HORIZON, seed: int 
         for k, (n, q) in enumerate(zip(checkpoints, frozen, strict=True)))
     seconds["learned"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    optimal = [score_policy_exact(model, survival_dp(model, horizon).policy, horizon,
+    if dp_policy is None:
+        dp_policy = survival_dp(model, horizon).policy
+    optimal = [score_policy_exact(model, dp_policy, horizon,
                                   "survival DP", chain=chain_all, mc_rng=next(mc_rngs),
                                   mc_episodes=mc_episodes)]
     seconds["dp"] = time.perf_counter() - t0
@@ -244,6 +249,20 @@ def experiment_run(model: SurvivalModel, *, horizon: int = X_HORIZON, seed: int 
         seconds["dvi"] = time.perf_counter() - t0
     return ExperimentRun(horizon, seed, tuple(checkpoints), random, learned, tuple(optimal),
                          seconds)
+
+
+def dp_tail(model: SurvivalModel, policy, horizon: int):
+    """The last ``horizon`` steps of a time-varying deterministic DP policy over T ≥ horizon.
+
+    The survival DP runs backwards from log W_T = 0, so its step t of a T-step run is the same
+    computation as step t − (T − horizon) of a ``horizon``-step run: the tail *is* the
+    ``horizon``-step DP's policy (tests/verify/test_experiment.py checks it bitwise).
+    """
+    table = np.asarray(policy.table)
+    if not policy.time_varying or table.ndim != 2 or table.shape[0] < horizon:
+        raise PolicyError(f"`policy` is not a deterministic time-varying policy over at least "
+                         f"`horizon` = {horizon} steps (table shape {table.shape})")
+    return deterministic_policy(model, table[table.shape[0] - horizon:])
 
 
 def _row(id_, statement, scores, values, verdict, holds) -> CheckResult:

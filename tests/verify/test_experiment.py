@@ -108,3 +108,19 @@ def test_cli_carries_the_rows_with_values(tmp_path, monkeypatch, capsys, small_g
     assert [c["id"] for c in checks] == ["X1", "X2", "X3", "X4", "X5"]
     for c in checks:
         assert c["kind"] == "comparison" and c["method"] and "values" in c["detail"]
+
+
+def test_the_dp_tail_is_the_shorter_horizons_dp_bitwise(small_grid):
+    """verify passes the last X_HORIZON steps of its T = 50 DP policy to experiment_run."""
+    from survival_em.core.errors import PolicyError
+    from survival_em.mdp.planning import survival_dp
+
+    long, short = survival_dp(small_grid, 50).policy, survival_dp(small_grid, ex.X_HORIZON).policy
+    tail = ex.dp_tail(small_grid, long, ex.X_HORIZON)
+    assert tail.table.dtype == short.table.dtype
+    np.testing.assert_array_equal(tail.table, short.table)
+    assert not np.array_equal(long.table[:ex.X_HORIZON], short.table)  # the head is not
+    with pytest.raises(PolicyError, match="`horizon` = 31"):
+        ex.dp_tail(small_grid, short, 31)
+    with pytest.raises(PolicyError):
+        ex.dp_tail(small_grid, uniform_policy(small_grid), 3)

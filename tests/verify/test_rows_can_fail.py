@@ -53,6 +53,8 @@ def _shifted(fn, field, by):
     ("P2", lambda b: b._replace(dp=b.dp._replace(log_survival=b.dp.log_survival + EPS))),
     ("P3", lambda b: b._replace(vi_eval=b.vi_eval._replace(log_survival=b.dp.log_survival + 1e-6))),
     ("P4", lambda b: b._replace(uniform=b.uniform._replace(log_survival=b.uniform.log_survival + EPS))),
+    # the backward pass run_model shares with P5 and C1 is P4's other side
+    ("P4", lambda b: b._replace(uniform_log_beta=b.uniform_log_beta + EPS)),
     ("P5", lambda b: b._replace(uniform=b.uniform._replace(
         expected_log_reward=b.uniform.expected_log_reward + EPS))),
 ])

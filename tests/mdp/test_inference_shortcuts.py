@@ -1,5 +1,7 @@
-"""evaluate's two forward steps (the fused kernel, and the scipy products with log_finish
-when some (s, a) has no weight) give the same results."""
+"""The shortcuts of mdp.inference give the results of the long way: evaluate's two forward
+steps (the fused kernel, and the scipy products with log_finish when some (s, a) has no
+weight), and free_energy with the prior's backward messages passed in or a stationary pair's
+local KL computed once."""
 
 import numpy as np
 import pytest
@@ -54,3 +56,35 @@ def test_full_support_takes_the_kernel(monkeypatch):
 
 
 _kernels_forward = _kernels.forward_step
+
+
+def test_free_energy_with_given_backward_messages_is_the_same(grid):
+    from survival_em.core.errors import HorizonError
+    from survival_em.mdp.em import run_em
+    from survival_em.mdp.inference import backward_messages, free_energy
+
+    horizon = 9
+    u = uniform_policy(grid)
+    q = run_em(grid, horizon, 2, progress=False).policy  # time-varying
+    beta = backward_messages(grid, u, horizon)
+    for q_pol in (u, q):
+        assert free_energy(grid, q_pol, u, horizon, log_beta=beta) == free_energy(grid, q_pol, u, horizon)
+    with pytest.raises(HorizonError, match="`log_beta` has shape"):
+        free_energy(grid, u, u, horizon, log_beta=beta[1:])
+
+
+def test_stationary_pair_local_kl_once_equals_every_step(monkeypatch):
+    """Two stationary policies: kₜ computed once gives the sums of kₜ computed every step."""
+    from survival_em.mdp.inference import free_energy
+    from survival_em.worlds.random_models import random_policy
+
+    model = random_model(4, 5, 3)
+    rng = np.random.default_rng(4)
+    q, p = (random_policy(rng, model, None) for _ in range(2))
+    assert not (q.time_varying or p.time_varying)
+    once = free_energy(model, q, p, 6)
+    calls = []
+    real = inference._local_kl
+    monkeypatch.setattr(inference, "_local_kl", lambda *a: calls.append(1) or real(*a))
+    assert free_energy(model, q, p, 6) == once
+    assert len(calls) == 1
