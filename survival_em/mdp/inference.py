@@ -177,20 +177,63 @@ def median_lifetime(survival_curve: np.ndarray) -> int | None:
     return int(below[0]) if below.size else None
 
 
+#: The forward step restricted to the weighted (s, a) when they are at most this share of S·A.
+_SUPPORT_SHARE = 1 / 8
+
+
 def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
                   scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}``: the fused kernel when every (s, a) has weight,
-    else the scipy products and :func:`survival_em.core._sparse.log_finish`.
+    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``).
 
-    A state that no weighted (s, a) reaches has y = 0 in the log column; the kernel's exact
-    fallback then takes log of every non-zero of its row, while ``log_finish`` sees that such a
-    row is exactly −inf. With a deterministic policy on the paper grid ~196,000 of 196,344
-    states are unreachable at every step, and the two scipy products are 2× faster than the one
-    fused pass (the same sums in the same order: equal bitwise, tests/mdp/test_inference_shortcuts.py).
+    Three ways, the same sums in the same order (equal bitwise to the fused kernel's products:
+    tests/mdp/test_inference_shortcuts.py):
+
+    * every (s, a) weighted: the fused kernel, one read of Pᵀ;
+    * at most :data:`_SUPPORT_SHARE` of them (a deterministic policy on the paper grid reaches
+      ~300 of 196,344 states): the rows of P of the weighted (s, a) only, ``P[rows]ᵀ w[rows]``
+      (each output adds its terms in increasing (s, a) as Pᵀ's rows do; the left-out terms are
+      exact zeros), the rows below ``EXACT_BELOW`` that a finite input reaches recomputed
+      exactly, the others exactly −inf (as :func:`~survival_em.core._sparse.log_finish`);
+    * else the scipy products and ``log_finish``. The kernel's exact fallback would take log
+      of every non-zero of a row that no weighted (s, a) reaches.
     """
-    if not np.isneginf(log_w).any():
+    unweighted = np.isneginf(log_w)
+    if not unweighted.any():
         return _kernels.forward_step(model, weights, log_w, top, scaled)
-    return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+    live = (~unweighted | (weights > 0)).reshape(-1)
+    n_live = int(np.count_nonzero(live))
+    if n_live > _SUPPORT_SHARE * live.size:
+        return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+    rows = np.flatnonzero(live)
+    sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
+    return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
+
+
+def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
+    """``log Pᵀ e^{log w}`` from the columns ``rows`` (every finite log w among them)."""
+    y = sub_t @ scaled.reshape(-1)[rows]
+    with np.errstate(divide="ignore"):
+        log_d = np.log(y)
+    log_d += top
+    low = np.flatnonzero(y < _sparse._EXACT_BELOW)
+    if low.size:
+        finite = np.isfinite(log_w.reshape(-1)[rows]).astype(np.float64)
+        low = low[(sub_t @ finite)[low] > 0]  # reached by a finite input: exact; else −inf
+        if low.size:
+            log_d[low] = _sparse.exact_rows(model._forward_op.matrix, low, log_w.reshape(-1))
+    return log_d
+
+
+def _log_forward(model: SurvivalModel, log_w: np.ndarray) -> np.ndarray:
+    """``log Pᵀ e^{log w}`` alone (``log w`` not all −inf): the support path of
+    :func:`_forward_step` when few (s, a) are finite, else the scipy product and log_finish."""
+    top = float(np.max(log_w))
+    scaled = np.exp(log_w - top)
+    finite = np.isfinite(log_w).reshape(-1)
+    if np.count_nonzero(finite) > _SUPPORT_SHARE * finite.size:
+        return bk.log_push_forward(model, log_w, top, scaled)
+    rows = np.flatnonzero(finite)
+    return _support_log(model, model._matrix[rows].T, rows, log_w, top, scaled)
 
 
 def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
@@ -291,7 +334,7 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
             log_f[t + 1:] = -np.inf
             break
         log_curve[t + 1] = log_s.add(log_c)
-        log_f[t + 1] = bk.log_push_forward(model, log_w) - log_c
+        log_f[t + 1] = _log_forward(model, log_w) - log_c
     return ForwardMessages(log_f, log_curve)
 
 

@@ -23,27 +23,59 @@ def _kernel_only(model, weights, log_w, top, scaled):
     return _kernels.forward_step(model, weights, log_w, top, scaled)
 
 
+@pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the scipy products
 @pytest.mark.parametrize("which", ["vi", "dp", "uniform"])
-def test_sparse_support_path_equals_the_kernel(monkeypatch, grid, which):
+def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share):
     horizon = 12
     policy = {"vi": lambda: value_iteration(grid, horizon).policy,
               "dp": lambda: survival_dp(grid, horizon).policy,
               "uniform": lambda: uniform_policy(grid)}[which]()
-    used = []
+    monkeypatch.setattr(inference, "_SUPPORT_SHARE", share)
+    steps = []
     real = inference._forward_step
 
     def spy(model, weights, log_w, top, scaled):
-        used.append(bool(np.isneginf(log_w).any()))
-        return real(model, weights, log_w, top, scaled)
+        out = real(model, weights, log_w, top, scaled)
+        ref = _kernels.forward_step(model, weights, log_w, top, scaled)
+        steps.append(bool(np.isneginf(log_w).any()))
+        np.testing.assert_array_equal(out[0], ref[0])  # the same sums in the same order
+        np.testing.assert_allclose(out[1], ref[1], rtol=1e-14, atol=0)
+        assert np.array_equal(np.isneginf(out[1]), np.isneginf(ref[1]))
+        return out
 
     monkeypatch.setattr(inference, "_forward_step", spy)
     ours = inference.evaluate(grid, policy, horizon)
-    assert any(used)  # the grid's starts leave states unreached: the scipy path ran
+    assert any(steps)  # the grid's starts leave states unreached: a shortcut ran
     monkeypatch.setattr(inference, "_forward_step", _kernel_only)
     kernel = inference.evaluate(grid, policy, horizon)
     np.testing.assert_allclose(ours.log_survival_curve, kernel.log_survival_curve, rtol=1e-13, atol=0)
     assert abs(ours.expected_log_reward - kernel.expected_log_reward) <= 1e-13 * abs(
         kernel.expected_log_reward)
+
+
+def test_support_path_recomputes_underflowing_rows_exactly():
+    """Weights 1e-300 apart: rows below EXACT_BELOW that a finite input reaches are exact."""
+    model = random_model(6, 8, 2, sparse=True)  # successors that only one (s, a) reaches
+    n_s, n_a = model.n_states, model.n_actions
+    log_w = np.full((n_s, n_a), -np.inf)
+    log_w[0, 0], log_w[1, 1] = 0.0, -800.0  # e^{-800} underflows: only the exact rule sees it
+    weights = np.where(np.isfinite(log_w), 1.0, 0.0)
+    top = 0.0
+    scaled = np.exp(log_w - top)
+    old = inference._SUPPORT_SHARE
+    try:
+        inference._SUPPORT_SHARE = 1.0
+        d, log_d = inference._forward_step(model, weights, log_w, top, scaled)
+    finally:
+        inference._SUPPORT_SHARE = old
+    ref_d, ref_log = _kernels.forward_step(model, weights, log_w, top, scaled)
+    np.testing.assert_array_equal(d, ref_d)
+    np.testing.assert_allclose(log_d, ref_log, rtol=1e-14, atol=0)
+    dense = model.dense_transitions()  # (S, A, S')
+    only_b = (dense[1, 1] > 0) & (dense[0, 0] == 0)
+    assert only_b.any()  # some successor only the underflowing weight reaches: exact, finite
+    assert np.all(np.isfinite(log_d[only_b]))
+    np.testing.assert_allclose(log_d[only_b], np.log(dense[1, 1, only_b]) - 800.0, rtol=1e-14)
 
 
 def test_full_support_takes_the_kernel(monkeypatch):
@@ -88,3 +120,17 @@ def test_stationary_pair_local_kl_once_equals_every_step(monkeypatch):
     monkeypatch.setattr(inference, "_local_kl", lambda *a: calls.append(1) or real(*a))
     assert free_energy(model, q, p, 6) == once
     assert len(calls) == 1
+
+
+@pytest.mark.parametrize("which", ["dp", "uniform"])
+def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid, which):
+    from survival_em.mdp.inference import forward_messages
+
+    horizon = 12
+    policy = survival_dp(grid, horizon).policy if which == "dp" else uniform_policy(grid)
+    ours = forward_messages(grid, policy, horizon)
+    monkeypatch.setattr(inference, "_SUPPORT_SHARE", 0.0)  # always the full scipy product
+    full = forward_messages(grid, policy, horizon)
+    np.testing.assert_allclose(ours.log_survival_curve, full.log_survival_curve, rtol=1e-14, atol=0)
+    assert np.array_equal(np.isneginf(ours.log_filtered), np.isneginf(full.log_filtered))
+    np.testing.assert_allclose(ours.log_filtered, full.log_filtered, rtol=1e-14, atol=0)
