@@ -153,14 +153,17 @@ def _forward_stats(model: SurvivalModel, policy, horizon: int) -> dict:
     is_a, is_b = labels["c"] == 2, labels["c"] == 3
     death_by_e = np.zeros(int(labels["E"].max()) + 1)
     exp_a = exp_b = death = 0.0
+    death_rate = None  # Σ_a π_t(a|s)(1 − p(s, a)): once for a stationary policy
     for t in range(horizon + 1):
         alpha = np.exp(fm.log_filtered[t] + log_curve[t])
         if t >= 1:
             exp_a += float(alpha[is_a].sum())
             exp_b += float(alpha[is_b].sum())
         if t < horizon:
-            probs = state_policy_at(model, pol, t)
-            dying = alpha * np.einsum("sa,sa->s", probs, 1.0 - np.broadcast_to(p, probs.shape))
+            if death_rate is None or pol.time_varying:
+                probs = state_policy_at(model, pol, t)
+                death_rate = np.einsum("sa,sa->s", probs, 1.0 - np.broadcast_to(p, probs.shape))
+            dying = alpha * death_rate
             death += float(dying.sum())
             death_by_e += np.bincount(labels["E"], weights=dying, minlength=death_by_e.size)
     pmf = death_by_e / death if death > 0 else death_by_e
