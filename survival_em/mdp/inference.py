@@ -146,10 +146,13 @@ def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = F
     """Yield (t, π_t(a|s), log π_t(a|s)), computing a stationary policy once."""
     cached = None
     order = range(horizon - 1, -1, -1) if reverse else range(horizon)
+    # A deterministic state policy's rows are one-hot: log 1 = 0 and log 0 = −inf exactly,
+    # without a log over the (S, A) table every step.
+    one_hot = policy.over == "state" and np.asarray(policy.table).dtype.kind in "iu"
     for t in order:
         if policy.time_varying or cached is None:
             probs = state_policy_at(model, policy, t)
-            cached = (probs, bk.log_of(probs))
+            cached = (probs, np.where(probs > 0, 0.0, -np.inf) if one_hot else bk.log_of(probs))
         yield (t, *cached)
 
 

@@ -134,3 +134,14 @@ def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid
     np.testing.assert_allclose(ours.log_survival_curve, full.log_survival_curve, rtol=1e-14, atol=0)
     assert np.array_equal(np.isneginf(ours.log_filtered), np.isneginf(full.log_filtered))
     np.testing.assert_allclose(ours.log_filtered, full.log_filtered, rtol=1e-14, atol=0)
+
+
+def test_deterministic_policy_log_probs_are_the_log_of_its_one_hot_rows(grid):
+    from survival_em.core._backups import log_of
+
+    policy = value_iteration(grid, 5).policy
+    steps = list(inference._steps(grid, policy, 5))
+    assert len(steps) == 5
+    for _t, probs, log_probs in steps:
+        assert set(np.unique(probs)) <= {0.0, 1.0}
+        np.testing.assert_array_equal(log_probs, log_of(probs))  # bitwise, −inf included
