@@ -30,11 +30,13 @@ def test_uniform_policy_median_lifetime_is_13(uniform_eval):
     assert uniform_eval.survival_curve[26] > 0
 
 
+@pytest.mark.slow  # the full paper grid and its uniform evaluation (the module fixture)
 def test_survival_after_the_first_draw_is_one(uniform_eval):
     # f(60) = 1 and c = 1 at every start state: S(1) = 1 up to rounding.
     assert_allclose(uniform_eval.survival_curve[1], 1.0, rtol=0, atol=1e-14)
 
 
+@pytest.mark.slow  # the full paper grid and its uniform evaluation (the module fixture)
 def test_simulated_survival_curve_lies_in_the_dkw_band(grid, uniform_eval):
     n, alpha = 4000, 1e-3
     sim = simulate_lifetimes(grid, uniform_policy(grid), HORIZON, n, np.random.default_rng(2026))
