@@ -95,8 +95,9 @@ def test_corrupt_model_file_is_a_usage_error(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_default_run_on_the_paper_grid_exits_zero():
+    # ~110 CPU s (benchmarks/bench_verify.py); 600 s of wall time ran out at load ~13 on 2 cores.
     proc = subprocess.run([sys.executable, "-m", "survival_em.verify", "--quiet"],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert " 0 failed" in proc.stdout
 
