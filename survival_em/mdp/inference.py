@@ -146,10 +146,13 @@ def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = F
     """Yield (t, π_t(a|s), log π_t(a|s)), computing a stationary policy once."""
     cached = None
     order = range(horizon - 1, -1, -1) if reverse else range(horizon)
+    # A deterministic state policy's rows are one-hot: log 1 = 0 and log 0 = −inf exactly,
+    # without a log over the (S, A) table every step.
+    one_hot = policy.over == "state" and np.asarray(policy.table).dtype.kind in "iu"
     for t in order:
         if policy.time_varying or cached is None:
             probs = state_policy_at(model, policy, t)
-            cached = (probs, bk.log_of(probs))
+            cached = (probs, np.where(probs > 0, 0.0, -np.inf) if one_hot else bk.log_of(probs))
         yield (t, *cached)
 
 
@@ -175,6 +178,65 @@ def median_lifetime(survival_curve: np.ndarray) -> int | None:
     """Smallest m with S(m+1) ≤ 1/2, from S(0..T); None when S(T) > 1/2."""
     below = np.flatnonzero(np.asarray(survival_curve)[1:] <= 0.5)
     return int(below[0]) if below.size else None
+
+
+#: The forward step restricted to the weighted (s, a) when they are at most this share of S·A.
+_SUPPORT_SHARE = 1 / 8
+
+
+def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
+                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``).
+
+    Three ways, the same sums in the same order (equal bitwise to the fused kernel's products:
+    tests/mdp/test_inference_shortcuts.py):
+
+    * every (s, a) weighted: the fused kernel, one read of Pᵀ;
+    * at most :data:`_SUPPORT_SHARE` of them (a deterministic policy on the paper grid reaches
+      ~300 of 196,344 states): the rows of P of the weighted (s, a) only, ``P[rows]ᵀ w[rows]``
+      (each output adds its terms in increasing (s, a) as Pᵀ's rows do; the left-out terms are
+      exact zeros), the rows below ``EXACT_BELOW`` that a finite input reaches recomputed
+      exactly, the others exactly −inf (as :func:`~survival_em.core._sparse.log_finish`);
+    * else the scipy products and ``log_finish``. The kernel's exact fallback would take log
+      of every non-zero of a row that no weighted (s, a) reaches.
+    """
+    unweighted = np.isneginf(log_w)
+    if not unweighted.any():
+        return _kernels.forward_step(model, weights, log_w, top, scaled)
+    live = (~unweighted | (weights > 0)).reshape(-1)
+    n_live = int(np.count_nonzero(live))
+    if n_live > _SUPPORT_SHARE * live.size:
+        return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+    rows = np.flatnonzero(live)
+    sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
+    return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
+
+
+def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
+    """``log Pᵀ e^{log w}`` from the columns ``rows`` (every finite log w among them)."""
+    y = sub_t @ scaled.reshape(-1)[rows]
+    with np.errstate(divide="ignore"):
+        log_d = np.log(y)
+    log_d += top
+    low = np.flatnonzero(y < _sparse._EXACT_BELOW)
+    if low.size:
+        finite = np.isfinite(log_w.reshape(-1)[rows]).astype(np.float64)
+        low = low[(sub_t @ finite)[low] > 0]  # reached by a finite input: exact; else −inf
+        if low.size:
+            log_d[low] = _sparse.exact_rows(model._forward_op.matrix, low, log_w.reshape(-1))
+    return log_d
+
+
+def _log_forward(model: SurvivalModel, log_w: np.ndarray) -> np.ndarray:
+    """``log Pᵀ e^{log w}`` alone (``log w`` not all −inf): the support path of
+    :func:`_forward_step` when few (s, a) are finite, else the scipy product and log_finish."""
+    top = float(np.max(log_w))
+    scaled = np.exp(log_w - top)
+    finite = np.isfinite(log_w).reshape(-1)
+    if np.count_nonzero(finite) > _SUPPORT_SHARE * finite.size:
+        return bk.log_push_forward(model, log_w, top, scaled)
+    rows = np.flatnonzero(finite)
+    return _support_log(model, model._matrix[rows].T, rows, log_w, top, scaled)
 
 
 def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
@@ -237,7 +299,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
         log_c = float(np.log(sum(_sparse.map_ranges(model.n_states, scale)))) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
-            d, log_f = _kernels.forward_step(model, weights, log_w, top, scaled)
+            d, log_f = _forward_step(model, weights, log_w, top, scaled)
             log_f -= log_c
     curve = np.exp(log_curve)
     return Evaluation(
@@ -275,7 +337,7 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
             log_f[t + 1:] = -np.inf
             break
         log_curve[t + 1] = log_s.add(log_c)
-        log_f[t + 1] = bk.log_push_forward(model, log_w) - log_c
+        log_f[t + 1] = _log_forward(model, log_w) - log_c
     return ForwardMessages(log_f, log_curve)
 
 
@@ -349,7 +411,8 @@ def _kl_rows(q: np.ndarray, p: np.ndarray) -> np.ndarray:
     return terms.sum(axis=1)
 
 
-def free_energy(model: SurvivalModel, q_policy, policy, horizon: int) -> FreeEnergy:
+def free_energy(model: SurvivalModel, q_policy, policy, horizon: int, *,
+                log_beta: np.ndarray | None = None) -> FreeEnergy:
     """−F(Q_{π_Q}, P_π), KL(Q || P_π) and KL(Q || P(·|Ā_T, π)) by recursions.
 
     With qₜ the state marginals of Q (no death) and βₜ the backward messages of π
@@ -363,17 +426,29 @@ def free_energy(model: SurvivalModel, q_policy, policy, horizon: int) -> FreeEne
 
     the last being the KL between the two Markov chains Q and the posterior
     chain (initial ∝ P(s₀)β₀, actions ∝ π e^{r} Pβₜ₊₁ / βₜ, transitions ∝ P βₜ₊₁).
+
+    ``log_beta``: ``backward_messages(model, policy, horizon)`` when the caller has it (several
+    q policies against one prior read one backward pass); shape (T+1, S).
     """
     q_pol, horizon = _prepare(model, q_policy, horizon)
     p_pol, _ = _prepare(model, policy, horizon)
-    log_beta = backward_messages(model, p_pol, horizon)
+    if log_beta is None:
+        log_beta = backward_messages(model, p_pol, horizon)
+    elif np.shape(log_beta) != (horizon + 1, model.n_states):
+        raise HorizonError(f"`log_beta` has shape {np.shape(log_beta)}: expected "
+                           f"({horizon + 1}, {model.n_states}) (T + 1, S)")
+    stationary = not (q_pol.time_varying or p_pol.time_varying)
+    k_stationary = None
     with np.errstate(invalid="ignore"):
         log_survival = bk.log_total(model.log_initial + log_beta[0])
         q_t = model.initial.copy()
         reward_q = kl_prior = 0.0
         kl_post = log_survival - _masked_sum(model.initial, log_beta[0])
         for t, q_probs, _ in _steps(model, q_pol, horizon):
-            k_t = _local_kl(model, q_pol, p_pol, t, q_probs)
+            if not stationary:
+                k_t = _local_kl(model, q_pol, p_pol, t, q_probs)
+            elif k_stationary is None:  # two stationary policies: kₜ is the same every step
+                k_t = k_stationary = _local_kl(model, q_pol, p_pol, t, q_probs)
             weights = q_t[:, None] * q_probs
             r_q = _masked_sum(weights, model.reward)
             kl_t = _masked_sum(q_t, k_t)

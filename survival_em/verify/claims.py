@@ -29,6 +29,7 @@ from survival_em.verify.independent import (
     star_residual,
 )
 from survival_em.verify.oracle import brute_force
+from survival_em.verify.timing import Timings
 from survival_em.worlds.random_models import random_model, random_policy
 
 __all__ = ["Claim", "CLAIMS", "MainRun", "TinyRun", "main_run", "tiny_runs", "check_claims"]
@@ -116,10 +117,12 @@ class TinyRun(NamedTuple):
 
 
 def main_run(base: ModelRun, iterations: int, variants=("soft-bellman", "posterior"),
-             progress: bool | None = None) -> MainRun:
+             progress: bool | None = None, timings: Timings | None = None) -> MainRun:
     """Run the EM variants on ``base.model`` for ``iterations`` iterations."""
     model, horizon = base.model, base.horizon
-    runs = {v: run_em(model, horizon, iterations, e_step=v, progress=progress) for v in variants}
+    timings = Timings() if timings is None else timings
+    runs = {v: timings.shared(f"EM on the model: {v}, {iterations} iterations", run_em, model,
+                           horizon, iterations, e_step=v, progress=progress) for v in variants}
     return MainRun(base, runs.get("soft-bellman"), runs.get("posterior"),
                    base.uniform.log_survival)
 
@@ -159,14 +162,15 @@ def check_c1_c2(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
     worst_eq, worst_le = 0.0, 0.0
     pairs = []
     model, horizon = main.base.model, main.base.horizon
+    # The model under study: the uniform prior's backward pass from run_model (P4, P5 read it).
     pairs.append((model, main.soft.policy, uniform_policy(model), horizon,
-                  main.base.uniform.log_survival))
+                  main.base.uniform.log_survival, main.base.uniform_log_beta))
     for run in tiny:
         rng = np.random.default_rng(run.seed)
         pairs.append((run.model, random_policy(rng, run.model, run.horizon),
-                      random_policy(rng, run.model, run.horizon), run.horizon, None))
-    for m, q, p, h, known_log_p in pairs:
-        fe = free_energy(m, q, p, h)
+                      random_policy(rng, run.model, run.horizon), run.horizon, None, None))
+    for m, q, p, h, known_log_p, log_beta in pairs:
+        fe = free_energy(m, q, p, h, log_beta=log_beta)
         # log P(Ā_T|π) by the forward filter (evaluate), not the backward pass of free_energy.
         log_p = evaluate(m, p, h).log_survival if known_log_p is None else known_log_p
         worst_eq = max(worst_eq, abs(log_p - fe.neg_free_energy - fe.kl_posterior))
@@ -374,9 +378,10 @@ def check_c12(seeds) -> CheckResult:
     return _result("C12", worst)
 
 
-def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = None
-                 ) -> list[CheckResult]:
-    """Run the ledger (or the claims in ``only``)."""
+def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = None,
+                 timings: Timings | None = None) -> list[CheckResult]:
+    """Run the ledger (or the claims in ``only``); each claim's check timed in ``timings``."""
+    timings = Timings() if timings is None else timings
     have = {"soft-bellman": main.soft is not None, "posterior": main.posterior is not None}
 
     def want(cid):
@@ -384,17 +389,17 @@ def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = Non
 
     out: list[CheckResult] = []
     if want("C1") or want("C2"):
-        out += [r for r in check_c1_c2(main, tiny) if want(r.id)]
+        out += [r for r in timings.run("claims C1, C2", check_c1_c2, main, tiny) if want(r.id)]
     steps = [("C3", lambda: check_c3(tiny)), ("C4", lambda: check_c4(main, tiny)),
              ("C5", lambda: check_c5(main, tiny)), ("C6", lambda: check_c6(tiny)),
              ("C7", lambda: check_c7(main, tiny)), ("C8", lambda: check_c8(main))]
     for cid, fn in steps:
         if want(cid):
-            out.append(fn())
+            out.append(timings.run(f"claim {cid}", fn))
     if want("C9"):
-        out += check_c9(main, tiny)
+        out += timings.run("claim C9", check_c9, main, tiny)
     for cid, fn in [("C10", lambda: check_c10(main, tiny)), ("C11", lambda: check_c11(main)),
                     ("C12", lambda: check_c12(range(4))), ("D1", check_d1), ("G1", check_g1)]:
         if want(cid):
-            out.append(fn())
+            out.append(timings.run(f"claim {cid}", fn))
     return out
