@@ -77,7 +77,7 @@ def main(argv=None) -> None:
     build = time.perf_counter() - t0
     grid = grid_env.unwrapped.model
     small = random_model(0, 16, 4, 16)
-    frozen = gymnasium.make("FrozenLake-v1")
+    frozen = gymnasium.make("FrozenLake-v1", is_slippery=True)
     cases = [
         ("FrozenLake-v1, gymnasium.make", frozen),
         ("FrozenLake-v1, unwrapped", frozen.unwrapped),

@@ -8,12 +8,13 @@ A_{t+1}, s' and o' exactly as :func:`~survival_em.rl.simulate.sample_survives`,
 survival, and the inverse CDF of the row (the first k with ``row_cum[k] > u·row_cum[-1]``,
 ``row_cum`` the model's own per-row running sums ``_transition_cumsum`` /
 ``_observation_cumsum``, no renormalised copy). For speed (a step is a few
-microseconds once its rows are cached) the step does this in plain Python: the row's slices of
-those arrays are read once into Python lists (the same float64 numbers, cached per row,
-at most 2¹⁸ rows), uniforms come from ``np_random`` in blocks of 1024, and
-``bisect_right`` finds k. So an episode follows exactly the process whose exact values
-:func:`survival_em.evaluate` computes (the tests compare frequencies and survival curves
-with them).
+microseconds) the step does this in plain Python on ``memoryview`` s of the model's own
+flat arrays (CSR ``indptr`` / ``indices``, the running sums, ``reward`` and ``survival``:
+indexing one yields the same float64 or integer as a Python number, no copy and no
+per-row cache), uniforms come from ``np_random`` in blocks of 1024, and
+``bisect_right`` over the row's range ``[indptr[row], indptr[row + 1])`` finds k. So an
+episode follows exactly the process whose exact values :func:`survival_em.evaluate`
+computes (the tests compare frequencies and survival curves with them).
 
 One step from (sₜ, oₜ) under aₜ::
 
@@ -79,8 +80,6 @@ MAX_EPISODE_STEPS = 10_000
 _INITIAL_BATCH = 256
 #: Uniforms drawn per call of ``np_random.random`` by the step (one call costs ~1 µs).
 _UNIFORM_BATCH = 1024
-#: The per-row caches of :class:`SurvivalEnv` are cleared when they hold this many rows.
-_ROW_CACHE_MAX = 1 << 18
 _OBSERVATION_MODES = ("index", "tuple")
 
 
@@ -185,10 +184,7 @@ class SurvivalEnv(gymnasium.Env):
         else:
             self.observation_space = spaces.Discrete(model.n_observations)
         self._n_actions = model.n_actions
-        self._reward = model.reward
-        # Per-row caches of the model's own arrays, as Python lists (module docstring).
-        self._rows: dict[int, tuple] = {}  # s*A + a -> (row_cum, next states, total, r, p)
-        self._obs_rows: dict[int, tuple] = {}  # s -> (row_cum, observations, total)
+        self._tables = None  # memoryviews of the model's flat arrays (_build_tables)
         self._uniforms: list[float] = []
         self._uniform_pos = 0
         self._uniform_rng = None
@@ -217,6 +213,8 @@ class SurvivalEnv(gymnasium.Env):
             ``info = {"state": s₀, "alive": True}``.
         """
         super().reset(seed=seed)
+        if self._tables is None:
+            self._tables = self._build_tables()
         rng = self.np_random
         if options and "state" in options:
             s = self._checked_state(options["state"])
@@ -264,18 +262,40 @@ class SurvivalEnv(gymnasium.Env):
         s = self._state
         self._last_action = a
         row = s * self._n_actions + a
-        entry = self._rows.get(row)
-        if entry is None:
-            entry = self._row_entry(s, a)
-        cum, targets, total, reward, p = entry
-        alive = self._uniform() < p  # sample_survives
-        if alive:  # sample_next, then sample_observations
-            k = bisect_right(cum, self._uniform() * total)
-            s = targets[k if k < len(cum) else len(cum) - 1]
-            self._obs = self._draw_observation(s)
-            self._state = s
-        else:
-            self._running = False
+        indptr, indices, cum, reward_of, survival_of, p_by_row, obs_tables = self._tables
+        reward = reward_of[row]
+        pos = self._uniform_pos
+        uniforms = self._uniforms
+        if pos + 3 <= len(uniforms) and self._np_random is self._uniform_rng:
+            # the common case, inlined: the next three uniforms of the block (the third is
+            # used only for a partially observed model; unused ones stay for the next step)
+            alive = uniforms[pos] < survival_of[row if p_by_row else s]  # sample_survives
+            pos += 1
+            if alive:  # sample_next, then sample_observations
+                r0, r1 = indptr[row], indptr[row + 1]
+                k = bisect_right(cum, uniforms[pos] * cum[r1 - 1], r0, r1)
+                s = indices[k if k < r1 else r1 - 1]
+                pos += 1
+                if obs_tables is None:
+                    self._obs = s
+                else:
+                    o_indptr, o_indices, o_cum = obs_tables
+                    r0, r1 = o_indptr[s], o_indptr[s + 1]
+                    k = bisect_right(o_cum, uniforms[pos] * o_cum[r1 - 1], r0, r1)
+                    self._obs = o_indices[k if k < r1 else r1 - 1]
+                    pos += 1
+                self._state = s
+            else:
+                self._running = False
+            self._uniform_pos = pos
+        else:  # a block boundary or a new generator: the same draws, one at a time
+            alive = self._uniform() < survival_of[row if p_by_row else s]
+            if alive:
+                s = self._draw_row(indptr, indices, cum, row)
+                self._obs = s if obs_tables is None else self._draw_row(*obs_tables, s)
+                self._state = s
+            else:
+                self._running = False
         obs = self._obs if self._obs_tuples is None else self._obs_tuples[self._obs]
         return obs, reward, not alive, False, {
             "state": s, "log_survival_probability": reward, "alive": alive}
@@ -314,36 +334,40 @@ class SurvivalEnv(gymnasium.Env):
         self._uniform_pos = pos + 1
         return self._uniforms[pos]
 
-    def _row_entry(self, s: int, a: int) -> tuple:
-        """Row s*A + a of the model's arrays: its running sums, successors, total, r, p."""
-        if len(self._rows) >= _ROW_CACHE_MAX:
-            self._rows.clear()
+    def _build_tables(self) -> tuple:
+        """Memoryviews of the model's own flat arrays, indexed by Python ints in :meth:`step`."""
         model = self.model
         tm = model.transition_matrix
-        row = s * self._n_actions + a
-        r0, r1 = int(tm.indptr[row]), int(tm.indptr[row + 1])
-        cum = model._transition_cumsum[r0:r1].tolist()
         surv = model.survival
-        p = float(surv[s, a] if surv.ndim == 2 else surv[s])
-        entry = (cum, tm.indices[r0:r1].tolist(), cum[-1], float(self._reward[s, a]), p)
-        self._rows[row] = entry
-        return entry
+        obs = model.observations
+
+        def view(array):
+            return memoryview(np.ascontiguousarray(array).reshape(-1))
+
+        obs_tables = None if obs is None else (
+            view(obs.indptr), view(obs.indices), view(model._observation_cumsum))
+        return (view(tm.indptr), view(tm.indices), view(model._transition_cumsum),
+                view(model.reward), view(surv), surv.ndim == 2, obs_tables)
+
+    def _draw_row(self, indptr, indices, cum, row: int) -> int:
+        """The inverse-CDF draw from CSR row ``row`` with the next uniform."""
+        r0, r1 = indptr[row], indptr[row + 1]
+        k = bisect_right(cum, self._uniform() * cum[r1 - 1], r0, r1)
+        return indices[k if k < r1 else r1 - 1]
 
     def _draw_observation(self, s: int) -> int:
         """o ~ P(· | s) by the inverse CDF of the model's row (o = s when fully observed)."""
-        obs = self.model.observations
-        if obs is None:
-            return s
-        entry = self._obs_rows.get(s)
-        if entry is None:
-            if len(self._obs_rows) >= _ROW_CACHE_MAX:
-                self._obs_rows.clear()
-            r0, r1 = int(obs.indptr[s]), int(obs.indptr[s + 1])
-            cum = self.model._observation_cumsum[r0:r1].tolist()
-            entry = self._obs_rows[s] = (cum, obs.indices[r0:r1].tolist(), cum[-1])
-        cum, labels, total = entry
-        k = bisect_right(cum, self._uniform() * total)
-        return labels[k if k < len(cum) else len(cum) - 1]
+        obs_tables = self._tables[-1]
+        return s if obs_tables is None else self._draw_row(*obs_tables, s)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_tables"] = None  # memoryviews do not pickle: rebuilt on unpickling
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._tables = self._build_tables()
 
     def _observation(self):
         return self._obs if self._obs_tuples is None else self._obs_tuples[self._obs]
