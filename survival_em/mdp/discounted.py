@@ -12,7 +12,7 @@ agent optimises this return with γ = 0.95 (:data:`DEFAULT_DISCOUNT`).
 from __future__ import annotations
 
 import warnings
-from numbers import Real
+from numbers import Integral, Real
 from typing import NamedTuple
 
 import numpy as np
@@ -20,19 +20,23 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from survival_em.core import _backups as bk
+from survival_em.core import _kernels
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
     as_policy,
     check_horizon,
+    deterministic_policy,
     state_policy_at,
 )
 from survival_em.mdp.inference import _check_horizon
+from survival_em.mdp.planning import ValueIteration, value_iteration
 
 __all__ = [
     "DiscountedValue",
     "discounted_value",
+    "discounted_optimum",
     "DEFAULT_DISCOUNT",
     "DIRECT_SOLVE_MAX_STATES",
 ]
@@ -88,12 +92,48 @@ def _policy_matrix(model: SurvivalModel, probs: np.ndarray) -> sp.csr_array:
     return sp.csr_array(coo)  # sums the duplicates (one per action reaching s')
 
 
+def _state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
+    """The action table a(s) / aₜ(s) of a deterministic policy over states (directly or, for a
+    fully observed model, over o = s); None for any other policy."""
+    if pol.deterministic and (pol.over == "state" or model.observations is None):
+        return pol.table
+    return None
+
+
+def _selected_rows(model: SurvivalModel, actions: np.ndarray) -> sp.csr_array:
+    """P_a[s, s'] = P(s'|s, a(s)): the rows s·A + a(s) of the model's own matrix, (S, S)."""
+    return model.transition_matrix[np.arange(model.n_states) * model.n_actions + actions]
+
+
+def _chosen(model: SurvivalModel, table: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """table[s, a(s)] for an (S, A) table."""
+    return table[np.arange(model.n_states), actions]
+
+
 def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
                        horizon: int) -> DiscountedValue:
-    """V_t = Σ_a π_t(a|s) [r(s,a) + γ Σ_{s'} P(s'|s,a) V_{t+1}(s')], V_T = 0."""
+    """V_t = Σ_a π_t(a|s) [r(s,a) + γ Σ_{s'} P(s'|s,a) V_{t+1}(s')], V_T = 0.
+
+    A deterministic state policy reads only its rows: P_a V (the rows s·A + aₜ(s), selected
+    once for a run of steps with the same actions) or the chosen column of the full P V;
+    either is the same sum as Σ_a π(a|s)(P V)(s, a) with π one-hot."""
     v = np.zeros(model.n_states)
-    cached = None
+    actions = _state_actions(model, pol)
+    cached = selected = None
     for t in range(horizon - 1, -1, -1):
+        if actions is not None:
+            a_t = actions[t] if pol.time_varying else actions
+            same = t < horizon - 1 and (not pol.time_varying or np.array_equal(a_t, actions[t + 1]))
+            if same and selected is None:  # a second step with these actions: select the rows
+                selected = _selected_rows(model, a_t)
+            elif not same:
+                selected = None
+            y = (selected @ v if selected is not None
+                 else _chosen(model, bk.expected_next(model, v), a_t))
+            y *= gamma
+            y += _chosen(model, model.reward, a_t)
+            v = y
+            continue
         if pol.time_varying or cached is None:
             cached = state_policy_at(model, pol, t)
         q = bk.expected_next(model, v)
@@ -101,6 +141,19 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         q += model.reward
         v = np.einsum("sa,sa->s", cached, q)
     return DiscountedValue(float(model.initial @ v), v, 0.0, 0.0, horizon, "backward")
+
+
+def _selected_operator(selected: sp.csr_array, gamma: float) -> spla.LinearOperator:
+    """(I − γP_a) for the rows P_a of a deterministic policy (:func:`_selected_rows`)."""
+    def apply(v):
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        out = selected @ v
+        out *= -gamma
+        out += v
+        return out
+
+    n = selected.shape[0]
+    return spla.LinearOperator((n, n), matvec=apply, dtype=np.float64)
 
 
 def _operator(model: SurvivalModel, probs: np.ndarray, gamma: float) -> spla.LinearOperator:
@@ -212,16 +265,26 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         raise HorizonError(f"`tol` is {tol!r}: expected > 0")
     if method == "auto":
         method = "direct" if model.n_states <= DIRECT_SOLVE_MAX_STATES else "iterative"
-    probs = state_policy_at(model, pol, 0)
-    r_pi = np.einsum("sa,sa->s", probs, model.reward)
-    # ρ = max_s Σ_a π(a|s) Σ_{s'} P(s'|s,a), the largest row sum of P_π
-    row_sums = np.asarray(model.transition_matrix.sum(axis=1)).reshape(model.n_states, model.n_actions)
-    rho = float(np.max(np.einsum("sa,sa->s", probs, row_sums)))
-    factor = 1.0 / (1.0 - gamma * rho)
-    if method == "direct":
-        m = sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * _policy_matrix(model, probs))
+    actions = _state_actions(model, pol)
+    if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
+        selected = _selected_rows(model, actions)
+        r_pi = _chosen(model, model.reward, actions)
+        rho = float(np.max(selected.sum(axis=1)))
+        m = (sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * selected)
+             if method == "direct" else _selected_operator(selected, gamma))
     else:
-        m = _operator(model, probs, gamma)
+        probs = state_policy_at(model, pol, 0)
+        r_pi = np.einsum("sa,sa->s", probs, model.reward)
+        # ρ = max_s Σ_a π(a|s) Σ_{s'} P(s'|s,a), the largest row sum of P_π
+        row_sums = np.asarray(model.transition_matrix.sum(axis=1)).reshape(model.n_states,
+                                                                           model.n_actions)
+        rho = float(np.max(np.einsum("sa,sa->s", probs, row_sums)))
+        if method == "direct":
+            m = sp.csr_array(sp.identity(model.n_states, format="csr")
+                             - gamma * _policy_matrix(model, probs))
+        else:
+            m = _operator(model, probs, gamma)
+    factor = 1.0 / (1.0 - gamma * rho)
     if guess is not None and np.shape(guess) != (model.n_states,):
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     v, err = _solve_discounted(m, r_pi, tol / factor, method, guess)
@@ -230,6 +293,100 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         warnings.warn(f"discounted_value: the {method} solve reached an error bound {bound:.3g} > "
                       f"`tol` {tol:g}", RuntimeWarning, stacklevel=2)
     return DiscountedValue(float(model.initial @ v), v, bound, err, None, method)
+
+
+def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT, *,
+                       tol: float = 1e-10, method: str = "modified_policy_iteration",
+                       sweeps: int = 30, max_iterations: int = 100_000) -> ValueIteration:
+    """max_π E_π[Σ_t γᵗ log p(sₜ, aₜ)] on the process without death, certified to ``tol``.
+
+    Every method stops on the Bellman residual of its V: T is a γ-contraction with fixed
+    point V*, so for any V
+
+        ‖V − V*‖_∞ ≤ ‖TV − V‖_∞ + γ‖V − V*‖_∞,  hence  ‖V − V*‖_∞ ≤ ‖TV − V‖_∞ / (1 − γ),
+
+    and the iteration stops when that bound (``error_bound``) is ≤ ``tol`` (up to the rounding
+    of TV − V itself, ~1e-15·‖V‖_∞), whatever the accuracy of the steps before; the policy is
+    greedy with respect to the returned V (its own exact value is :func:`discounted_value`'s).
+    TV and the greedy a(s) come from one hard backup (the fused kernel).
+
+    * ``"modified_policy_iteration"`` (default; Puterman §6.5): from V = 0, repeat: TV and a;
+      stop if ‖TV − V‖ ≤ tol·(1 − γ); else V ← TV, then ``sweeps`` partial evaluations
+      V ← r_a + γP_aV on the rows s·A + a(s) alone (selected again only when a changes: a
+      quarter of the matrix on four actions). The paper grid (γ = 0.95): about 400 cheap
+      sweeps and 22 backups instead of 400 backups, ~4x faster.
+    * ``"policy_iteration"`` (Howard): V ← the solution of (I − γP_a)V = r_a (BiCGSTAB on P_a,
+      warm-started), then TV and a; fewer, dearer iterations (measured slower on the grid).
+    * ``"value_iteration"``: :func:`~survival_em.mdp.planning.value_iteration` (``discount=γ``).
+
+    A model with a sure death (some reward log 0 = −inf) always uses value iteration, which
+    keeps −inf exact (the linear steps here do not).
+
+    Parameters
+    ----------
+    model : SurvivalModel
+    discount : float
+        γ ∈ (0, 1) (default 0.95).
+    tol : float
+        Target bound on ‖V − V*‖_∞ (default 1e-10).
+    method : {"modified_policy_iteration", "policy_iteration", "value_iteration"}
+    sweeps : int
+        Partial evaluation sweeps per backup of modified policy iteration (≥ 1).
+    max_iterations : int
+        Backups allowed before a ``HorizonError``.
+
+    Returns
+    -------
+    ValueIteration
+        ``iterations`` counts the hard backups (value iteration: its sweeps).
+    """
+    gamma = _check_discount(discount)
+    if method not in _OPTIMUM_METHODS:
+        raise HorizonError(f"`method` is {method!r}: expected one of "
+                           f"{', '.join(map(repr, _OPTIMUM_METHODS))}")
+    if not (isinstance(tol, Real) and tol > 0):
+        raise HorizonError(f"`tol` is {tol!r}: expected > 0")
+    for name, value in (("sweeps", sweeps), ("max_iterations", max_iterations)):
+        if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
+            raise HorizonError(f"`{name}` is {value!r}: expected an integer >= 1")
+    if method == "value_iteration" or np.isneginf(model.reward).any():
+        return value_iteration(model, discount=gamma, tol=tol)
+    target = tol * (1.0 - gamma)
+    v = np.zeros(model.n_states)
+    held = selected = None  # the actions whose rows ``selected`` holds
+    solve_target = target
+    for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
+        tv, actions = _kernels.hard_backup(model, v, gamma)
+        residual = float(np.max(np.abs(tv - v)))
+        if residual <= target:
+            break
+        same = held is not None and np.array_equal(actions, held)
+        if not same:
+            held, selected = actions, _selected_rows(model, actions)
+        r_a = _chosen(model, model.reward, actions)
+        if method == "policy_iteration":
+            if same:  # the same policy again: its last solve was not accurate enough
+                solve_target *= 0.25
+            v, _ = _solve_discounted(_selected_operator(selected, gamma), r_a, solve_target,
+                                     "iterative", tv)
+            continue
+        v = tv
+        for _ in range(sweeps):
+            y = selected @ v
+            y *= gamma
+            y += r_a
+            v = y
+    else:
+        raise HorizonError(f"`max_iterations` ({max_iterations}) backups reached with "
+                           f"‖TV − V‖ = {residual:.3g} > {target:.3g}; raise it or `tol`")
+    return ValueIteration(
+        value=_kernels._masked_dot(model.initial, v), state_values=v,
+        policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
+        iterations=it, error_bound=residual / (1.0 - gamma),
+    )
+
+
+_OPTIMUM_METHODS = ("modified_policy_iteration", "policy_iteration", "value_iteration")
 
 
 # -- ground truths -------------------------------------------------------------------------------

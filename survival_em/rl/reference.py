@@ -22,7 +22,12 @@ from survival_em.core.policy import (
     observation_policy,
     uniform_policy,
 )
-from survival_em.mdp.discounted import DEFAULT_DISCOUNT, _check_discount, discounted_value
+from survival_em.mdp.discounted import (
+    DEFAULT_DISCOUNT,
+    _check_discount,
+    discounted_optimum,
+    discounted_value,
+)
 from survival_em.mdp.inference import _check_horizon, evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
 
@@ -82,15 +87,16 @@ class GroundTruth(NamedTuple):
     n_states, n_actions, n_observations: the model's sizes (checked when reused).
     max_expected_log_reward: max_π T·J_T(π) (finite-horizon value iteration).
     max_log_survival: max_π log P(Ā_T | π) (the survival DP).
-    max_discounted_value: max_π E_π[Σ_{t≥0} γᵗ log p] (discounted value iteration).
-    max_discounted_error_bound: its error bound (value iteration's ``error_bound``).
+    max_discounted_value: max_π E_π[Σ_{t≥0} γᵗ log p] (:func:`~survival_em.mdp.discounted.
+        discounted_optimum`: modified policy iteration, certified by its Bellman residual).
+    max_discounted_error_bound: its error bound ‖TV − V‖_∞ / (1 − γ) ≤ ``tol``.
     state_values: V₀(s) = max_π E_π[Σ_{t<T} log p | s₀ = s] (finite-horizon VI), shape (S,).
     state_log_survival: max_π log P(A₁ = … = A_T = 1 | s₀ = s) (survival DP), shape (S,).
     discounted_state_values: V*(s), the discounted optimum per state, shape (S,).
     value_iteration: the finite-horizon VI policy (T, S) and its values.
     survival_dp: the survival-DP policy (T, S) and its values.
-    discounted_value_iteration: the discounted VI policy (S,) and its values (its
-        ``discounted_value`` is the exact value of that greedy policy).
+    discounted_value_iteration: the discounted optimum's greedy policy (S,) and its values
+        (its ``discounted_value`` is the exact value of that greedy policy).
     uniform: the uniformly random policy and its values.
     best_memoryless: the best stationary memoryless observation policy π(a|o) *found* and
         its exact values, or None (:func:`with_best_memoryless`).  There is no exact
@@ -251,7 +257,8 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
 
     * ``value_iteration(model, horizon)``: max T·J_T and its (T, S) policy;
     * ``survival_dp(model, horizon)``: max log P(Ā_T) and its (T, S) policy;
-    * ``value_iteration(model, discount=γ, tol=tol)``: the discounted optimum and its (S,) policy;
+    * ``discounted_optimum(model, γ, tol=tol)``: the discounted optimum (modified policy
+      iteration, certified to ``tol`` by its Bellman residual) and its greedy (S,) policy;
     * the uniform random policy;
     * optionally a memoryless observation policy found by the caller (see
       :func:`with_best_memoryless`; not an optimum: a lower bound on the class's).
@@ -294,7 +301,7 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
                                                                       "best_memoryless")
     vi = value_iteration(model, horizon)
     dp = survival_dp(model, horizon)
-    vd = value_iteration(model, discount=gamma, tol=tol)
+    vd = discounted_optimum(model, gamma, tol=tol)
     return GroundTruth(
         horizon=horizon, discount=gamma, n_states=model.n_states, n_actions=model.n_actions,
         n_observations=model.n_observations,
