@@ -313,7 +313,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
     * ``"modified_policy_iteration"`` (default; Puterman §6.5): from V = 0, repeat: TV and a;
       stop if ‖TV − V‖ ≤ tol·(1 − γ); else V ← TV, then ``sweeps`` partial evaluations
       V ← r_a + γP_aV on the rows s·A + a(s) alone (selected again only when a changes: a
-      quarter of the matrix on four actions). The paper grid (γ = 0.95): about 400 cheap
+      1/A of the matrix). The paper grid (γ = 0.95): about 400 cheap
       sweeps and 22 backups instead of 400 backups, ~4x faster.
     * ``"policy_iteration"`` (Howard): V ← the solution of (I − γP_a)V = r_a (BiCGSTAB on P_a,
       warm-started), then TV and a; fewer, dearer iterations (measured slower on the grid).

@@ -25,6 +25,9 @@ from survival_em.core.policy import (
 from survival_em.mdp.discounted import (
     DEFAULT_DISCOUNT,
     _check_discount,
+    _chosen,
+    _selected_rows,
+    _state_actions,
     discounted_optimum,
     discounted_value,
 )
@@ -151,9 +154,24 @@ class GroundTruth(NamedTuple):
                                           "sum over"))
 
 
+def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
+    """``evaluate(model, policy, horizon)``; a stationary deterministic state policy a(s) is
+    evaluated on its own chain (one action, the rows s·A + a(s) and p(s, a(s)) of the model's
+    arrays): the same recursion without the A − 1 terms of weight 0, so 1/A of the matrix a
+    step (the sums of (S,) terms group differently: equal to rounding, ~1e-16 relative)."""
+    actions = _state_actions(model, policy)
+    if actions is None or policy.time_varying or model.n_actions == 1:
+        return evaluate(model, policy, horizon)
+    survival = model.survival
+    chain = SurvivalModel(_selected_rows(model, actions),
+                          _chosen(model, survival, actions) if survival.ndim == 2 else survival,
+                          model.initial)
+    return evaluate(chain, np.zeros(model.n_states, dtype=np.int8), horizon)
+
+
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,
-               guess: np.ndarray | None = None) -> Reference:
-    ev = evaluate(model, policy, horizon)
+               guess: np.ndarray | None = None, own_chain: bool = False) -> Reference:
+    ev = _evaluate(model, policy, horizon) if own_chain else evaluate(model, policy, horizon)
     dv = discounted_value(model, policy, gamma, horizon=horizon if policy.time_varying else None,
                           tol=tol, guess=guess)
     return Reference(policy, ev.expected_log_reward, ev.log_survival,
@@ -312,7 +330,7 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         value_iteration=_reference(model, vi.policy, horizon, gamma, tol),
         survival_dp=_reference(model, dp.policy, horizon, gamma, tol),
         discounted_value_iteration=_reference(model, vd.policy, horizon, gamma, tol,
-                                              guess=vd.state_values),
+                                              guess=vd.state_values, own_chain=True),
         uniform=_reference(model, uniform_policy(model), horizon, gamma, tol),
         best_memoryless=None if memoryless is None else _reference(model, memoryless, horizon,
                                                                    gamma, tol),
