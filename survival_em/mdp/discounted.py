@@ -5,8 +5,10 @@
 solved directly (SuperLU) for small models and by BiCGSTAB with iterative refinement for
 large ones (matrix-free: each product is one threaded pass over the model's matrix, P_π is
 not built), with an a-posteriori error bound ‖r_π − (I − γP_π)V‖_∞ / (1 − γρ); or the sum
-truncated at a horizon T by backward induction (:func:`discounted_value`). The paper's
-agent optimises this return with γ = 0.95 (:data:`DEFAULT_DISCOUNT`).
+truncated at a horizon T by backward induction (:func:`discounted_value`); a deterministic
+policy reads only its rows s·A + a(s). The optimum max_π V_π by modified policy iteration,
+certified by its Bellman residual (:func:`discounted_optimum`). The paper's agent optimises
+this return with γ = 0.95 (:data:`DEFAULT_DISCOUNT`).
 """
 
 from __future__ import annotations

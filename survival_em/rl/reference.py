@@ -25,8 +25,6 @@ from survival_em.core.policy import (
 from survival_em.mdp.discounted import (
     DEFAULT_DISCOUNT,
     _check_discount,
-    _chosen,
-    _selected_rows,
     _state_actions,
     discounted_optimum,
     discounted_value,
@@ -155,23 +153,43 @@ class GroundTruth(NamedTuple):
 
 
 def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
-    """``evaluate(model, policy, horizon)``; a stationary deterministic state policy a(s) is
-    evaluated on its own chain (one action, the rows s·A + a(s) and p(s, a(s)) of the model's
-    arrays): the same recursion without the A − 1 terms of weight 0, so 1/A of the matrix a
-    step (the sums of (S,) terms group differently: equal to rounding, ~1e-16 relative)."""
+    """``evaluate(model, policy, horizon)``; a deterministic state policy aₜ(s) is evaluated on
+    the sub-model of the actions it uses: at each s its K(s) distinct actions (sorted, padded
+    to K = max K(s) by repeating one), the rows s·A + a of the model's own matrix and p(s, a),
+    the actions renumbered. The same recursion without terms of weight 0 (unused actions), so
+    K/A of the matrix a step (K = 1 for a stationary policy); the (S, K) sums group
+    differently from the (S, A) ones: equal to rounding, ~1e-16 relative."""
     actions = _state_actions(model, policy)
-    if actions is None or policy.time_varying or model.n_actions == 1:
+    if actions is None:
         return evaluate(model, policy, horizon)
+    n_s, n_a = model.n_states, model.n_actions
+    table = actions.reshape(-1, n_s)
+    used = np.zeros((n_s, n_a), dtype=bool)
+    for a in range(n_a):
+        used[:, a] = (table == a).any(axis=0)
+    width = int(used.sum(axis=1).max())
+    if width == n_a:
+        return evaluate(model, policy, horizon)
+    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # used actions first, sorted
+    counts = used.sum(axis=1)
+    pad = np.arange(width)[None, :] >= counts[:, None]
+    order[pad] = np.broadcast_to(order[:, :1], order.shape)[pad]  # repeat a used action
+    rows = (np.arange(n_s)[:, None] * n_a + order).reshape(-1)
     survival = model.survival
-    chain = SurvivalModel(_selected_rows(model, actions),
-                          _chosen(model, survival, actions) if survival.ndim == 2 else survival,
-                          model.initial)
-    return evaluate(chain, np.zeros(model.n_states, dtype=np.int8), horizon)
+    sub = SurvivalModel(model.transition_matrix[rows],
+                        np.take_along_axis(survival, order, axis=1) if survival.ndim == 2
+                        else survival, model.initial)
+    # renumber: aₜ(s) -> its position k in order[s] (the first, so never a padded copy)
+    rank = np.zeros((n_s, n_a), dtype=np.intp)
+    for k in range(width - 1, -1, -1):
+        rank[np.arange(n_s), order[:, k]] = k
+    renumbered = np.take_along_axis(rank, table.T.astype(np.intp), axis=1).T
+    return evaluate(sub, renumbered.reshape(actions.shape), horizon)
 
 
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,
-               guess: np.ndarray | None = None, own_chain: bool = False) -> Reference:
-    ev = _evaluate(model, policy, horizon) if own_chain else evaluate(model, policy, horizon)
+               guess: np.ndarray | None = None, own_actions: bool = False) -> Reference:
+    ev = _evaluate(model, policy, horizon) if own_actions else evaluate(model, policy, horizon)
     dv = discounted_value(model, policy, gamma, horizon=horizon if policy.time_varying else None,
                           tol=tol, guess=guess)
     return Reference(policy, ev.expected_log_reward, ev.log_survival,
@@ -327,10 +345,10 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         max_discounted_value=vd.value, max_discounted_error_bound=vd.error_bound,
         state_values=vi.state_values, state_log_survival=dp.state_log_survival,
         discounted_state_values=vd.state_values,
-        value_iteration=_reference(model, vi.policy, horizon, gamma, tol),
-        survival_dp=_reference(model, dp.policy, horizon, gamma, tol),
+        value_iteration=_reference(model, vi.policy, horizon, gamma, tol, own_actions=True),
+        survival_dp=_reference(model, dp.policy, horizon, gamma, tol, own_actions=True),
         discounted_value_iteration=_reference(model, vd.policy, horizon, gamma, tol,
-                                              guess=vd.state_values, own_chain=True),
+                                              guess=vd.state_values, own_actions=True),
         uniform=_reference(model, uniform_policy(model), horizon, gamma, tol),
         best_memoryless=None if memoryless is None else _reference(model, memoryless, horizon,
                                                                    gamma, tol),

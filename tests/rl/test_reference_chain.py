@@ -9,6 +9,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from survival_em.core.model import SurvivalModel
+from survival_em.core.policy import deterministic_policy
 from survival_em.mdp.discounted import discounted_value
 from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import value_iteration
@@ -50,13 +51,36 @@ def test_the_greedy_reference_is_evaluate_of_its_policy(make):
     assert abs(ref.discounted_value - dv.value) <= ref.discounted_error_bound + dv.error_bound
 
 
-def test_other_policies_are_evaluated_on_the_model_itself():
-    """A stochastic or time-varying policy goes to ``evaluate`` unchanged (bit for bit)."""
+def test_the_planners_references_are_evaluate_of_their_policies():
     model = random_model(4, 10, 3, 4)
     gt = ground_truth(model, 15, 0.9)
-    for ref in (gt.uniform, gt.value_iteration, gt.survival_dp):
-        ev = _evaluate(model, ref.policy, 15)
-        direct = evaluate(model, ref.policy, 15)
-        assert (ev.log_survival, ev.expected_log_reward) == (direct.log_survival,
-                                                             direct.expected_log_reward)
-        assert_array_equal(ref.survival_curve, ev.survival_curve)
+    for ref in (gt.value_iteration, gt.survival_dp):
+        ev = evaluate(model, ref.policy, 15)
+        assert_allclose(ref.log_survival_curve, ev.log_survival_curve, rtol=1e-13, atol=0)
+        assert ref.expected_log_reward == pytest.approx(ev.expected_log_reward, rel=1e-13)
+    direct = evaluate(model, gt.uniform.policy, 15)  # a stochastic policy: evaluate itself
+    assert_array_equal(gt.uniform.log_survival_curve, direct.log_survival_curve)
+    assert gt.uniform.expected_log_reward == direct.expected_log_reward
+
+
+@pytest.mark.parametrize("width", [1, 2, 3, 4])
+@pytest.mark.parametrize("seed", range(3))
+def test_a_deterministic_policy_on_the_actions_it_uses(seed, width):
+    """Time-varying aₜ(s) drawn from ``width`` of the 4 actions per state (different subsets
+    per state, so the sub-model pads some states), against ``evaluate`` on the whole model."""
+    model = _sure_death(seed) if seed == 2 else random_model(seed, 12, 4, 3,
+                                                               survival_per_action=seed == 1)
+    n_a = model.n_actions
+    rng = np.random.default_rng(seed)
+    horizon = 25
+    allowed = np.array([rng.permutation(n_a)[:rng.integers(1, width + 1)] for _ in range(12)],
+                       dtype=object)
+    actions = np.array([[rng.choice(allowed[s]) for s in range(12)] for _ in range(horizon)])
+    policy = deterministic_policy(model, actions)
+    for pol in (policy, deterministic_policy(model, actions[0])):
+        ev, direct = _evaluate(model, pol, horizon), evaluate(model, pol, horizon)
+        assert_allclose(ev.log_survival_curve, direct.log_survival_curve, rtol=1e-13, atol=0)
+        assert_array_equal(np.isneginf(ev.log_survival_curve),
+                           np.isneginf(direct.log_survival_curve))
+        assert ev.expected_log_reward == pytest.approx(direct.expected_log_reward, rel=1e-13)
+        assert ev.median_lifetime == direct.median_lifetime
