@@ -41,8 +41,8 @@ def test_the_greedy_reference_is_evaluate_of_its_policy(make):
     assert ref.median_lifetime == ev.median_lifetime
     vi = value_iteration(model, discount=gamma, tol=1e-10)
     assert gt.max_discounted_error_bound <= 1e-10
-    gap = np.max(np.abs(gt.discounted_state_values - vi.state_values), initial=0.0,
-                 where=np.isfinite(vi.state_values))
+    finite = np.isfinite(vi.state_values)
+    gap = np.max(np.abs(gt.discounted_state_values[finite] - vi.state_values[finite]), initial=0.0)
     assert gap <= gt.max_discounted_error_bound + vi.error_bound + 1e-13
     assert_array_equal(np.isneginf(gt.discounted_state_values), np.isneginf(vi.state_values))
     if np.isneginf(model.reward).any():
