@@ -22,7 +22,13 @@ from survival_em.core.policy import (
     observation_policy,
     uniform_policy,
 )
-from survival_em.mdp.discounted import DEFAULT_DISCOUNT, _check_discount, discounted_value
+from survival_em.mdp.discounted import (
+    DEFAULT_DISCOUNT,
+    _check_discount,
+    _state_actions,
+    discounted_optimum,
+    discounted_value,
+)
 from survival_em.mdp.inference import _check_horizon, evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
 
@@ -82,15 +88,16 @@ class GroundTruth(NamedTuple):
     n_states, n_actions, n_observations: the model's sizes (checked when reused).
     max_expected_log_reward: max_π T·J_T(π) (finite-horizon value iteration).
     max_log_survival: max_π log P(Ā_T | π) (the survival DP).
-    max_discounted_value: max_π E_π[Σ_{t≥0} γᵗ log p] (discounted value iteration).
-    max_discounted_error_bound: its error bound (value iteration's ``error_bound``).
+    max_discounted_value: max_π E_π[Σ_{t≥0} γᵗ log p] (:func:`~survival_em.mdp.discounted.
+        discounted_optimum`: modified policy iteration, certified by its Bellman residual).
+    max_discounted_error_bound: its error bound ‖TV − V‖_∞ / (1 − γ) ≤ ``tol``.
     state_values: V₀(s) = max_π E_π[Σ_{t<T} log p | s₀ = s] (finite-horizon VI), shape (S,).
     state_log_survival: max_π log P(A₁ = … = A_T = 1 | s₀ = s) (survival DP), shape (S,).
     discounted_state_values: V*(s), the discounted optimum per state, shape (S,).
     value_iteration: the finite-horizon VI policy (T, S) and its values.
     survival_dp: the survival-DP policy (T, S) and its values.
-    discounted_value_iteration: the discounted VI policy (S,) and its values (its
-        ``discounted_value`` is the exact value of that greedy policy).
+    discounted_value_iteration: the discounted optimum's greedy policy (S,) and its values
+        (its ``discounted_value`` is the exact value of that greedy policy).
     uniform: the uniformly random policy and its values.
     best_memoryless: the best stationary memoryless observation policy π(a|o) *found* and
         its exact values, or None (:func:`with_best_memoryless`).  There is no exact
@@ -149,9 +156,44 @@ class GroundTruth(NamedTuple):
                                           "sum over"))
 
 
+def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
+    """``evaluate(model, policy, horizon)``; a deterministic state policy aₜ(s) is evaluated on
+    the sub-model of the actions it uses: at each s its K(s) distinct actions (sorted, padded
+    to K = max K(s) by repeating one), the rows s·A + a of the model's own matrix and p(s, a),
+    the actions renumbered. The same recursion without terms of weight 0 (unused actions), so
+    K/A of the matrix a step (K = 1 for a stationary policy); the (S, K) sums group
+    differently from the (S, A) ones: equal to rounding, ~1e-16 relative."""
+    actions = _state_actions(model, policy)
+    if actions is None:
+        return evaluate(model, policy, horizon)
+    n_s, n_a = model.n_states, model.n_actions
+    table = actions.reshape(-1, n_s)
+    used = np.zeros((n_s, n_a), dtype=bool)
+    for a in range(n_a):
+        used[:, a] = (table == a).any(axis=0)
+    width = int(used.sum(axis=1).max())
+    if width == n_a:
+        return evaluate(model, policy, horizon)
+    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # used actions first, sorted
+    counts = used.sum(axis=1)
+    pad = np.arange(width)[None, :] >= counts[:, None]
+    order[pad] = np.broadcast_to(order[:, :1], order.shape)[pad]  # repeat a used action
+    rows = (np.arange(n_s)[:, None] * n_a + order).reshape(-1)
+    survival = model.survival
+    sub = SurvivalModel(model.transition_matrix[rows],
+                        np.take_along_axis(survival, order, axis=1) if survival.ndim == 2
+                        else survival, model.initial)
+    # renumber: aₜ(s) -> its position k in order[s] (the first, so never a padded copy)
+    rank = np.zeros((n_s, n_a), dtype=np.intp)
+    for k in range(width - 1, -1, -1):
+        rank[np.arange(n_s), order[:, k]] = k
+    renumbered = np.take_along_axis(rank, table.T.astype(np.intp), axis=1).T
+    return evaluate(sub, renumbered.reshape(actions.shape), horizon)
+
+
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,
-               guess: np.ndarray | None = None) -> Reference:
-    ev = evaluate(model, policy, horizon)
+               guess: np.ndarray | None = None, own_actions: bool = False) -> Reference:
+    ev = _evaluate(model, policy, horizon) if own_actions else evaluate(model, policy, horizon)
     dv = discounted_value(model, policy, gamma, horizon=horizon if policy.time_varying else None,
                           tol=tol, guess=guess)
     return Reference(policy, ev.expected_log_reward, ev.log_survival,
@@ -264,18 +306,25 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
 
     * ``value_iteration(model, horizon)``: max T·J_T and its (T, S) policy;
     * ``survival_dp(model, horizon)``: max log P(Ā_T) and its (T, S) policy;
-    * ``value_iteration(model, discount=γ, tol=tol)``: the discounted optimum and its (S,) policy;
+    * ``discounted_optimum(model, γ, tol=tol)``: the discounted optimum (modified policy
+      iteration, certified to ``tol`` by its Bellman residual) and its greedy (S,) policy;
     * the uniform random policy;
     * optionally a memoryless observation policy found by the caller (see
       :func:`with_best_memoryless`; not an optimum: a lower bound on the class's).
 
     Each policy is evaluated exactly (:func:`~survival_em.mdp.inference.evaluate` and
-    :func:`discounted_value`).  Cost on the default paper grid: 2T backward sweeps,
-    about 400 discounted sweeps (γ = 0.95), four forward passes of T steps, two
-    finite discounted sums and two sparse solves.  Measured (``benchmarks/bench_scoring.py``,
-    a 2-CPU machine shared with other jobs, load 4–6): about 70 CPU s (110–130 s wall) at
-    T = 100 and 220 CPU s (230–310 s wall) at T = 500, peak resident memory about 1 GiB
-    (model included).
+    :func:`discounted_value`; a deterministic policy on the sub-model of the actions it uses,
+    the same sums without the terms of weight 0).  Cost on the default paper grid: 2T backward
+    sweeps, the discounted optimum (22 hard backups and ~650 sweeps over 1/A of the matrix),
+    four forward passes of T steps (over 1, ≤ 3 and ≤ 4 of the A = 5 actions for the greedy,
+    VI and DP policies), two finite discounted sums and one sparse solve (the uniform policy).
+    Measured at T = 300 (``benchmarks/bench_groundtruth.py``, a 2-CPU machine shared with
+    other jobs, load 7–13, so CPU seconds): the parts take 160 CPU s (370 s wall) against 275
+    CPU s (626 s wall) before (the discounted optimum 3.9 against 15.2 CPU s for 400 value
+    iteration sweeps; the greedy, VI and DP policies' evaluations 7.8, 23.4 and 34.2 against
+    52–58 CPU s each); the rest is unchanged: survival DP 28, VI 10, the uniform policy's
+    evaluation 20 and discounted solve 19, the two finite sums 14 CPU s.  Peak resident memory
+    about 1 GiB (model included; a sub-model adds up to (A − 1)/A of the matrix while used).
 
     Parameters
     ----------
@@ -307,7 +356,7 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
                                                                       "best_memoryless")
     vi = value_iteration(model, horizon)
     dp = survival_dp(model, horizon)
-    vd = value_iteration(model, discount=gamma, tol=tol)
+    vd = discounted_optimum(model, gamma, tol=tol)
     return GroundTruth(
         horizon=horizon, discount=gamma, n_states=model.n_states, n_actions=model.n_actions,
         n_observations=model.n_observations,
@@ -315,10 +364,10 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         max_discounted_value=vd.value, max_discounted_error_bound=vd.error_bound,
         state_values=vi.state_values, state_log_survival=dp.state_log_survival,
         discounted_state_values=vd.state_values,
-        value_iteration=_reference(model, vi.policy, horizon, gamma, tol),
-        survival_dp=_reference(model, dp.policy, horizon, gamma, tol),
+        value_iteration=_reference(model, vi.policy, horizon, gamma, tol, own_actions=True),
+        survival_dp=_reference(model, dp.policy, horizon, gamma, tol, own_actions=True),
         discounted_value_iteration=_reference(model, vd.policy, horizon, gamma, tol,
-                                              guess=vd.state_values),
+                                              guess=vd.state_values, own_actions=True),
         uniform=_reference(model, uniform_policy(model), horizon, gamma, tol),
         best_memoryless=None if memoryless is None else _reference(model, memoryless, horizon,
                                                                    gamma, tol),
