@@ -43,6 +43,7 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
     codebook,
     matrix_operands,
     row_excess,
+    row_excess_operand,
     survival_table,
     use_codebook,
 )
@@ -148,7 +149,7 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
     indptr, idx, data = matrix_operands(model)
     reward = model.reward.reshape(-1)
-    c = _NO_CORR if corr is None else corr
+    c = _NO_CORR if corr is None else row_excess_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
         indptr, idx, data, z, reward, float(discount), c, float(offset), corr is not None,
         n_a, lo, hi, v, arg))
@@ -221,7 +222,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
-        zb, x3, topb, _NO_CORR if corr is None else corr, float(offsets[0]),
+        zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),
         float(offsets[1]), corr is not None, reward, survival_table(model), *args, v, out_b,
         out_j))
     if record is None:

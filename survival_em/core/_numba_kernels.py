@@ -115,7 +115,7 @@ def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr,
             if discount != 1.0:
                 y *= discount
             if has_corr:
-                y += offset * corr[row]
+                y += offset * _val(corr, row)
             q = y + reward[row]
             if a == 0 or q > best:
                 best = q
@@ -153,7 +153,7 @@ def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record
             if record:
                 y0, yb[a], pj[a] = _dot3(indptr, indices, data, x3, row)
                 if has_corr:
-                    pj[a] += off_j * corr[row]
+                    pj[a] += off_j * _val(corr, row)
             else:
                 y0 = _dot(indptr, indices, data, scaled if log_space else z, row)
             if log_space:
@@ -161,7 +161,7 @@ def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record
             else:
                 psi = y0
                 if has_corr:
-                    psi += off_v * corr[row]
+                    psi += off_v * _val(corr, row)
             xa = (psi + reward[row]) + log_prior[row]
             x[a] = xa
             if xa > m:

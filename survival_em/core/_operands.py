@@ -3,7 +3,9 @@
 * :func:`codebook` / :func:`matrix_operands`: the (S·A, S) matrix or its transpose as the kernels walk
   it: ``indptr``, the column indices as an unsigned view, and the coefficients either as
   stored or as one- or two-byte codes into a table of the distinct values (bitwise the same);
-* :func:`row_excess`: δ = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded;
+* :func:`row_excess`: δ = Σ_{s'} P(s'|s,a) − 1 of the stored rows, correctly rounded (and
+  :func:`row_excess_operand`, the same through a codebook: the paper grid's 981,720 rows
+  have 4 distinct δ, so a step reads 1 byte per row for it instead of 8);
 * :func:`survival_table`: P(A = 1 | s, a) as one (S·A,) array.
 """
 
@@ -14,7 +16,8 @@ import weakref
 
 import numpy as np
 
-__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "row_excess", "survival_table"]
+__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "row_excess", "row_excess_operand",
+           "survival_table"]
 
 #: Matrices with at most this many distinct coefficients are read through a codebook.
 CODEBOOK_MAX = 65536
@@ -116,3 +119,19 @@ def survival_table(model) -> np.ndarray:
                                dtype=np.float64).reshape(-1)
     _SURVIVAL[model] = out
     return out
+
+
+_EXCESS_OPERAND: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def row_excess_operand(model):
+    """:func:`row_excess` as the numba kernels read it: its codebook when it has one (and the
+    codebook is in use), else the array. Not None: call it only when the excess is."""
+    excess = row_excess(model)
+    if not _USE_CODEBOOK:
+        return excess
+    try:
+        book = _EXCESS_OPERAND[model]
+    except KeyError:
+        book = _EXCESS_OPERAND[model] = codebook(excess)
+    return excess if book is None else book
