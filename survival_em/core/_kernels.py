@@ -49,7 +49,7 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
 )
 
 __all__ = ["backend", "use_backend", "use_codebook", "codebook", "CODEBOOK_MAX", "hard_backup",
-           "log_hard_backup", "em_backup", "forward_step", "HAVE_NUMBA", "BackendError"]
+           "log_hard_backup", "em_backup", "forward_step", "matvec", "HAVE_NUMBA", "BackendError"]
 
 EXACT_BELOW = _sparse._EXACT_BELOW
 
@@ -97,7 +97,13 @@ def use_backend(name: str):
 # numba kernels (compiled on first use, cached on disk)
 # ---------------------------------------------------------------------------------------
 if HAVE_NUMBA:
-    from survival_em.core._numba_kernels import _nb_em, _nb_forward, _nb_hard, _nb_log_hard
+    from survival_em.core._numba_kernels import (
+        _nb_em,
+        _nb_forward,
+        _nb_hard,
+        _nb_log_hard,
+        _nb_matvec,
+    )
 
 
 def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
@@ -313,3 +319,17 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
     lw = log_w.reshape(-1)
     _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, x2, lw, top, lo, hi, d, lf))
     return d, lf
+
+
+def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:
+    """``P x`` (``"backward"``: (S·A,) from x (S,)) or ``Pᵀ x`` (``"forward"``: (S,) from x
+    (S·A,)), bitwise scipy's product (each row summed from 0 in storage order); numba reads the
+    matrix through its codebook. Other shapes and dtypes, and the numpy backend, take scipy."""
+    op = model._backward_op if which == "backward" else model._forward_op
+    if (_BACKEND == "numpy" or x.ndim != 1 or x.dtype != np.float64
+            or not x.flags.c_contiguous):
+        return _sparse.matvec(op, x)
+    out = np.empty(op.matrix.shape[0])
+    indptr, idx, data = matrix_operands(model, which)
+    _run(op, 1, lambda lo, hi: _nb_matvec(indptr, idx, data, x, lo, hi, out))
+    return out

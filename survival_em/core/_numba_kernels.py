@@ -238,3 +238,11 @@ def _nb_forward(indptr, indices, data, x2, log_w, top, r0, r1, out_d, out_lf):
             k += _ONE
         out_d[i] = acc
         out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
+
+
+@_jit
+def _nb_matvec(indptr, indices, data, x, r0, r1, out):
+    """``out[i] = Σ_k data·x[indices]`` over the rows r0..r1: scipy's csr_matvec, the same sums
+    in the same order (from 0.0, in storage order), read through the codebook."""
+    for i in range(r0, r1):
+        out[i] = _dot(indptr, indices, data, x, i)

@@ -203,3 +203,16 @@ def test_environment_variable_selects_the_backend(value, expected):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert expected in (out.stdout if out.returncode == 0 else out.stderr)
     assert (out.returncode == 0) == (expected != "BackendError")
+
+
+@settings(max_examples=40)
+@given(models(max_states=6, max_actions=4, observed=True, zeros=None), st.integers(0, 2**32 - 1),
+       st.booleans())
+def test_matvec_is_scipys_product_bit_for_bit(model, seed, codebook):
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal(model.n_states)
+    w = rng.random(model.n_states * model.n_actions)
+    with _kernels.use_backend("numba"), _kernels.use_codebook(codebook):
+        back, fwd = _kernels.matvec(model, x), _kernels.matvec(model, w, "forward")
+    assert_array_equal(back, model.transition_matrix @ x)
+    assert_array_equal(fwd, model.transition_matrix.T.tocsr() @ w)
