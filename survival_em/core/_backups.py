@@ -92,11 +92,8 @@ def max_actions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def expected_next(model: SurvivalModel, v_tp1: np.ndarray) -> np.ndarray:
-    """``Σ_{s'} P(s'|s,a) v(s')`` as an ``(S, A)`` array (no reward); the numba product when
-    that backend is on (bitwise the same sums)."""
-    from survival_em.core import _kernels
-
-    return _kernels.matvec(model, v_tp1).reshape(model.n_states, model.n_actions)
+    """``Σ_{s'} P(s'|s,a) v(s')`` as an ``(S, A)`` array (no reward)."""
+    return _sparse.matvec(model._backward_op, v_tp1).reshape(model.n_states, model.n_actions)
 
 
 def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
@@ -108,10 +105,8 @@ def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
 
 
 def push_forward(model: SurvivalModel, weights: np.ndarray) -> np.ndarray:
-    """``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` for ``weights`` of shape ``(S, A)`` (numba when on)."""
-    from survival_em.core import _kernels
-
-    return _kernels.matvec(model, weights.reshape(-1), "forward")
+    """``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` for ``weights`` of shape ``(S, A)``."""
+    return _sparse.matvec(model._forward_op, weights.reshape(-1))
 
 
 def log_push_forward(model: SurvivalModel, log_weights: np.ndarray, top: float | None = None,

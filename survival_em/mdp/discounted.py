@@ -21,7 +21,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from survival_em.core import _backups as bk
 from survival_em.core import _kernels
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
@@ -78,6 +77,13 @@ class DiscountedValue(NamedTuple):
         return fields_table(self, title=f"DiscountedValue ({kind})")
 
 
+def _expected_next(model: SurvivalModel, v: np.ndarray) -> np.ndarray:
+    """``P v`` as (S, A): the numba product through the codebook when numba is on (bitwise
+    scipy's sums, :func:`survival_em.core._kernels.matvec`)."""
+    return _kernels.matvec(model, np.ascontiguousarray(v, dtype=np.float64)).reshape(
+        model.n_states, model.n_actions)
+
+
 def _check_discount(discount) -> float:
     if isinstance(discount, bool) or not isinstance(discount, Real) or not 0 < discount < 1:
         raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")
@@ -131,14 +137,14 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
             elif not same:
                 selected = None
             y = (selected @ v if selected is not None
-                 else _chosen(model, bk.expected_next(model, v), a_t))
+                 else _chosen(model, _expected_next(model, v), a_t))
             y *= gamma
             y += _chosen(model, model.reward, a_t)
             v = y
             continue
         if pol.time_varying or cached is None:
             cached = state_policy_at(model, pol, t)
-        q = bk.expected_next(model, v)
+        q = _expected_next(model, v)
         q *= gamma
         q += model.reward
         v = np.einsum("sa,sa->s", cached, q)
@@ -165,7 +171,7 @@ def _operator(model: SurvivalModel, probs: np.ndarray, gamma: float) -> spla.Lin
 
     def apply(v):
         v = np.asarray(v, dtype=np.float64).reshape(-1)
-        out = np.einsum("sa,sa->s", probs, bk.expected_next(model, np.ascontiguousarray(v)))
+        out = np.einsum("sa,sa->s", probs, _expected_next(model, v))
         out *= -gamma
         out += v
         return out

@@ -206,7 +206,8 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
     live = (~unweighted | (weights > 0)).reshape(-1)
     n_live = int(np.count_nonzero(live))
     if n_live > _SUPPORT_SHARE * live.size:
-        return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+        return (_kernels.matvec(model, weights.reshape(-1), "forward"),
+                bk.log_push_forward(model, log_w, top, scaled))
     rows = np.flatnonzero(live)
     sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
     return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
