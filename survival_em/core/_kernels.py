@@ -51,7 +51,6 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
 __all__ = ["backend", "use_backend", "use_codebook", "codebook", "CODEBOOK_MAX", "hard_backup",
            "log_hard_backup", "em_backup", "forward_step", "matvec", "HAVE_NUMBA", "BackendError"]
 
-EXACT_BELOW = _sparse._EXACT_BELOW
 
 
 class BackendError(ValueError):
