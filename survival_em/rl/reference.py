@@ -325,8 +325,8 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     52–58 CPU s each); the rest is unchanged: survival DP 28, VI 10, the uniform policy's
     evaluation 20 and discounted solve 19, the two finite sums 14 CPU s.  Peak resident memory
     about 1 GiB (model included; a sub-model adds up to (A − 1)/A of the matrix while used).
-    With the codebook kernels merged, the whole call at T = 300 takes 84 s wall, 115 CPU s on
-    the idle machine (load ~1.5).
+    With the codebook kernels merged, the whole call at T = 300 takes 69–84 s wall, 95–115 CPU s
+    on the idle machine (two runs, load ~1.5–1.7).
 
     Parameters
     ----------
