@@ -60,21 +60,24 @@ def use_codebook(flag: bool):
         _USE_CODEBOOK = old
 
 
-def matrix_operands(model, which: str = "backward", codes: bool = True):
-    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
-    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
-    one and ``codes`` is true."""
-    op = model._backward_op if which == "backward" else model._forward_op
-    m = op.matrix
-    idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
-    if not (_USE_CODEBOOK and codes):
-        return m.indptr, idx, m.data
+def _book(model, key: str, data: np.ndarray):
+    """The codebook of ``data`` under ``key`` in the model's cache (None: no codebook)."""
     cache = _VALUES.get(model)
     if cache is None:
         cache = _VALUES.setdefault(model, {})
-    if which not in cache:
-        cache[which] = codebook(m.data)
-    book = cache[which]
+    if key not in cache:
+        cache[key] = codebook(data)
+    return cache[key]
+
+
+def matrix_operands(model, which: str = "backward"):
+    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
+    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
+    one and the codebook is in use."""
+    op = model._backward_op if which == "backward" else model._forward_op
+    m = op.matrix
+    idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
+    book = _book(model, which, m.data) if _USE_CODEBOOK else None
     return m.indptr, idx, (m.data if book is None else book)
 
 
@@ -121,17 +124,9 @@ def survival_table(model) -> np.ndarray:
     return out
 
 
-_EXCESS_OPERAND: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def row_excess_operand(model):
     """:func:`row_excess` as the numba kernels read it: its codebook when it has one (and the
     codebook is in use), else the array. Not None: call it only when the excess is."""
     excess = row_excess(model)
-    if not _USE_CODEBOOK:
-        return excess
-    try:
-        book = _EXCESS_OPERAND[model]
-    except KeyError:
-        book = _EXCESS_OPERAND[model] = codebook(excess)
+    book = _book(model, "excess", excess) if _USE_CODEBOOK else None
     return excess if book is None else book

@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from survival_em.core import _sparse
+from survival_em.core._kernels import _ranges, _run  # the row blocks, on the package's pool
 from survival_em.core._operands import matrix_operands
 from survival_em.core.model import SurvivalModel
 
@@ -135,20 +136,6 @@ if HAVE_NUMBA:
             beta_out[s] = tot
 
 
-def _run(ranges, fn) -> None:
-    """``fn(lo, hi)`` for each range, on the package's thread pool when there are several."""
-    if len(ranges) == 1:
-        fn(*ranges[0])
-        return
-    pool = _sparse._pool()
-    for f in [pool.submit(fn, lo, hi) for lo, hi in ranges]:
-        f.result()
-
-
-def _ranges(starts) -> list:
-    return [(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
-
-
 def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.ndarray,
                  dsum: np.ndarray, backend: str) -> None:
     """``out = Σ_{s,a} P(·|s,a) d(s) π(s,a)`` and ``dsum += out`` (``backend``: "numba" or
@@ -157,17 +144,16 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
         out[:] = _sparse.matvec(model._forward_op, (d[:, None] * pi_s).reshape(-1))
         dsum += out
         return
-    op = model._backward_op
     indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
-    ranges = [(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)]
+    ranges = _ranges(model._backward_op, n_actions)
     parts = np.empty((len(ranges), model.n_states))
 
     def fn(s0, s1):
-        k = next(b for b, r in enumerate(ranges) if r[0] == s0)
+        k = ranges.index((s0, s1))  # each row block scatters into its own buffer
         _forward_scatter(indptr, indices, data, d, pi_s, parts[k], s0, s1, n_actions)
 
-    _run(ranges, fn)
+    _run(model._backward_op, n_actions, fn)
     _sum_into(parts, out, dsum)
 
 
@@ -183,7 +169,6 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
             acc += d_t[:, None] * q
         u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
         return
-    op = model._backward_op
     indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
     has_u = u is not None
@@ -197,7 +182,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
         _backward_states(indptr, indices, data, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
                          want_acc, u_out, s0, s1, n_actions)
 
-    _run([(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)], fn)
+    _run(model._backward_op, n_actions, fn)
 
 
 def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: np.ndarray,
@@ -216,7 +201,6 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         acc += (weight * alpha_t)[:, None] * q
         beta_out[:] = np.einsum("sa,sa->s", pi_s, q)
         return
-    op = model._backward_op
     indptr, indices, data = matrix_operands(model)
     n_actions = model.n_actions
     has_beta = beta is not None
@@ -226,4 +210,4 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         _survival_backward_states(indptr, indices, data, beta_arg, has_beta, surv, pi_s, alpha_t,
                                   float(weight), acc, beta_out, s0, s1, n_actions)
 
-    _run([(r0 // n_actions, r1 // n_actions) for r0, r1 in _ranges(op.starts)], fn)
+    _run(model._backward_op, n_actions, fn)
