@@ -46,10 +46,12 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
     row_excess_operand,
     survival_table,
     use_codebook,
+    use_templates,
 )
 
-__all__ = ["backend", "use_backend", "use_codebook", "codebook", "CODEBOOK_MAX", "hard_backup",
-           "log_hard_backup", "em_backup", "forward_step", "matvec", "HAVE_NUMBA", "BackendError"]
+__all__ = ["backend", "use_backend", "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
+           "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec", "HAVE_NUMBA",
+           "BackendError"]
 
 
 
@@ -152,11 +154,11 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
 
         return max_actions(y.reshape(n_s, n_a) + model.reward)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = matrix_operands(model)
+    mat = matrix_operands(model)
     reward = model.reward.reshape(-1)
     c = _NO_CORR if corr is None else row_excess_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
-        indptr, idx, data, z, reward, float(discount), c, float(offset), corr is not None,
+        mat, z, reward, float(discount), c, float(offset), corr is not None,
         n_a, lo, hi, v, arg))
     return v, arg
 
@@ -173,10 +175,10 @@ def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return bk.max_actions(bk.log_q_values(model, z))
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
-    indptr, idx, data = matrix_operands(model)
+    mat = matrix_operands(model)
     reward = model.reward.reshape(-1)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
-        indptr, idx, data, scaled, z, top, reward, n_a, lo, hi, v, arg))
+        mat, scaled, z, top, reward, n_a, lo, hi, v, arg))
     return v, arg
 
 
@@ -222,11 +224,11 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         x3 = _NO_X3
         topb = 0.0
         out_b = out_j = v  # not written
-    indptr, idx, data = matrix_operands(model)
+    mat = matrix_operands(model)
     reward = model.reward.reshape(-1)
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
-        indptr, idx, data, n_a, lo, hi, log_space, z, scaled, top, record is not None,
+        mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),
         float(offsets[1]), corr is not None, reward, survival_table(model), *args, v, out_b,
         out_j))
@@ -312,11 +314,11 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
-    indptr, idx, data = matrix_operands(model, "forward")
+    mat = matrix_operands(model, "forward")
     x2 = np.empty((weights.size, 2))
     x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
     lw = log_w.reshape(-1)
-    _run(op, 1, lambda lo, hi: _nb_forward(indptr, idx, data, x2, lw, top, lo, hi, d, lf))
+    _run(op, 1, lambda lo, hi: _nb_forward(mat, x2, lw, top, lo, hi, d, lf))
     return d, lf
 
 
@@ -329,6 +331,7 @@ def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:
             or not x.flags.c_contiguous):
         return _sparse.matvec(op, x)
     out = np.empty(op.matrix.shape[0])
-    indptr, idx, data = matrix_operands(model, which)
-    _run(op, 1, lambda lo, hi: _nb_matvec(indptr, idx, data, x, lo, hi, out))
+    div = model.n_actions if which == "backward" else 1
+    mat = matrix_operands(model, which)
+    _run(op, div, lambda lo, hi: _nb_matvec(mat, x, div, lo, hi, out))
     return out

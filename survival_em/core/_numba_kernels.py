@@ -20,6 +20,7 @@ _jit = _numba.njit(nogil=True, cache=True)
 # steps around it (measured: the survival-DP step 6x, the E-step 2.6x on the grid).
 _inline = _numba.njit(nogil=True, cache=True, inline="always")
 _ONE = np.uint64(1)
+_ZERO = np.uint64(0)
 
 def _val(data, k):  # pragma: no cover - replaced by the overload below inside numba
     raise NotImplementedError
@@ -31,35 +32,88 @@ def _val_impl(data, k):
         return lambda data, k: data[k]
     return lambda data, k: data[1][data[0][k]]
 
+# The matrix a kernel walks, ``mat``, is one of two tuples (:func:`matrix_operands`):
+#   CSR        (indptr, indices, data): entry k of row i has column indices[k], value
+#              _val(data, k);
+#   templates  (tid, tptr, offsets, values, mul) (survival_em.core._templates): row i's
+#              entries are those of template tid[i]; column anchor·mul + offsets[k] (uint64,
+#              wrapping), value values[k].
+# A kernel takes a row's base once (_base(mat, anchor), the anchor being the row's state for
+# the (S·A, S) matrix and the row itself for its transpose) and then reads entry k with
+# _col(mat, base, k) and _coef(mat, k); numba compiles each form on its own.
+#
 # Row spans are walked with unsigned counters: with a signed one numba adds a
 # negative-index wrap-around test to every load, which halves the speed of the loop
 # (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
-@_inline
-def _span(indptr, row):
-    return np.uint64(indptr[row]), np.uint64(indptr[row + 1])
+
+def _span(mat, row):  # pragma: no cover - replaced by the overload below inside numba
+    raise NotImplementedError
+
+def _base(mat, anchor):  # pragma: no cover
+    raise NotImplementedError
+
+def _col(mat, base, k):  # pragma: no cover
+    raise NotImplementedError
+
+def _coef(mat, k):  # pragma: no cover
+    raise NotImplementedError
+
+def _is_csr(mat):
+    return mat.count == 3
+
+@_overload(_span, inline="always")
+def _span_impl(mat, row):
+    """The entries ``k, hi`` (uint64) of the row."""
+    if _is_csr(mat):
+        return lambda mat, row: (np.uint64(mat[0][row]), np.uint64(mat[0][row + 1]))
+
+    def span(mat, row):
+        t = mat[0][row]
+        return np.uint64(mat[1][t]), np.uint64(mat[1][t + 1])
+    return span
+
+@_overload(_base, inline="always")
+def _base_impl(mat, anchor):
+    if _is_csr(mat):
+        return lambda mat, anchor: _ZERO
+    return lambda mat, anchor: np.uint64(anchor) * np.uint64(mat[4])
+
+@_overload(_col, inline="always")
+def _col_impl(mat, base, k):
+    if _is_csr(mat):
+        return lambda mat, base, k: mat[1][k]
+    return lambda mat, base, k: base + mat[2][k]
+
+@_overload(_coef, inline="always")
+def _coef_impl(mat, k):
+    if _is_csr(mat):
+        return lambda mat, k: _val(mat[2], k)
+    return lambda mat, k: mat[3][k]
 
 @_inline
-def _dot(indptr, indices, data, x, row):
-    k, hi = _span(indptr, row)
+def _dot(mat, x, row, anchor):
+    k, hi = _span(mat, row)
+    base = _base(mat, anchor)
     acc = 0.0
     while k < hi:
-        acc += _val(data, k) * x[indices[k]]
+        acc += _coef(mat, k) * x[_col(mat, base, k)]
         k += _ONE
     return acc
 
 @_inline
-def _dot3(indptr, indices, data, x3, row):
+def _dot3(mat, x3, row, anchor):
     """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
     reads the three values of a column index from one cache line (three separate vectors
     of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
     order."""
-    k, hi = _span(indptr, row)
+    k, hi = _span(mat, row)
+    base = _base(mat, anchor)
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
     while k < hi:
-        p = _val(data, k)
-        j = indices[k]
+        p = _coef(mat, k)
+        j = _col(mat, base, k)
         a0 += p * x3[j, 0]
         a1 += p * x3[j, 1]
         a2 += p * x3[j, 2]
@@ -67,16 +121,17 @@ def _dot3(indptr, indices, data, x3, row):
     return a0, a1, a2
 
 @_inline
-def _exact_row(indptr, indices, data, log_x, row):
+def _exact_row(mat, log_x, row, anchor):
     # terms with log_x = −inf are skipped before the log of their coefficient: a row that
     # reaches only impossible states (common in a forward pass) costs no log at all
-    lo, hi = _span(indptr, row)
+    lo, hi = _span(mat, row)
+    base = _base(mat, anchor)
     top = -np.inf
     k = lo
     while k < hi:
-        lx = log_x[indices[k]]
+        lx = log_x[_col(mat, base, k)]
         if lx > -np.inf:
-            t = np.log(_val(data, k)) + lx
+            t = np.log(_coef(mat, k)) + lx
             if t > top:
                 top = t
         k += _ONE
@@ -85,33 +140,32 @@ def _exact_row(indptr, indices, data, log_x, row):
     acc = 0.0
     k = lo
     while k < hi:
-        lx = log_x[indices[k]]
+        lx = log_x[_col(mat, base, k)]
         if lx > -np.inf:
-            acc += np.exp(np.log(_val(data, k)) + lx - top)
+            acc += np.exp(np.log(_coef(mat, k)) + lx - top)
         k += _ONE
     return np.log(acc) + top
 
 @_inline
-def _log_of_sum(indptr, indices, data, y, log_x, top, row):
+def _log_of_sum(mat, y, log_x, top, row, anchor):
     """log y + top for the row's y = Σ P e^{log_x − top}, exactly when y is low."""
     if y >= EXACT_BELOW:
         return np.log(y) + top
-    return _exact_row(indptr, indices, data, log_x, row)
+    return _exact_row(mat, log_x, row, anchor)
 
 @_inline
-def _log_dot(indptr, indices, data, scaled, log_x, top, row):
-    return _log_of_sum(indptr, indices, data, _dot(indptr, indices, data, scaled, row),
-                       log_x, top, row)
+def _log_dot(mat, scaled, log_x, top, row, anchor):
+    return _log_of_sum(mat, _dot(mat, scaled, row, anchor), log_x, top, row, anchor)
 
 @_jit
-def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
+def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
              out_v, out_arg):
     for s in range(s0, s1):
         best = -np.inf
         arg = 0
         for a in range(n_a):
             row = s * n_a + a
-            y = _dot(indptr, indices, data, z, row)
+            y = _dot(mat, z, row, s)
             if discount != 1.0:
                 y *= discount
             if has_corr:
@@ -124,13 +178,13 @@ def _nb_hard(indptr, indices, data, z, reward, discount, corr, offset, has_corr,
         out_arg[s] = arg
 
 @_jit
-def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
+def _nb_log_hard(mat, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
     for s in range(s0, s1):
         best = -np.inf
         arg = 0
         for a in range(n_a):
             row = s * n_a + a
-            q = _log_dot(indptr, indices, data, scaled, z, top, row) + reward[row]
+            q = _log_dot(mat, scaled, z, top, row, s) + reward[row]
             if a == 0 or q > best:
                 best = q
                 arg = a
@@ -138,7 +192,7 @@ def _nb_log_hard(indptr, indices, data, scaled, z, top, reward, n_a, s0, s1, out
         out_arg[s] = arg
 
 @_jit
-def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record,
+def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
            zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
            out_p, out_log, out_v, out_b, out_j):
     x = np.empty(n_a)
@@ -151,13 +205,13 @@ def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record
         for a in range(n_a):
             row = s * n_a + a
             if record:
-                y0, yb[a], pj[a] = _dot3(indptr, indices, data, x3, row)
+                y0, yb[a], pj[a] = _dot3(mat, x3, row, s)
                 if has_corr:
                     pj[a] += off_j * _val(corr, row)
             else:
-                y0 = _dot(indptr, indices, data, scaled if log_space else z, row)
+                y0 = _dot(mat, scaled if log_space else z, row, s)
             if log_space:
-                psi = _log_of_sum(indptr, indices, data, y0, z, top, row)
+                psi = _log_of_sum(mat, y0, z, top, row, s)
             else:
                 psi = y0
                 if has_corr:
@@ -208,7 +262,7 @@ def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record
                 for a in range(n_a):
                     row = s * n_a + a
                     if x[a] > 0:
-                        yb[a] = _log_of_sum(indptr, indices, data, yb[a], zb, topb, row)
+                        yb[a] = _log_of_sum(mat, yb[a], zb, topb, row, s)
                         u = out_log[row] + reward[row] + yb[a]
                         if u > bt:
                             bt = u
@@ -224,25 +278,29 @@ def _nb_em(indptr, indices, data, n_a, s0, s1, log_space, z, scaled, top, record
     return change
 
 @_jit
-def _nb_forward(indptr, indices, data, x2, log_w, top, r0, r1, out_d, out_lf):
+def _nb_forward(mat, x2, log_w, top, r0, r1, out_d, out_lf):
     # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather
     for i in range(r0, r1):
-        k, hi = _span(indptr, i)
+        k, hi = _span(mat, i)
+        base = _base(mat, i)
         acc = 0.0
         y = 0.0
         while k < hi:
-            j = indices[k]
-            p = _val(data, k)
+            j = _col(mat, base, k)
+            p = _coef(mat, k)
             acc += p * x2[j, 0]
             y += p * x2[j, 1]
             k += _ONE
         out_d[i] = acc
-        out_lf[i] = _log_of_sum(indptr, indices, data, y, log_w, top, i)
+        out_lf[i] = _log_of_sum(mat, y, log_w, top, i, i)
 
 
 @_jit
-def _nb_matvec(indptr, indices, data, x, r0, r1, out):
-    """``out[i] = Σ_k data·x[indices]`` over the rows r0..r1: scipy's csr_matvec, the same sums
-    in the same order (from 0.0, in storage order), read through the codebook."""
-    for i in range(r0, r1):
-        out[i] = _dot(indptr, indices, data, x, i)
+def _nb_matvec(mat, x, div, s0, s1, out):
+    """``out[i] = Σ_k data·x[indices]`` over the rows s·div .. s·div + div − 1 of the anchors
+    s0..s1: scipy's csr_matvec, the same sums in the same order (from 0.0, in storage order),
+    read through the codebook or the templates."""
+    for s in range(s0, s1):
+        for a in range(div):
+            row = s * div + a
+            out[row] = _dot(mat, x, row, s)

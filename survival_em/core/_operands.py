@@ -16,12 +16,16 @@ import weakref
 
 import numpy as np
 
-__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "row_excess", "row_excess_operand",
-           "survival_table"]
+from survival_em.core._templates import MIN_SHRINK, pays, row_templates
+
+__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "use_templates", "matrix_operands",
+           "row_excess", "row_excess_operand", "survival_table"]
 
 #: Matrices with at most this many distinct coefficients are read through a codebook.
 CODEBOOK_MAX = 65536
 _USE_CODEBOOK = True
+_USE_TEMPLATES = True
+_MIN_SHRINK = MIN_SHRINK
 _VALUES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -70,12 +74,45 @@ def _book(model, key: str, data: np.ndarray):
     return cache[key]
 
 
+@contextlib.contextmanager
+def use_templates(flag: bool, min_shrink: int = MIN_SHRINK):
+    """Read the matrices through their row templates when they pay (True, the default) or
+    row by row (tests and benchmarks; process-wide, not thread-safe). ``min_shrink``: the
+    templates are read when they hold at most 1/min_shrink of the non-zeros (1: whenever
+    the matrix has them, as the tests do on small models)."""
+    global _USE_TEMPLATES, _MIN_SHRINK
+    old = _USE_TEMPLATES, _MIN_SHRINK
+    _USE_TEMPLATES, _MIN_SHRINK = bool(flag), int(min_shrink)
+    try:
+        yield
+    finally:
+        _USE_TEMPLATES, _MIN_SHRINK = old
+
+
+def _templates(model, which: str, matrix):
+    cache = _VALUES.get(model)
+    if cache is None:
+        cache = _VALUES.setdefault(model, {})
+    key = "templates-" + which
+    if key not in cache:
+        n_a = model.n_actions
+        cache[key] = (row_templates(matrix, n_a, 1) if which == "backward"
+                      else row_templates(matrix, 1, n_a))
+    return cache[key]
+
+
 def matrix_operands(model, which: str = "backward"):
-    """``(indptr, indices, values)`` of the model's (S·A, S) matrix (``"backward"``) or of its
-    transpose (``"forward"``): indices as an unsigned view, values the codebook when there is
-    one and the codebook is in use."""
+    """The model's (S·A, S) matrix (``"backward"``) or its transpose (``"forward"``) as the
+    numba kernels walk it: its row templates ``(tid, tptr, offsets, values, mul)`` when it has
+    them (:mod:`survival_em.core._templates`) and they are in use, else the CSR
+    ``(indptr, indices, values)`` with the indices as an unsigned view and the values through
+    the codebook when there is one and the codebook is in use."""
     op = model._backward_op if which == "backward" else model._forward_op
     m = op.matrix
+    if _USE_TEMPLATES:
+        t = _templates(model, which, m)
+        if pays(t, m.nnz, _MIN_SHRINK):
+            return t
     idx = m.indices.view(np.uint32 if m.indices.dtype == np.int32 else np.uint64)
     book = _book(model, which, m.data) if _USE_CODEBOOK else None
     return m.indptr, idx, (m.data if book is None else book)

@@ -67,23 +67,24 @@ def resolve_backend(backend: str) -> str:
 
 
 if HAVE_NUMBA:
-    from survival_em.core._numba_kernels import _val  # the coefficient, stored or coded
+    from survival_em.core._numba_kernels import _base, _coef, _col, _span  # a row, CSR or templates
 
     _ONE = np.uint64(1)
 
     @njit(nogil=True, cache=True)
-    def _forward_scatter(indptr, indices, data, d, pi_s, out, s0, s1, n_actions):
+    def _forward_scatter(mat, d, pi_s, out, s0, s1, n_actions):
         out[:] = 0.0
         for s in range(s0, s1):
             ds = d[s]
+            base = _base(mat, s)
             for a in range(n_actions):
                 w = ds * pi_s[s, a]
                 if w == 0.0:
                     continue
                 i = s * n_actions + a
-                k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                k, hi = _span(mat, i)
                 while k < hi:
-                    out[indices[k]] += _val(data, k) * w
+                    out[_col(mat, base, k)] += _coef(mat, k) * w
                     k += _ONE
 
     @njit(nogil=True, cache=True)
@@ -97,17 +98,18 @@ if HAVE_NUMBA:
             dsum[i] += x
 
     @njit(nogil=True, cache=True)
-    def _backward_states(indptr, indices, data, u, has_u, reward, pi_s, kappa, d_t, acc,
+    def _backward_states(mat, u, has_u, reward, pi_s, kappa, d_t, acc,
                          want_acc, u_out, s0, s1, n_actions):
         for s in range(s0, s1):
             tot = 0.0
+            base = _base(mat, s)
             for a in range(n_actions):
                 i = s * n_actions + a
                 y = 0.0
                 if has_u:
-                    k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                    k, hi = _span(mat, i)
                     while k < hi:
-                        y += _val(data, k) * u[indices[k]]
+                        y += _coef(mat, k) * u[_col(mat, base, k)]
                         k += _ONE
                 q = y + reward[s, a]
                 if want_acc:
@@ -116,19 +118,20 @@ if HAVE_NUMBA:
             u_out[s] = tot - kappa[s]
 
     @njit(nogil=True, cache=True)
-    def _survival_backward_states(indptr, indices, data, beta, has_beta, surv, pi_s, alpha_t,
+    def _survival_backward_states(mat, beta, has_beta, surv, pi_s, alpha_t,
                                   weight, acc, beta_out, s0, s1, n_actions):
         for s in range(s0, s1):
             tot = 0.0
             ws = weight * alpha_t[s]
+            base = _base(mat, s)
             for a in range(n_actions):
                 i = s * n_actions + a
                 y = 1.0
                 if has_beta:
                     y = 0.0
-                    k, hi = np.uint64(indptr[i]), np.uint64(indptr[i + 1])
+                    k, hi = _span(mat, i)
                     while k < hi:
-                        y += _val(data, k) * beta[indices[k]]
+                        y += _coef(mat, k) * beta[_col(mat, base, k)]
                         k += _ONE
                 q = surv[s, a] * y
                 acc[s, a] += ws * q
@@ -144,14 +147,14 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
         out[:] = _sparse.matvec(model._forward_op, (d[:, None] * pi_s).reshape(-1))
         dsum += out
         return
-    indptr, indices, data = matrix_operands(model)
+    mat = matrix_operands(model)
     n_actions = model.n_actions
     ranges = _ranges(model._backward_op, n_actions)
     parts = np.empty((len(ranges), model.n_states))
 
     def fn(s0, s1):
         k = ranges.index((s0, s1))  # each row block scatters into its own buffer
-        _forward_scatter(indptr, indices, data, d, pi_s, parts[k], s0, s1, n_actions)
+        _forward_scatter(mat, d, pi_s, parts[k], s0, s1, n_actions)
 
     _run(model._backward_op, n_actions, fn)
     _sum_into(parts, out, dsum)
@@ -169,7 +172,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
             acc += d_t[:, None] * q
         u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
         return
-    indptr, indices, data = matrix_operands(model)
+    mat = matrix_operands(model)
     n_actions = model.n_actions
     has_u = u is not None
     u_arg = u if has_u else u_out  # never read when has_u is False
@@ -179,7 +182,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
     reward = model.reward
 
     def fn(s0, s1):
-        _backward_states(indptr, indices, data, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
+        _backward_states(mat, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
                          want_acc, u_out, s0, s1, n_actions)
 
     _run(model._backward_op, n_actions, fn)
@@ -201,13 +204,13 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         acc += (weight * alpha_t)[:, None] * q
         beta_out[:] = np.einsum("sa,sa->s", pi_s, q)
         return
-    indptr, indices, data = matrix_operands(model)
+    mat = matrix_operands(model)
     n_actions = model.n_actions
     has_beta = beta is not None
     beta_arg = beta if has_beta else beta_out  # never read when has_beta is False
 
     def fn(s0, s1):
-        _survival_backward_states(indptr, indices, data, beta_arg, has_beta, surv, pi_s, alpha_t,
+        _survival_backward_states(mat, beta_arg, has_beta, surv, pi_s, alpha_t,
                                   float(weight), acc, beta_out, s0, s1, n_actions)
 
     _run(model._backward_op, n_actions, fn)

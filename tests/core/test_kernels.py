@@ -25,11 +25,28 @@ REL = {"rtol": 1e-13, "atol": 0.0}
 mdps = models(max_states=6, max_actions=3, observed=True, zeros=None)
 
 
-def _both(fn, codebook=True):
-    """The numpy reference and the numba kernels (through the codebook, or not)."""
+#: How the numba kernels read the matrix: as stored, through the codebook, or through the
+#: row templates (forced on every model that has them, however little they shrink it).
+READS = ("stored", "codebook", "templates")
+
+
+def _reading(read):
+    """The context of one way of reading the matrix (True/False: the codebook or not)."""
+    read = {True: "codebook", False: "stored"}.get(read, read)
+    import contextlib
+
+    stack = contextlib.ExitStack()
+    stack.enter_context(_kernels.use_codebook(read != "stored"))
+    stack.enter_context(_kernels.use_templates(read == "templates", min_shrink=1))
+    return stack
+
+
+def _both(fn, codebook="codebook"):
+    """The numpy reference and the numba kernels (reading the matrix as ``codebook`` says:
+    one of READS, or True/False for the codebook or the stored values without templates)."""
     with _kernels.use_backend("numpy"):
         ref = fn()
-    with _kernels.use_backend("numba"), _kernels.use_codebook(codebook):
+    with _kernels.use_backend("numba"), _reading(codebook):
         got = fn()
     return ref, got
 
@@ -51,9 +68,9 @@ def _messages(model, rng, spread):
     return z
 
 
-@settings(max_examples=80)
+@settings(max_examples=100)
 @given(models(max_states=6, max_actions=6, observed=True, zeros=None), st.integers(0, 2**32 - 1),
-       st.sampled_from([1.0, 50.0, 2000.0]), st.booleans())
+       st.sampled_from([1.0, 50.0, 2000.0]), st.sampled_from(READS))
 def test_backups_agree(model, seed, spread, codebook):
     rng = np.random.default_rng(seed)
     z = _messages(model, rng, spread)
@@ -106,10 +123,10 @@ def test_a_broken_codebook_is_caught():
     assert not np.array_equal(bad, ref)
 
 
-@settings(max_examples=80)
+@settings(max_examples=100)
 @given(mdps, st.integers(0, 2**32 - 1), st.booleans(), st.booleans(),
-       st.sampled_from([1.0, 800.0]))
-def test_em_backup_agrees(model, seed, log_space, record, spread):
+       st.sampled_from([1.0, 800.0]), st.sampled_from(READS))
+def test_em_backup_agrees(model, seed, log_space, record, spread, read):
     rng = np.random.default_rng(seed)
     z = _messages(model, rng, spread)
     if not log_space:
@@ -124,20 +141,26 @@ def test_em_backup_agrees(model, seed, log_space, record, spread):
                                              rec, (0.0 if log_space else -7.0, -3.0))
         return v, change, b, j, out_p, out_log
 
-    ref, got = _both(run)
-    _same(ref[0], got[0])
+    ref, got = _both(run, read)
+    # V = max + log Σ e^{x − max} and log β may cancel to near 0 (−1.3e-11 from terms of
+    # size ~0.8 was seen; the two paths take log β in log and in linear scale): their
+    # rounding error is relative to the size of their terms, not to the result
+    terms = [z, model.reward, log_pol] + (list(rec) if record else [])
+    scale = max(1.0, max(float(np.max(np.abs(t[np.isfinite(t)]), initial=0.0)) for t in terms))
+    tol = {"rtol": 1e-13, "atol": 1e-14 * scale}
+    _same(ref[0], got[0], **tol)
     assert_allclose(got[1], ref[1], rtol=1e-13, atol=1e-300)
     if record:
-        _same(ref[2], got[2])
-        _same(ref[3], got[3])
+        _same(ref[2], got[2], **tol)
+        _same(ref[3], got[3], **tol)
     else:
         assert ref[2] is None and got[2] is None
     assert_allclose(got[4], ref[4], rtol=1e-13, atol=1e-300)
     _same(ref[5], got[5])
 
 
-@settings(max_examples=60)
-@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]), st.booleans())
+@settings(max_examples=80)
+@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]), st.sampled_from(READS))
 def test_forward_step_agrees(model, seed, spread, codebook):
     rng = np.random.default_rng(seed)
     shape = (model.n_states, model.n_actions)
@@ -153,7 +176,7 @@ def test_forward_step_agrees(model, seed, spread, codebook):
 
 
 @pytest.mark.parametrize(("seed", "n_actions", "codebook"), [(0, 4, True), (1, 4, False),
-                                                              (2, 7, True)])
+                                                              (2, 7, True), (3, 4, "templates")])
 def test_recursions_agree_on_a_larger_model(seed, n_actions, codebook):
     # 300 states and 4 or 7 actions, sparse rows, tiny survival: the exact-row path is taken.
     model = random_model(seed, 300, n_actions, sparse=True, extreme_survival=True,
@@ -168,7 +191,8 @@ def test_recursions_agree_on_a_larger_model(seed, n_actions, codebook):
     assert_allclose(got[2].log_survival_curve, ref[2].log_survival_curve, **REL)
     assert_allclose(got[2].expected_log_reward, ref[2].expected_log_reward, **REL)
     for kind in ("soft-bellman", "posterior"):
-        r0, r1 = _both(lambda kind=kind: run_em(model, horizon, 3, e_step=kind, progress=False))
+        r0, r1 = _both(lambda kind=kind: run_em(model, horizon, 3, e_step=kind, progress=False),
+                       codebook)
         assert_allclose(r1.policy.table, r0.policy.table, rtol=1e-12, atol=1e-300)
         for a, b in zip(r0.history, r1.history, strict=True):
             assert_allclose(np.array(b[1:], dtype=float), np.array(a[1:], dtype=float), **REL)
@@ -205,14 +229,14 @@ def test_environment_variable_selects_the_backend(value, expected):
     assert (out.returncode == 0) == (expected != "BackendError")
 
 
-@settings(max_examples=40)
+@settings(max_examples=60)
 @given(models(max_states=6, max_actions=4, observed=True, zeros=None), st.integers(0, 2**32 - 1),
-       st.booleans())
+       st.sampled_from(READS))
 def test_matvec_is_scipys_product_bit_for_bit(model, seed, codebook):
     rng = np.random.default_rng(seed)
     x = rng.standard_normal(model.n_states)
     w = rng.random(model.n_states * model.n_actions)
-    with _kernels.use_backend("numba"), _kernels.use_codebook(codebook):
+    with _kernels.use_backend("numba"), _reading(codebook):
         back, fwd = _kernels.matvec(model, x), _kernels.matvec(model, w, "forward")
     assert_array_equal(back, model.transition_matrix @ x)
     assert_array_equal(fwd, model.transition_matrix.T.tocsr() @ w)
