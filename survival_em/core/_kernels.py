@@ -104,6 +104,8 @@ if HAVE_NUMBA:
         _nb_hard,
         _nb_log_hard,
         _nb_matvec,
+        _nb_prepare,
+        _nb_scale,
     )
 
 
@@ -307,19 +309,56 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
 def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
-    op = model._forward_op
     if _BACKEND == "numpy":
         from survival_em.core import _backups as bk
 
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
+    x2 = np.empty((weights.size, 2))
+    x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
+    return forward_fused(model, x2, log_w.reshape(-1), top, False)
+
+
+# ---------------------------------------------------------------------------------------
+# evaluate's step on the numba kernels (numba only: the numpy reference is evaluate's own
+# numpy loop, survival_em.mdp.inference)
+# ---------------------------------------------------------------------------------------
+_NO_LOG = np.zeros((1, 1))
+
+
+def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dead: bool
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forward_step` from the interleaved ``x2`` = (w, e^{log w − top}), shape (S·A, 2).
+
+    ``zero_dead``: no product of a coefficient and a finite input's scaled value underflows
+    (:func:`evaluate_scale`'s smallest value times the smallest coefficient is normal), so a
+    row summing to exactly 0 is −inf without its exact walk."""
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
     mat = matrix_operands(model, "forward")
-    x2 = np.empty((weights.size, 2))
-    x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
-    lw = log_w.reshape(-1)
-    _run(op, 1, lambda lo, hi: _nb_forward(mat, x2, lw, top, lo, hi, d, lf))
+    _run(model._forward_op, 1, lambda lo, hi: _nb_forward(mat, x2, log_w, top, bool(zero_dead),
+                                                          lo, hi, d, lf))
     return d, lf
+
+
+def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
+                     log_probs: np.ndarray | None, sure_death: bool, x2: np.ndarray,
+                     log_w: np.ndarray) -> tuple[list[float], float, int]:
+    """w = d·π into ``x2[:, 0]`` and log w = (log f + log π) + r into ``log_w`` (S·A,), in one
+    pass. ``probs``: π as (S, A) with ``log_probs``, or a deterministic policy's actions (S,)
+    (``log_probs`` None). Returns the blocks' Σ w·r (over w > 0 when ``sure_death``: 0·log 0
+    = 0), max log w, and the number of (s, a) with log w finite or w > 0."""
+    n_a = model.n_actions
+    reward = model.reward.reshape(-1)
+    lp = _NO_LOG if log_probs is None else log_probs
+    res = _run(model._backward_op, n_a, lambda lo, hi: _nb_prepare(
+        d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w))
+    return [r[0] for r in res], max(r[1] for r in res), sum(r[2] for r in res)
+
+
+def evaluate_scale(model, log_w: np.ndarray, top: float, x2: np.ndarray) -> tuple[float, float]:
+    """``x2[:, 1] = e^{log w − top}``; returns (Σ, the smallest over finite log w, +inf if none)."""
+    res = _run(model._backward_op, 1, lambda lo, hi: _nb_scale(log_w, top, x2, lo, hi))
+    return sum(r[0] for r in res), min(r[1] for r in res)
 
 
 def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:

@@ -278,8 +278,11 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
     return change
 
 @_jit
-def _nb_forward(mat, x2, log_w, top, r0, r1, out_d, out_lf):
-    # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather
+def _nb_forward(mat, x2, log_w, top, zero_dead, r0, r1, out_d, out_lf):
+    # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather.
+    # zero_dead: no product of a coefficient and a finite input's e^{log w − top} underflows
+    # to 0, so a row whose sum is exactly 0 reaches only log w = −inf: its log is −inf
+    # without the exact walk (common in a forward pass: states not reached yet).
     for i in range(r0, r1):
         k, hi = _span(mat, i)
         base = _base(mat, i)
@@ -292,7 +295,10 @@ def _nb_forward(mat, x2, log_w, top, r0, r1, out_d, out_lf):
             y += p * x2[j, 1]
             k += _ONE
         out_d[i] = acc
-        out_lf[i] = _log_of_sum(mat, y, log_w, top, i, i)
+        if zero_dead and y == 0.0:
+            out_lf[i] = -np.inf
+        else:
+            out_lf[i] = _log_of_sum(mat, y, log_w, top, i, i)
 
 
 @_jit
@@ -304,3 +310,67 @@ def _nb_matvec(mat, x, div, s0, s1, out):
         for a in range(div):
             row = s * div + a
             out[row] = _dot(mat, x, row, s)
+
+
+# --- evaluate's step: the weights and their logs, their scaled exponentials -----------------
+
+def _policy_at(probs, log_probs, s, a):  # pragma: no cover - replaced by the overload below
+    raise NotImplementedError
+
+@_overload(_policy_at, inline="always")
+def _policy_at_impl(probs, log_probs, s, a):
+    """π(a|s) and log π(a|s): from the (S, A) tables, or from the actions (S,) of a
+    deterministic policy (1 and 0 where the action is taken, 0 and −inf elsewhere)."""
+    if probs.ndim == 2:
+        return lambda probs, log_probs, s, a: (probs[s, a], log_probs[s, a])
+
+    def one_hot(probs, log_probs, s, a):
+        if probs[s] == a:
+            return 1.0, 0.0
+        return 0.0, -np.inf
+    return one_hot
+
+@_jit
+def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2, log_w):
+    """w = d·π into x2[:, 0], log w = (log f + log π) + r, over the states s0..s1; returns
+    (Σ w·r over w > 0 when ``sure_death``, else over all; max log w; #(s, a) with log w
+    finite or w > 0)."""
+    part = 0.0
+    top = -np.inf
+    n_live = 0
+    for s in range(s0, s1):
+        ds = d[s]
+        lf = log_f[s]
+        for a in range(n_a):
+            row = s * n_a + a
+            p, lp = _policy_at(probs, log_probs, s, a)
+            w = ds * p
+            r = reward[row]
+            lw = (lf + lp) + r
+            x2[row, 0] = w
+            log_w[row] = lw
+            if lw > top:
+                top = lw
+            if lw > -np.inf or w > 0.0:
+                n_live += 1
+            if w > 0.0 or not sure_death:
+                part += w * r
+    return part, top, n_live
+
+@_jit
+def _nb_scale(log_w, top, x2, r0, r1):
+    """x2[:, 1] = e^{log w − top} over the rows r0..r1; returns (their sum, the smallest of
+    them whose log w is finite: 0 when one underflowed)."""
+    tot = 0.0
+    low = np.inf
+    for i in range(r0, r1):
+        lw = log_w[i]
+        if lw == -np.inf:
+            x2[i, 1] = 0.0
+        else:
+            e = np.exp(lw - top)
+            x2[i, 1] = e
+            tot += e
+            if e < low:
+                low = e
+    return tot, low

@@ -141,14 +141,22 @@ def _check_horizon(horizon) -> int:
     return int(horizon)
 
 
-def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = False
-           ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """Yield (t, π_t(a|s), log π_t(a|s)), computing a stationary policy once."""
+def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = False,
+           actions: bool = False) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
+    """Yield (t, π_t(a|s), log π_t(a|s)), computing a stationary policy once.
+
+    ``actions``: a deterministic state policy yields its actions (S,) and None instead of
+    its one-hot tables (for the kernels that read the actions themselves)."""
     cached = None
     order = range(horizon - 1, -1, -1) if reverse else range(horizon)
     # A deterministic state policy's rows are one-hot: log 1 = 0 and log 0 = −inf exactly,
     # without a log over the (S, A) table every step.
     one_hot = policy.over == "state" and np.asarray(policy.table).dtype.kind in "iu"
+    if one_hot and actions:
+        for t in order:
+            yield t, np.ascontiguousarray(policy.table[t] if policy.time_varying
+                                          else policy.table), None
+        return
     for t in order:
         if policy.time_varying or cached is None:
             probs = state_policy_at(model, policy, t)
@@ -208,9 +216,38 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
     if n_live > _SUPPORT_SHARE * live.size:
         return (_kernels.matvec(model, weights.reshape(-1), "forward"),
                 bk.log_push_forward(model, log_w, top, scaled))
+    return _support_forward(model, weights, log_w, top, scaled, live)
+
+
+def _support_forward(model, weights, log_w, top, scaled, live):
+    """:func:`_forward_step` from the rows of P of the (s, a) in ``live`` only."""
     rows = np.flatnonzero(live)
     sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
     return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
+
+
+#: log 1e-300: evaluate_scale's smallest scaled value times the smallest coefficient above it
+#: cannot underflow to 0.
+_LOG_NO_UNDERFLOW = float(np.log(1e-300))
+
+
+def _fused_forward(model: SurvivalModel, x2: np.ndarray, log_w: np.ndarray, top: float,
+                   low: float, n_live: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_forward_step` on the numba kernels' interleaved ``x2`` = (w, e^{log w − top}).
+
+    Few weighted (s, a) (at most :data:`_SUPPORT_SHARE`): the support path. Else one read of
+    Pᵀ; when no finite input's product with a coefficient can underflow (``low``, the
+    smallest scaled value of a finite log w, times the smallest coefficient is > 1e-300), a
+    row summing to exactly 0 reaches only −inf inputs and is −inf without its exact walk.
+    """
+    n = log_w.size
+    if n_live <= _SUPPORT_SHARE * n:
+        weights, scaled = x2[:, 0], x2[:, 1]
+        live = np.isfinite(log_w) | (weights > 0)
+        return _support_forward(model, weights, log_w, top, scaled, live)
+    zero_dead = low == np.inf or (
+        low > 0 and float(np.log(low)) + model._forward_op.log_min_coefficient > _LOG_NO_UNDERFLOW)
+    return _kernels.forward_fused(model, x2, log_w, top, zero_dead)
 
 
 def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
@@ -269,8 +306,11 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     log_curve = np.zeros(horizon + 1)
     reward_total, log_s = _Sum(), _Sum()
     shape = (model.n_states, model.n_actions)
-    weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
     sure_death = _has_sure_death(model)
+    if _kernels.backend() == "numba":
+        return _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s,
+                               sure_death)
+    weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
     for t, probs, log_probs in _steps(model, pol, horizon):
         def prepare(lo, hi, probs=probs, log_probs=log_probs, d=d, log_f=log_f):
             s = slice(lo, hi)
@@ -302,6 +342,34 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
         if t + 1 < horizon:
             d, log_f = _forward_step(model, weights, log_w, top, scaled)
             log_f -= log_c
+    return _evaluation(log_curve, reward_total)
+
+
+def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s, sure_death):
+    """:func:`evaluate`'s loop on the numba kernels: per step one pass over (S, A) for the
+    weights, one for their scaled exponentials (their sum is cₜ), and the forward step
+    (:func:`_fused_forward`); a deterministic policy is read as its actions."""
+    n = model.n_states * model.n_actions
+    x2, log_w = np.empty((n, 2)), np.empty(n)
+    for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
+        parts, top, n_live = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
+                                                       sure_death, x2, log_w)
+        for part in parts:
+            reward_total.add(part)
+        if top == -np.inf:  # S(t+1) = 0, as in evaluate
+            log_curve[t + 1:] = -np.inf
+            reward_total.add(-np.inf)
+            break
+        total, low = _kernels.evaluate_scale(model, log_w, top, x2)
+        log_c = float(np.log(total)) + top
+        log_curve[t + 1] = log_s.add(log_c)
+        if t + 1 < horizon:
+            d, log_f = _fused_forward(model, x2, log_w, top, low, n_live)
+            log_f -= log_c
+    return _evaluation(log_curve, reward_total)
+
+
+def _evaluation(log_curve: np.ndarray, reward_total: _Sum) -> Evaluation:
     curve = np.exp(log_curve)
     return Evaluation(
         log_survival=float(log_curve[-1]),

@@ -19,38 +19,104 @@ def grid():
     return paper_grid(width=3, height=1)
 
 
+BACKENDS = ["numpy", "numba"] if _kernels.HAVE_NUMBA else ["numpy"]
+
+
 def _kernel_only(model, weights, log_w, top, scaled):
     return _kernels.forward_step(model, weights, log_w, top, scaled)
 
 
-@pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the scipy products
+def _fused_kernel_only(model, x2, log_w, top, low, n_live):
+    return _kernels.forward_fused(model, x2, log_w, top, False)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the other one
 @pytest.mark.parametrize("which", ["vi", "dp", "uniform"])
-def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share):
+def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, backend):
+    # numpy: the support path and the scipy products with log_finish; numba: the support path
+    # and the fused kernel with its shortcut for rows summing to 0 (zero_dead). Each step
+    # against the plain fused kernel (every row's exact walk).
     horizon = 12
     policy = {"vi": lambda: value_iteration(grid, horizon).policy,
               "dp": lambda: survival_dp(grid, horizon).policy,
               "uniform": lambda: uniform_policy(grid)}[which]()
     monkeypatch.setattr(inference, "_SUPPORT_SHARE", share)
     steps = []
-    real = inference._forward_step
+    shape = (grid.n_states, grid.n_actions)
 
-    def spy(model, weights, log_w, top, scaled):
-        out = real(model, weights, log_w, top, scaled)
-        ref = _kernels.forward_step(model, weights, log_w, top, scaled)
+    def compare(out, weights, log_w, top, scaled):
+        with _kernels.use_backend("numba" if _kernels.HAVE_NUMBA else "numpy"):
+            ref = _kernels.forward_step(grid, weights, log_w, top, scaled)
         steps.append(bool(np.isneginf(log_w).any()))
         np.testing.assert_array_equal(out[0], ref[0])  # the same sums in the same order
         np.testing.assert_allclose(out[1], ref[1], rtol=1e-14, atol=0)
         assert np.array_equal(np.isneginf(out[1]), np.isneginf(ref[1]))
-        return out
 
-    monkeypatch.setattr(inference, "_forward_step", spy)
-    ours = inference.evaluate(grid, policy, horizon)
-    assert any(steps)  # the grid's starts leave states unreached: a shortcut ran
-    monkeypatch.setattr(inference, "_forward_step", _kernel_only)
-    kernel = inference.evaluate(grid, policy, horizon)
+    if backend == "numpy":
+        real, name, plain = inference._forward_step, "_forward_step", _kernel_only
+
+        def spy(model, weights, log_w, top, scaled):
+            out = real(model, weights, log_w, top, scaled)
+            compare(out, weights, log_w, top, scaled)
+            return out
+    else:
+        real, name, plain = inference._fused_forward, "_fused_forward", _fused_kernel_only
+
+        def spy(model, x2, log_w, top, low, n_live):
+            out = real(model, x2, log_w, top, low, n_live)
+            compare(out, x2[:, 0].reshape(shape), log_w.reshape(shape), top,
+                    x2[:, 1].reshape(shape))
+            return out
+
+    with _kernels.use_backend(backend):
+        monkeypatch.setattr(inference, name, spy)
+        ours = inference.evaluate(grid, policy, horizon)
+        assert any(steps)  # the grid's starts leave states unreached: a shortcut ran
+        monkeypatch.setattr(inference, name, plain)
+        kernel = inference.evaluate(grid, policy, horizon)
     np.testing.assert_allclose(ours.log_survival_curve, kernel.log_survival_curve, rtol=1e-13, atol=0)
     assert abs(ours.expected_log_reward - kernel.expected_log_reward) <= 1e-13 * abs(
         kernel.expected_log_reward)
+
+
+@pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba is not installed")
+@pytest.mark.parametrize("gap", [0.0, 30.0, 800.0])
+def test_the_zero_row_shortcut_only_when_nothing_underflows(gap):
+    """Inputs `gap` apart: at 800 a finite input's e^{log w − top} underflows to 0, so the
+    fused forward step must walk the rows summing to 0 exactly (zero_dead off); below, the
+    shortcut is on. Both give the plain kernel's values; a shortcut that ignored the
+    underflow would make the successors reached only by the low input −inf."""
+    model = random_model(6, 8, 2, sparse=True)
+    n_s, n_a = model.n_states, model.n_actions
+    log_w = np.full(n_s * n_a, -np.inf)
+    log_w[0], log_w[3] = 0.0, -gap
+    x2 = np.empty((n_s * n_a, 2))
+    x2[:, 0] = np.isfinite(log_w)
+    calls = []
+    real = _kernels.forward_fused
+
+    def spy(model, x2, log_w, top, zero_dead):
+        calls.append(zero_dead)
+        return real(model, x2, log_w, top, zero_dead)
+
+    with _kernels.use_backend("numba"):
+        total, low = _kernels.evaluate_scale(model, log_w, 0.0, x2)
+        assert total == np.sum(np.exp(log_w)) and (low == 0.0) == (gap == 800.0)
+        old, inference._kernels.forward_fused = _kernels.forward_fused, spy
+        try:
+            d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, n_s * n_a)  # no support path
+        finally:
+            inference._kernels.forward_fused = old
+        ref_d, ref_log = _kernels.forward_fused(model, x2, log_w, 0.0, False)
+    assert calls == [gap != 800.0]
+    np.testing.assert_array_equal(d, ref_d)
+    np.testing.assert_allclose(log_d, ref_log, rtol=1e-14, atol=0)
+    assert np.array_equal(np.isneginf(log_d), np.isneginf(ref_log))
+    if gap == 800.0:  # the successors only the underflowing input reaches: finite, exact
+        dense = model.dense_transitions()
+        only_low = (dense[1, 1] > 0) & (dense[0, 0] == 0)
+        assert only_low.any() and np.all(np.isfinite(log_d[only_low]))
 
 
 def test_support_path_recomputes_underflowing_rows_exactly():
@@ -78,16 +144,16 @@ def test_support_path_recomputes_underflowing_rows_exactly():
     np.testing.assert_allclose(log_d[only_b], np.log(dense[1, 1, only_b]) - 800.0, rtol=1e-14)
 
 
-def test_full_support_takes_the_kernel(monkeypatch):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_full_support_takes_the_kernel(monkeypatch, backend):
     model = random_model(2, 6, 3)  # every initial weight and transition positive
     calls = []
-    monkeypatch.setattr(_kernels, "forward_step",
-                        lambda *a: calls.append(1) or _kernels_forward(*a))
-    inference.evaluate(model, uniform_policy(model), 4)
+    name = "forward_fused" if backend == "numba" else "forward_step"
+    real = getattr(_kernels, name)
+    monkeypatch.setattr(_kernels, name, lambda *a: calls.append(1) or real(*a))
+    with _kernels.use_backend(backend):
+        inference.evaluate(model, uniform_policy(model), 4)
     assert calls
-
-
-_kernels_forward = _kernels.forward_step
 
 
 def test_free_energy_with_given_backward_messages_is_the_same(grid):
