@@ -106,6 +106,7 @@ if HAVE_NUMBA:
         _nb_matvec,
         _nb_prepare,
         _nb_scale,
+        _nb_support,
     )
 
 
@@ -342,17 +343,38 @@ def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dea
 
 def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
                      log_probs: np.ndarray | None, sure_death: bool, x2: np.ndarray,
-                     log_w: np.ndarray) -> tuple[list[float], float, int]:
+                     log_w: np.ndarray, live_rows: np.ndarray, cap: int
+                     ) -> tuple[list[float], float, np.ndarray | None]:
     """w = d·π into ``x2[:, 0]`` and log w = (log f + log π) + r into ``log_w`` (S·A,), in one
     pass. ``probs``: π as (S, A) with ``log_probs``, or a deterministic policy's actions (S,)
     (``log_probs`` None). Returns the blocks' Σ w·r (over w > 0 when ``sure_death``: 0·log 0
-    = 0), max log w, and the number of (s, a) with log w finite or w > 0."""
+    = 0), max log w, and the live rows (log w finite or w > 0), increasing, when they are at
+    most ``cap`` (else None); ``live_rows`` (S·A,) int64 is the buffer they are written to."""
     n_a = model.n_actions
     reward = model.reward.reshape(-1)
     lp = _NO_LOG if log_probs is None else log_probs
+    ranges = _ranges(model._backward_op, n_a)
     res = _run(model._backward_op, n_a, lambda lo, hi: _nb_prepare(
-        d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w))
-    return [r[0] for r in res], max(r[1] for r in res), sum(r[2] for r in res)
+        d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w, live_rows,
+        min(cap, (hi - lo) * n_a)))
+    counts = [r[2] for r in res]
+    rows = None
+    if sum(counts) <= cap:
+        rows = np.concatenate([live_rows[lo * n_a: lo * n_a + c]
+                               for (lo, _), c in zip(ranges, counts, strict=True)])
+    return [r[0] for r in res], max(r[1] for r in res), rows
+
+
+def support_forward(model, rows: np.ndarray, x2: np.ndarray, log_w: np.ndarray, top: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forward_fused` from the live rows (s, a) only (increasing): P's rows scattered,
+    the same sums bit for bit; one thread (the rows are few)."""
+    n_s = model.n_states
+    d, y, lf = np.empty(n_s), np.empty(n_s), np.empty(n_s)
+    reached = np.empty(n_s, dtype=np.uint8)
+    _nb_support(matrix_operands(model), matrix_operands(model, "forward"), rows,
+                model.n_actions, x2, log_w, top, d, y, reached, lf)
+    return d, lf
 
 
 def evaluate_scale(model, log_w: np.ndarray, top: float, x2: np.ndarray) -> tuple[float, float]:

@@ -331,13 +331,16 @@ def _policy_at_impl(probs, log_probs, s, a):
     return one_hot
 
 @_jit
-def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2, log_w):
+def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2, log_w,
+                live_rows, cap):
     """w = d·π into x2[:, 0], log w = (log f + log π) + r, over the states s0..s1; returns
     (Σ w·r over w > 0 when ``sure_death``, else over all; max log w; #(s, a) with log w
-    finite or w > 0)."""
+    finite or w > 0: the live rows, the first ``cap`` of them written to live_rows from
+    s0·A on)."""
     part = 0.0
     top = -np.inf
     n_live = 0
+    out = s0 * n_a
     for s in range(s0, s1):
         ds = d[s]
         lf = log_f[s]
@@ -352,6 +355,8 @@ def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2,
             if lw > top:
                 top = lw
             if lw > -np.inf or w > 0.0:
+                if n_live < cap:
+                    live_rows[out + n_live] = row
                 n_live += 1
             if w > 0.0 or not sure_death:
                 part += w * r
@@ -374,3 +379,38 @@ def _nb_scale(log_w, top, x2, r0, r1):
             if e < low:
                 low = e
     return tot, low
+
+
+@_jit
+def _nb_support(back, fwd, rows, n_a, x2, log_w, top, out_d, out_y, reached, out_lf):
+    """evaluate's forward step from its live rows (s, a) only, increasing: each row of P
+    scattered into d' and y = Σ P e^{log w − top}, so every output adds its terms in the
+    order of its row of Pᵀ (the other terms are exact zeros: the same sums bit for bit as
+    _nb_forward's); then log f' = log y + top, exactly for a low y that a finite input
+    reaches (the row of Pᵀ, ``fwd``), −inf for one that none reaches."""
+    out_d[:] = 0.0
+    out_y[:] = 0.0
+    reached[:] = 0
+    for r in rows:
+        s = r // n_a
+        w = x2[r, 0]
+        e = x2[r, 1]
+        finite = log_w[r] > -np.inf
+        k, hi = _span(back, r)
+        base = _base(back, s)
+        while k < hi:
+            j = _col(back, base, k)
+            p = _coef(back, k)
+            out_d[j] += p * w
+            out_y[j] += p * e
+            if finite:
+                reached[j] = 1
+            k += _ONE
+    for j in range(out_y.shape[0]):
+        y = out_y[j]
+        if y >= EXACT_BELOW:
+            out_lf[j] = np.log(y) + top
+        elif reached[j]:
+            out_lf[j] = _exact_row(fwd, log_w, j, j)
+        else:
+            out_lf[j] = -np.inf

@@ -232,19 +232,17 @@ _LOG_NO_UNDERFLOW = float(np.log(1e-300))
 
 
 def _fused_forward(model: SurvivalModel, x2: np.ndarray, log_w: np.ndarray, top: float,
-                   low: float, n_live: int) -> tuple[np.ndarray, np.ndarray]:
+                   low: float, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_forward_step` on the numba kernels' interleaved ``x2`` = (w, e^{log w − top}).
 
-    Few weighted (s, a) (at most :data:`_SUPPORT_SHARE`): the support path. Else one read of
-    Pᵀ; when no finite input's product with a coefficient can underflow (``low``, the
-    smallest scaled value of a finite log w, times the smallest coefficient is > 1e-300), a
-    row summing to exactly 0 reaches only −inf inputs and is −inf without its exact walk.
+    ``rows``: the live (s, a), when at most :data:`_SUPPORT_SHARE` of them (else None): P's
+    rows of those only, scattered. Else one read of Pᵀ; when no finite input's product with
+    a coefficient can underflow (``low``, the smallest scaled value of a finite log w, times
+    the smallest coefficient is > 1e-300), a row summing to exactly 0 reaches only −inf
+    inputs and is −inf without its exact walk.
     """
-    n = log_w.size
-    if n_live <= _SUPPORT_SHARE * n:
-        weights, scaled = x2[:, 0], x2[:, 1]
-        live = np.isfinite(log_w) | (weights > 0)
-        return _support_forward(model, weights, log_w, top, scaled, live)
+    if rows is not None:
+        return _kernels.support_forward(model, rows, x2, log_w, top)
     zero_dead = low == np.inf or (
         low > 0 and float(np.log(low)) + model._forward_op.log_min_coefficient > _LOG_NO_UNDERFLOW)
     return _kernels.forward_fused(model, x2, log_w, top, zero_dead)
@@ -350,10 +348,11 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
     weights, one for their scaled exponentials (their sum is cₜ), and the forward step
     (:func:`_fused_forward`); a deterministic policy is read as its actions."""
     n = model.n_states * model.n_actions
-    x2, log_w = np.empty((n, 2)), np.empty(n)
+    x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
+    cap = int(_SUPPORT_SHARE * n)
     for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
-        parts, top, n_live = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
-                                                       sure_death, x2, log_w)
+        parts, top, rows = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
+                                                     sure_death, x2, log_w, live_rows, cap)
         for part in parts:
             reward_total.add(part)
         if top == -np.inf:  # S(t+1) = 0, as in evaluate
@@ -364,7 +363,7 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
         log_c = float(np.log(total)) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon:
-            d, log_f = _fused_forward(model, x2, log_w, top, low, n_live)
+            d, log_f = _fused_forward(model, x2, log_w, top, low, rows)
             log_f -= log_c
     return _evaluation(log_curve, reward_total)
 

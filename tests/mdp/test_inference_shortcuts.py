@@ -26,7 +26,7 @@ def _kernel_only(model, weights, log_w, top, scaled):
     return _kernels.forward_step(model, weights, log_w, top, scaled)
 
 
-def _fused_kernel_only(model, x2, log_w, top, low, n_live):
+def _fused_kernel_only(model, x2, log_w, top, low, rows):
     return _kernels.forward_fused(model, x2, log_w, top, False)
 
 
@@ -34,9 +34,9 @@ def _fused_kernel_only(model, x2, log_w, top, low, n_live):
 @pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the other one
 @pytest.mark.parametrize("which", ["vi", "dp", "uniform"])
 def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, backend):
-    # numpy: the support path and the scipy products with log_finish; numba: the support path
-    # and the fused kernel with its shortcut for rows summing to 0 (zero_dead). Each step
-    # against the plain fused kernel (every row's exact walk).
+    # numpy: the support path and the scipy products with log_finish; numba: the scatter of
+    # the live rows and the fused kernel with its shortcut for rows summing to 0 (zero_dead).
+    # Each step against the plain fused kernel (every row's exact walk).
     horizon = 12
     policy = {"vi": lambda: value_iteration(grid, horizon).policy,
               "dp": lambda: survival_dp(grid, horizon).policy,
@@ -63,8 +63,8 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
     else:
         real, name, plain = inference._fused_forward, "_fused_forward", _fused_kernel_only
 
-        def spy(model, x2, log_w, top, low, n_live):
-            out = real(model, x2, log_w, top, low, n_live)
+        def spy(model, x2, log_w, top, low, rows):
+            out = real(model, x2, log_w, top, low, rows)
             compare(out, x2[:, 0].reshape(shape), log_w.reshape(shape), top,
                     x2[:, 1].reshape(shape))
             return out
@@ -105,7 +105,7 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(gap):
         assert total == np.sum(np.exp(log_w)) and (low == 0.0) == (gap == 800.0)
         old, inference._kernels.forward_fused = _kernels.forward_fused, spy
         try:
-            d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, n_s * n_a)  # no support path
+            d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
         finally:
             inference._kernels.forward_fused = old
         ref_d, ref_log = _kernels.forward_fused(model, x2, log_w, 0.0, False)
@@ -119,8 +119,10 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(gap):
         assert only_low.any() and np.all(np.isfinite(log_d[only_low]))
 
 
-def test_support_path_recomputes_underflowing_rows_exactly():
-    """Weights 1e-300 apart: rows below EXACT_BELOW that a finite input reaches are exact."""
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_support_path_recomputes_underflowing_rows_exactly(backend):
+    """Weights 1e-300 apart: rows below EXACT_BELOW that a finite input reaches are exact
+    (numpy: the support path; numba: the scatter of the live rows)."""
     model = random_model(6, 8, 2, sparse=True)  # successors that only one (s, a) reaches
     n_s, n_a = model.n_states, model.n_actions
     log_w = np.full((n_s, n_a), -np.inf)
@@ -128,12 +130,18 @@ def test_support_path_recomputes_underflowing_rows_exactly():
     weights = np.where(np.isfinite(log_w), 1.0, 0.0)
     top = 0.0
     scaled = np.exp(log_w - top)
-    old = inference._SUPPORT_SHARE
-    try:
-        inference._SUPPORT_SHARE = 1.0
-        d, log_d = inference._forward_step(model, weights, log_w, top, scaled)
-    finally:
-        inference._SUPPORT_SHARE = old
+    if backend == "numba":
+        x2 = np.stack([weights.reshape(-1), scaled.reshape(-1)], axis=1)
+        rows = np.flatnonzero(np.isfinite(log_w))
+        with _kernels.use_backend("numba"):
+            d, log_d = inference._fused_forward(model, x2, log_w.reshape(-1), top, 0.0, rows)
+    else:
+        old = inference._SUPPORT_SHARE
+        try:
+            inference._SUPPORT_SHARE = 1.0
+            d, log_d = inference._forward_step(model, weights, log_w, top, scaled)
+        finally:
+            inference._SUPPORT_SHARE = old
     ref_d, ref_log = _kernels.forward_step(model, weights, log_w, top, scaled)
     np.testing.assert_array_equal(d, ref_d)
     np.testing.assert_allclose(log_d, ref_log, rtol=1e-14, atol=0)
