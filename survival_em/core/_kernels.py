@@ -50,7 +50,8 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
 )
 
 __all__ = ["backend", "use_backend", "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
-           "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec", "HAVE_NUMBA",
+           "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec",
+           "matvec_chosen", "HAVE_NUMBA",
            "BackendError"]
 
 
@@ -104,6 +105,7 @@ if HAVE_NUMBA:
         _nb_hard,
         _nb_log_hard,
         _nb_matvec,
+        _nb_matvec_chosen,
         _nb_prepare,
         _nb_scale,
         _nb_support,
@@ -395,4 +397,18 @@ def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:
     div = model.n_actions if which == "backward" else 1
     mat = matrix_operands(model, which)
     _run(op, div, lambda lo, hi: _nb_matvec(mat, x, div, lo, hi, out))
+    return out
+
+
+def matvec_chosen(model, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """``y[s] = Σ_{s'} P(s'|s, a(s)) x(s')``: the rows s·A + a(s) of ``P x`` alone, bitwise
+    :func:`matvec`'s entries (numba; the numpy backend takes scipy's product of the rows)."""
+    n_s, n_a = model.n_states, model.n_actions
+    if _BACKEND == "numpy" or x.dtype != np.float64 or not x.flags.c_contiguous:
+        rows = np.arange(n_s) * n_a + np.asarray(actions, dtype=np.intp)
+        return model.transition_matrix[rows] @ x
+    out = np.empty(n_s)
+    acts = np.ascontiguousarray(actions)
+    mat = matrix_operands(model)
+    _run(model._backward_op, n_a, lambda lo, hi: _nb_matvec_chosen(mat, x, acts, n_a, lo, hi, out))
     return out

@@ -302,6 +302,14 @@ def _nb_forward(mat, x2, log_w, top, zero_dead, r0, r1, out_d, out_lf):
 
 
 @_jit
+def _nb_matvec_chosen(mat, x, actions, n_a, s0, s1, out):
+    """``out[s] = (P x)[s·A + a(s)]`` over the states s0..s1: the chosen rows only, each the
+    sum _nb_matvec makes."""
+    for s in range(s0, s1):
+        out[s] = _dot(mat, x, s * n_a + actions[s], s)
+
+
+@_jit
 def _nb_matvec(mat, x, div, s0, s1, out):
     """``out[i] = Σ_k data·x[indices]`` over the rows s·div .. s·div + div − 1 of the anchors
     s0..s1: scipy's csr_matvec, the same sums in the same order (from 0.0, in storage order),

@@ -108,9 +108,38 @@ def _state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
     return None
 
 
-def _selected_rows(model: SurvivalModel, actions: np.ndarray) -> sp.csr_array:
-    """P_a[s, s'] = P(s'|s, a(s)): the rows s·A + a(s) of the model's own matrix, (S, S)."""
-    return model.transition_matrix[np.arange(model.n_states) * model.n_actions + actions]
+class _Selected:
+    """P_a[s, s'] = P(s'|s, a(s)): the rows s·A + a(s) of the model's own matrix, (S, S).
+
+    ``P_a @ v`` reads those rows in place (:func:`survival_em.core._kernels.matvec_chosen`:
+    with numba, through the model's templates or codebook; the sums of scipy's product of
+    the rows); ``csr`` is their CSR copy, built when first asked for (ρ, the direct solve)."""
+
+    def __init__(self, model: SurvivalModel, actions: np.ndarray) -> None:
+        self.model, self.actions = model, np.ascontiguousarray(actions)
+        self._csr: sp.csr_array | None = None
+
+    @property
+    def csr(self) -> sp.csr_array:
+        if self._csr is None:
+            m = self.model
+            self._csr = m.transition_matrix[np.arange(m.n_states) * m.n_actions + self.actions]
+        return self._csr
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.model.n_states, self.model.n_states)
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        if _kernels.backend() == "numpy":
+            return self.csr @ v
+        return _kernels.matvec_chosen(self.model, np.ascontiguousarray(v, dtype=np.float64),
+                                      self.actions)
+
+
+def _selected_rows(model: SurvivalModel, actions: np.ndarray) -> _Selected:
+    """P_a of the actions a(s) (:class:`_Selected`)."""
+    return _Selected(model, actions)
 
 
 def _chosen(model: SurvivalModel, table: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -132,7 +161,9 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         if actions is not None:
             a_t = actions[t] if pol.time_varying else actions
             same = t < horizon - 1 and (not pol.time_varying or np.array_equal(a_t, actions[t + 1]))
-            if same and selected is None:  # a second step with these actions: select the rows
+            if _kernels.backend() == "numba":  # the kernel reads the chosen rows in place
+                selected = selected if same else _selected_rows(model, a_t)
+            elif same and selected is None:  # a second step with these actions: their CSR
                 selected = _selected_rows(model, a_t)
             elif not same:
                 selected = None
@@ -151,7 +182,7 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
     return DiscountedValue(float(model.initial @ v), v, 0.0, 0.0, horizon, "backward")
 
 
-def _selected_operator(selected: sp.csr_array, gamma: float) -> spla.LinearOperator:
+def _selected_operator(selected: _Selected, gamma: float) -> spla.LinearOperator:
     """(I − γP_a) for the rows P_a of a deterministic policy (:func:`_selected_rows`)."""
     def apply(v):
         v = np.asarray(v, dtype=np.float64).reshape(-1)
@@ -277,8 +308,8 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
     if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
         selected = _selected_rows(model, actions)
         r_pi = _chosen(model, model.reward, actions)
-        rho = float(np.max(selected.sum(axis=1)))
-        m = (sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * selected)
+        rho = float(np.max(selected.csr.sum(axis=1)))
+        m = (sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * selected.csr)
              if method == "direct" else _selected_operator(selected, gamma))
     else:
         probs = state_policy_at(model, pol, 0)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from survival_em.core import _kernels
 from survival_em.core.errors import ModelError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
@@ -162,9 +163,13 @@ def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
     to K = max K(s) by repeating one), the rows s·A + a of the model's own matrix and p(s, a),
     the actions renumbered. The same recursion without terms of weight 0 (unused actions), so
     K/A of the matrix a step (K = 1 for a stationary policy); the (S, K) sums group
-    differently from the (S, A) ones: equal to rounding, ~1e-16 relative."""
+    differently from the (S, A) ones: equal to rounding, ~1e-16 relative.
+
+    With the numba kernels, evaluate reads a deterministic policy as its actions and scatters
+    only the rows it reaches, which is faster than building the sub-model (paper grid, T =
+    300: 2.0–2.7 s against 6.3–9.9 s), so the sub-model is the numpy backend's path only."""
     actions = _state_actions(model, policy)
-    if actions is None:
+    if actions is None or _kernels.backend() == "numba":
         return evaluate(model, policy, horizon)
     n_s, n_a = model.n_states, model.n_actions
     table = actions.reshape(-1, n_s)

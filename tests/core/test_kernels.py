@@ -236,7 +236,14 @@ def test_matvec_is_scipys_product_bit_for_bit(model, seed, codebook):
     rng = np.random.default_rng(seed)
     x = rng.standard_normal(model.n_states)
     w = rng.random(model.n_states * model.n_actions)
+    actions = rng.integers(0, model.n_actions, model.n_states).astype(np.int8)
     with _kernels.use_backend("numba"), _reading(codebook):
         back, fwd = _kernels.matvec(model, x), _kernels.matvec(model, w, "forward")
+        chosen = _kernels.matvec_chosen(model, x, actions)
+    with _kernels.use_backend("numpy"):
+        chosen_ref = _kernels.matvec_chosen(model, x, actions)
+    full = (model.transition_matrix @ x).reshape(model.n_states, model.n_actions)
+    assert_array_equal(chosen, full[np.arange(model.n_states), actions])
+    assert_array_equal(chosen_ref, chosen)
     assert_array_equal(back, model.transition_matrix @ x)
     assert_array_equal(fwd, model.transition_matrix.T.tocsr() @ w)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
+from survival_em.core import _kernels
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import deterministic_policy
 from survival_em.mdp.discounted import discounted_value
@@ -67,7 +68,8 @@ def test_the_planners_references_are_evaluate_of_their_policies():
 @pytest.mark.parametrize("seed", range(3))
 def test_a_deterministic_policy_on_the_actions_it_uses(seed, width):
     """Time-varying aₜ(s) drawn from ``width`` of the 4 actions per state (different subsets
-    per state, so the sub-model pads some states), against ``evaluate`` on the whole model."""
+    per state, so the sub-model pads some states), against ``evaluate`` on the whole model
+    (which, with numba, reads the actions in its own kernel)."""
     model = _sure_death(seed) if seed == 2 else random_model(seed, 12, 4, 3,
                                                                survival_per_action=seed == 1)
     n_a = model.n_actions
@@ -78,7 +80,9 @@ def test_a_deterministic_policy_on_the_actions_it_uses(seed, width):
     actions = np.array([[rng.choice(allowed[s]) for s in range(12)] for _ in range(horizon)])
     policy = deterministic_policy(model, actions)
     for pol in (policy, deterministic_policy(model, actions[0])):
-        ev, direct = _evaluate(model, pol, horizon), evaluate(model, pol, horizon)
+        with _kernels.use_backend("numpy"):  # the sub-model is the numpy backend's path
+            ev = _evaluate(model, pol, horizon)
+        direct = evaluate(model, pol, horizon)  # numba when installed: the actions read directly
         assert_allclose(ev.log_survival_curve, direct.log_survival_curve, rtol=1e-13, atol=0)
         assert_array_equal(np.isneginf(ev.log_survival_curve),
                            np.isneginf(direct.log_survival_curve))
