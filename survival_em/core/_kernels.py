@@ -42,8 +42,10 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
     CODEBOOK_MAX,
     codebook,
     matrix_operands,
+    reward_operand,
     row_excess,
     row_excess_operand,
+    survival_operand,
     survival_table,
     use_codebook,
     use_templates,
@@ -160,7 +162,7 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
         return max_actions(y.reshape(n_s, n_a) + model.reward)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
     mat = matrix_operands(model)
-    reward = model.reward.reshape(-1)
+    reward = reward_operand(model)
     c = _NO_CORR if corr is None else row_excess_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
         mat, z, reward, float(discount), c, float(offset), corr is not None,
@@ -181,7 +183,7 @@ def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
     mat = matrix_operands(model)
-    reward = model.reward.reshape(-1)
+    reward = reward_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
         mat, scaled, z, top, reward, n_a, lo, hi, v, arg))
     return v, arg
@@ -230,12 +232,12 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         topb = 0.0
         out_b = out_j = v  # not written
     mat = matrix_operands(model)
-    reward = model.reward.reshape(-1)
+    reward = reward_operand(model)
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),
-        float(offsets[1]), corr is not None, reward, survival_table(model), *args, v, out_b,
+        float(offsets[1]), corr is not None, reward, survival_operand(model), *args, v, out_b,
         out_j))
     if record is None:
         out_b = out_j = None
@@ -353,7 +355,7 @@ def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
     = 0), max log w, and the live rows (log w finite or w > 0), increasing, when they are at
     most ``cap`` (else None); ``live_rows`` (S·A,) int64 is the buffer they are written to."""
     n_a = model.n_actions
-    reward = model.reward.reshape(-1)
+    reward = reward_operand(model)
     lp = _NO_LOG if log_probs is None else log_probs
     ranges = _ranges(model._backward_op, n_a)
     res = _run(model._backward_op, n_a, lambda lo, hi: _nb_prepare(

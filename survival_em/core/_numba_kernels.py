@@ -32,6 +32,19 @@ def _val_impl(data, k):
         return lambda data, k: data[k]
     return lambda data, k: data[1][data[0][k]]
 
+def _rew(reward, s, row):  # pragma: no cover - replaced by the overload below inside numba
+    raise NotImplementedError
+
+@_overload(_rew, inline="always")
+def _rew_impl(reward, s, row):
+    """A per-(s, a) quantity (the reward, the survival) at row s·A + a: ``reward[row]`` of the
+    (S·A,) table, or ``reward[0][s]`` of a 1-tuple holding the (S,) array when it depends on
+    the state only (survival per state: the table's A columns are equal bit for bit, and a
+    step reads 1/A of the bytes)."""
+    if isinstance(reward, _numba.types.Array):
+        return lambda reward, s, row: reward[row]
+    return lambda reward, s, row: reward[0][s]
+
 # The matrix a kernel walks, ``mat``, is one of two tuples (:func:`matrix_operands`):
 #   CSR        (indptr, indices, data): entry k of row i has column indices[k], value
 #              _val(data, k);
@@ -170,7 +183,7 @@ def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
                 y *= discount
             if has_corr:
                 y += offset * _val(corr, row)
-            q = y + reward[row]
+            q = y + _rew(reward, s, row)
             if a == 0 or q > best:
                 best = q
                 arg = a
@@ -184,7 +197,7 @@ def _nb_log_hard(mat, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
         arg = 0
         for a in range(n_a):
             row = s * n_a + a
-            q = _log_dot(mat, scaled, z, top, row, s) + reward[row]
+            q = _log_dot(mat, scaled, z, top, row, s) + _rew(reward, s, row)
             if a == 0 or q > best:
                 best = q
                 arg = a
@@ -216,7 +229,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                 psi = y0
                 if has_corr:
                     psi += off_v * _val(corr, row)
-            xa = (psi + reward[row]) + log_prior[row]
+            xa = (psi + _rew(reward, s, row)) + log_prior[row]
             x[a] = xa
             if xa > m:
                 m = xa
@@ -252,8 +265,8 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
             for a in range(n_a):
                 if x[a] > 0:
                     row = s * n_a + a
-                    acc_b += x[a] * surv[row] * yb[a]
-                    acc_j += x[a] * (reward[row] + pj[a])
+                    acc_b += x[a] * _rew(surv, s, row) * yb[a]
+                    acc_j += x[a] * (_rew(reward, s, row) + pj[a])
             out_j[s] = acc_j
             if acc_b >= EXACT_BELOW:
                 out_b[s] = np.log(acc_b) + topb
@@ -263,7 +276,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     row = s * n_a + a
                     if x[a] > 0:
                         yb[a] = _log_of_sum(mat, yb[a], zb, topb, row, s)
-                        u = out_log[row] + reward[row] + yb[a]
+                        u = out_log[row] + _rew(reward, s, row) + yb[a]
                         if u > bt:
                             bt = u
                 acc_b = 0.0
@@ -271,7 +284,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     for a in range(n_a):
                         row = s * n_a + a
                         if x[a] > 0:
-                            acc_b += np.exp(out_log[row] + reward[row] + yb[a] - bt)
+                            acc_b += np.exp(out_log[row] + _rew(reward, s, row) + yb[a] - bt)
                     out_b[s] = np.log(acc_b) + bt
                 else:
                     out_b[s] = -np.inf
@@ -356,7 +369,7 @@ def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2,
             row = s * n_a + a
             p, lp = _policy_at(probs, log_probs, s, a)
             w = ds * p
-            r = reward[row]
+            r = _rew(reward, s, row)
             lw = (lf + lp) + r
             x2[row, 0] = w
             log_w[row] = lw

@@ -19,7 +19,8 @@ import numpy as np
 from survival_em.core._templates import MIN_SHRINK, pays, row_templates
 
 __all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "use_templates", "matrix_operands",
-           "row_excess", "row_excess_operand", "survival_table"]
+           "row_excess", "row_excess_operand", "survival_table", "reward_operand",
+           "survival_operand"]
 
 #: Matrices with at most this many distinct coefficients are read through a codebook.
 CODEBOOK_MAX = 65536
@@ -167,3 +168,29 @@ def row_excess_operand(model):
     excess = row_excess(model)
     book = _book(model, "excess", excess) if _USE_CODEBOOK else None
     return excess if book is None else book
+
+
+def _per_state(model, key: str, table: np.ndarray):
+    """``(table[:, 0],)`` (contiguous) when every column of the (S, A) ``table`` equals the
+    first bit for bit (survival per state), else the (S·A,) table. Cached per model."""
+    cache = _VALUES.get(model)
+    if cache is None:
+        cache = _VALUES.setdefault(model, {})
+    if key not in cache:
+        first = np.ascontiguousarray(table[:, 0])
+        bits = table.view(np.uint64) if table.flags.c_contiguous else table.copy().view(np.uint64)
+        same = bool(np.all(bits == first.view(np.uint64)[:, None]))
+        cache[key] = (first,) if same else np.ascontiguousarray(table).reshape(-1)
+    return cache[key]
+
+
+def reward_operand(model):
+    """r(s, a) = log P(A = 1 | s, a) as the numba kernels read it (their ``_rew``): the (S,)
+    array in a 1-tuple when survival is per state, else the (S·A,) table."""
+    return _per_state(model, "reward", model.reward)
+
+
+def survival_operand(model):
+    """P(A = 1 | s, a) as the numba kernels read it, like :func:`reward_operand`."""
+    return _per_state(model, "survival", survival_table(model).reshape(model.n_states,
+                                                                      model.n_actions))
