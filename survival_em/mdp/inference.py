@@ -343,10 +343,14 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     return _evaluation(log_curve, reward_total)
 
 
-def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s, sure_death):
+def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s, sure_death,
+                    filtered: np.ndarray | None = None):
     """:func:`evaluate`'s loop on the numba kernels: per step one pass over (S, A) for the
     weights, one for their scaled exponentials (their sum is cₜ), and the forward step
-    (:func:`_fused_forward`); a deterministic policy is read as its actions."""
+    (:func:`_fused_forward`); a deterministic policy is read as its actions.
+
+    ``filtered`` (T + 1, S): receives log fₜ for every t (:func:`forward_messages`); −inf
+    from the step where S(t) = 0 on."""
     n = model.n_states * model.n_actions
     x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
     cap = int(_SUPPORT_SHARE * n)
@@ -358,13 +362,17 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
         if top == -np.inf:  # S(t+1) = 0, as in evaluate
             log_curve[t + 1:] = -np.inf
             reward_total.add(-np.inf)
+            if filtered is not None:
+                filtered[t + 1:] = -np.inf
             break
         total, low = _kernels.evaluate_scale(model, log_w, top, x2)
         log_c = float(np.log(total)) + top
         log_curve[t + 1] = log_s.add(log_c)
-        if t + 1 < horizon:
+        if t + 1 < horizon or filtered is not None:
             d, log_f = _fused_forward(model, x2, log_w, top, low, rows)
             log_f -= log_c
+            if filtered is not None:
+                filtered[t + 1] = log_f
     return _evaluation(log_curve, reward_total)
 
 
@@ -397,6 +405,10 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     log_curve = np.zeros(horizon + 1)
     log_f[0] = model.log_initial
     log_s = _Sum()
+    if _kernels.backend() == "numba":  # evaluate's fused loop, keeping its filter
+        _evaluate_fused(model, pol, horizon, model.initial.copy(), model.log_initial.copy(),
+                        log_curve, _Sum(), log_s, _has_sure_death(model), filtered=log_f)
+        return ForwardMessages(log_f, log_curve)
     for t, _, log_probs in _steps(model, pol, horizon):
         log_w = log_f[t][:, None] + log_probs + model.reward
         log_c = bk.log_total(log_w)

@@ -196,18 +196,28 @@ def test_stationary_pair_local_kl_once_equals_every_step(monkeypatch):
     assert len(calls) == 1
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("which", ["dp", "uniform"])
-def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid, which):
+def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid, which, backend):
+    # numpy: its own loop (log_total, the support path or the scipy product); numba:
+    # evaluate's fused loop (the scatter of the live rows or the fused kernel)
     from survival_em.mdp.inference import forward_messages
 
     horizon = 12
     policy = survival_dp(grid, horizon).policy if which == "dp" else uniform_policy(grid)
-    ours = forward_messages(grid, policy, horizon)
-    monkeypatch.setattr(inference, "_SUPPORT_SHARE", 0.0)  # always the full scipy product
-    full = forward_messages(grid, policy, horizon)
-    np.testing.assert_allclose(ours.log_survival_curve, full.log_survival_curve, rtol=1e-14, atol=0)
-    assert np.array_equal(np.isneginf(ours.log_filtered), np.isneginf(full.log_filtered))
-    np.testing.assert_allclose(ours.log_filtered, full.log_filtered, rtol=1e-14, atol=0)
+    with _kernels.use_backend(backend):
+        ours = forward_messages(grid, policy, horizon)
+        monkeypatch.setattr(inference, "_SUPPORT_SHARE", 0.0)  # always the full product
+        full = forward_messages(grid, policy, horizon)
+    with _kernels.use_backend("numpy"):
+        reference = forward_messages(grid, policy, horizon)
+    for other in (full, reference):
+        # log S(t) sums t logs of cₜ ≈ 1, each rounded to ~ulp(1) = 2.2e-16 differently on the
+        # two backends' paths (log Σ e^{x − top} + top, and logsumexp): absolute, 12 steps
+        np.testing.assert_allclose(ours.log_survival_curve, other.log_survival_curve, rtol=1e-14,
+                                   atol=12 * 2.3e-16)
+        assert np.array_equal(np.isneginf(ours.log_filtered), np.isneginf(other.log_filtered))
+        np.testing.assert_allclose(ours.log_filtered, other.log_filtered, rtol=1e-13, atol=1e-13)
 
 
 def test_deterministic_policy_log_probs_are_the_log_of_its_one_hot_rows(grid):
