@@ -53,7 +53,7 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
 
 __all__ = ["backend", "use_backend", "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
            "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec",
-           "matvec_chosen", "HAVE_NUMBA",
+           "matvec_chosen", "policy_backward", "HAVE_NUMBA",
            "BackendError"]
 
 
@@ -108,6 +108,7 @@ if HAVE_NUMBA:
         _nb_log_hard,
         _nb_matvec,
         _nb_matvec_chosen,
+        _nb_policy_backward,
         _nb_prepare,
         _nb_scale,
         _nb_support,
@@ -413,4 +414,21 @@ def matvec_chosen(model, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
     acts = np.ascontiguousarray(actions)
     mat = matrix_operands(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_matvec_chosen(mat, x, acts, n_a, lo, hi, out))
+    return out
+
+
+def policy_backward(model, zb: np.ndarray, probs: np.ndarray, log_probs: np.ndarray | None
+                    ) -> np.ndarray:
+    """log βₜ(s) = log Σ_a π(a|s) exp(r(s,a) + log (P e^{zb})(s,a)) for the shifted log βₜ₊₁
+    ``zb`` (numba only; the numpy reference is :func:`survival_em.mdp.inference.backward_messages`'
+    own loop). ``probs``: π (S, A) with ``log_probs``, or a deterministic policy's actions (S,)
+    (``log_probs`` None). One read of the rows π uses; one log per state."""
+    n_s, n_a = model.n_states, model.n_actions
+    sb, topb = _scaled(zb)
+    out = np.empty(n_s)
+    mat = matrix_operands(model)
+    lp = _NO_LOG if log_probs is None else log_probs
+    reward, surv = reward_operand(model), survival_operand(model)
+    _run(model._backward_op, n_a, lambda lo, hi: _nb_policy_backward(
+        mat, probs, lp, sb, zb, topb, reward, surv, n_a, lo, hi, out))
     return out

@@ -435,3 +435,41 @@ def _nb_support(back, fwd, rows, n_a, x2, log_w, top, out_d, out_y, reached, out
             out_lf[j] = _exact_row(fwd, log_w, j, j)
         else:
             out_lf[j] = -np.inf
+
+
+@_jit
+def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n_a, s0, s1,
+                        out_b):
+    """A policy's log βₜ(s) = log Σ_a π(a|s) p(s,a) (P βₜ₊₁)(s,a) over the states s0..s1, in
+    linear scale from ``scaled`` = e^{zb − topb} (one log per state), the actions with
+    π(a|s) = 0 left out (0·(−inf) = 0); a sum below EXACT_BELOW is redone in log space
+    with each action's exact row, as in _nb_em's record."""
+    for s in range(s0, s1):
+        acc = 0.0
+        for a in range(n_a):
+            p, lp = _policy_at(probs, log_probs, s, a)
+            if p > 0.0:
+                row = s * n_a + a
+                acc += p * _rew(surv, s, row) * _dot(mat, scaled, row, s)
+        if acc >= EXACT_BELOW:
+            out_b[s] = np.log(acc) + topb
+            continue
+        bt = -np.inf
+        for a in range(n_a):
+            p, lp = _policy_at(probs, log_probs, s, a)
+            if p > 0.0:
+                row = s * n_a + a
+                u = lp + _rew(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
+                if u > bt:
+                    bt = u
+        if bt == -np.inf:
+            out_b[s] = -np.inf
+            continue
+        acc = 0.0
+        for a in range(n_a):
+            p, lp = _policy_at(probs, log_probs, s, a)
+            if p > 0.0:
+                row = s * n_a + a
+                acc += np.exp(lp + _rew(reward, s, row)
+                              + _log_dot(mat, scaled, zb, topb, row, s) - bt)
+        out_b[s] = np.log(acc) + bt

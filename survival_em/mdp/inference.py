@@ -432,8 +432,12 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     # Scaled messages: z = log βₜ₊₁ − mₜ₊₁ with O(1) entries near the top, and the
     # shifts mₜ summed with compensation, so 10⁵ steps add no drift.
     z, shift = np.zeros(model.n_states), _Sum()
-    for t, _, log_probs in _steps(model, pol, horizon, reverse=True):
-        z = bk.logsumexp_actions(log_probs + bk.log_q_values(model, z))
+    fused = _kernels.backend() == "numba"  # one kernel a step: linear scale, exact when low
+    for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=fused):
+        if fused:
+            z = _kernels.policy_backward(model, z, probs, log_probs)
+        else:
+            z = bk.logsumexp_actions(log_probs + bk.log_q_values(model, z))
         top = float(np.max(z))
         top = top if np.isfinite(top) else 0.0  # every βₜ = 0: nothing to shift
         z -= top

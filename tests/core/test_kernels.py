@@ -247,3 +247,29 @@ def test_matvec_is_scipys_product_bit_for_bit(model, seed, codebook):
     assert_array_equal(chosen_ref, chosen)
     assert_array_equal(back, model.transition_matrix @ x)
     assert_array_equal(fwd, model.transition_matrix.T.tocsr() @ w)
+
+
+@settings(max_examples=80)
+@given(mdps, st.integers(0, 2**32 - 1), st.sampled_from([1.0, 800.0]), st.sampled_from(READS),
+       st.sampled_from(["random", "zeros", "deterministic"]))
+def test_backward_messages_agree(model, seed, spread, read, kind):
+    # the numba kernel (linear scale, one log per state, the exact rows when low) against the
+    # numpy loop (logsumexp over log π + r + log P e^z); tiny survival makes the exact path run
+    from survival_em.core.policy import deterministic_policy
+    from survival_em.mdp.inference import backward_messages
+
+    rng = np.random.default_rng(seed)
+    horizon = 6
+    if kind == "deterministic":
+        pol = deterministic_policy(model, rng.integers(0, model.n_actions,
+                                                       (horizon, model.n_states)))
+    else:
+        pol = random_policy(seed, model, horizon, zeros=kind == "zeros")
+    if spread > 1.0:  # survival as low as e^{-800}: sums far below EXACT_BELOW
+        from survival_em.core.model import SurvivalModel
+
+        surv = np.exp(-rng.random(model.survival.shape) * spread)
+        surv[rng.random(surv.shape) < 0.2] = 0.0
+        model = SurvivalModel(model.transition_matrix, surv, model.initial)
+    ref, got = _both(lambda: backward_messages(model, pol, horizon), read)
+    _same(ref, got, rtol=1e-13, atol=1e-13)
