@@ -67,48 +67,109 @@ def pays(templates: RowTemplates | None, nnz: int, min_shrink: int = MIN_SHRINK)
     return templates is not None and int(templates.tptr[-1]) * min_shrink <= nnz
 
 
-def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int) -> RowTemplates | None:
+def _hashes_numpy(matrix, indptr, lens, offsets, bits, pos) -> np.ndarray:
+    """Each row's hash of its (position, offset, value bits), wrapping uint64 arithmetic."""
+    with np.errstate(over="ignore"):
+        h = _mix(offsets.view(np.uint64) * _M1 + pos.view(np.uint64)) ^ _mix(bits + _M2)
+        h = _mix(h + pos.view(np.uint64) * _M3)
+        row_hash = np.zeros(matrix.shape[0], dtype=np.uint64)
+        full = lens > 0
+        row_hash[full] = np.add.reduceat(h, indptr[:-1][full])
+        return _mix(row_hash ^ (lens.view(np.uint64) * _M1))
+
+
+try:  # the same hash and the exact check in one pass each (numba is optional)
+    from numba import njit as _njit
+except ImportError:  # pragma: no cover - exercised only without numba
+    _njit = None
+else:
+    @_njit(cache=True, nogil=True)
+    def _nb_mix(x):
+        x = (x ^ (x >> np.uint64(30))) * _M2
+        x = (x ^ (x >> np.uint64(27))) * _M3
+        return x ^ (x >> np.uint64(31))
+
+    @_njit(cache=True, nogil=True)
+    def _nb_offset(indices, k, anchor):
+        return np.uint64(np.int64(indices[k]) - anchor)
+
+    @_njit(cache=True, nogil=True)
+    def _nb_hashes(indptr, indices, bits, anchor_div, mul, out):
+        for i in range(out.size):
+            lo, hi = indptr[i], indptr[i + 1]
+            anchor = np.int64(i // anchor_div) * np.int64(mul)
+            acc = np.uint64(0)
+            for k in range(lo, hi):
+                pos = np.uint64(k - lo)
+                h = _nb_mix(_nb_offset(indices, k, anchor) * _M1 + pos) ^ _nb_mix(bits[k] + _M2)
+                acc += _nb_mix(h + pos * _M3)
+            out[i] = _nb_mix(acc ^ (np.uint64(hi - lo) * _M1))
+
+    @_njit(cache=True, nogil=True)
+    def _nb_rows_equal(indptr, indices, bits, anchor_div, mul, rep):
+        """Whether every row i equals row rep[i] entry for entry (offsets and value bits)."""
+        for i in range(rep.size):
+            r = rep[i]
+            lo, hi, rlo = indptr[i], indptr[i + 1], indptr[r]
+            if hi - lo != indptr[r + 1] - rlo:
+                return False
+            a_i = np.int64(i // anchor_div) * np.int64(mul)
+            a_r = np.int64(r // anchor_div) * np.int64(mul)
+            for k in range(hi - lo):
+                if (_nb_offset(indices, lo + k, a_i) != _nb_offset(indices, rlo + k, a_r)
+                        or bits[lo + k] != bits[rlo + k]):
+                    return False
+        return True
+
+
+def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int,
+                  use_numba: bool | None = None) -> RowTemplates | None:
     """The rows of ``matrix`` as templates relative to the anchor ``(i // anchor_div)·mul``
     of row i, or None when there are more than :data:`TEMPLATES_MAX` (see :func:`pays` for
     whether they are worth reading).
 
     ``anchor_div, mul`` = ``(A, 1)`` for the (S·A, S) matrix (anchor: the row's state),
-    ``(1, A)`` for its (S, S·A) transpose.
+    ``(1, A)`` for its (S, S·A) transpose. ``use_numba``: hash and check in numba (the
+    default when it is installed) or numpy; the same hash, so the same templates.
     """
     n_rows = matrix.shape[0]
     nnz = matrix.nnz
     if n_rows == 0 or nnz == 0:
         return None
+    numba_path = (_njit is not None) if use_numba is None else bool(use_numba)
     indptr = matrix.indptr.astype(np.int64)
     lens = np.diff(indptr)
-    row_of = np.repeat(np.arange(n_rows, dtype=np.int64), lens)
-    offsets = matrix.indices.astype(np.int64) - (row_of // anchor_div) * mul
-    del row_of
     bits = matrix.data.view(np.uint64)
-    pos = np.arange(nnz, dtype=np.int64) - np.repeat(indptr[:-1], lens)
-    with np.errstate(over="ignore"):
-        h = _mix(offsets.view(np.uint64) * _M1 + pos.view(np.uint64)) ^ _mix(bits + _M2)
-        h = _mix(h + pos.view(np.uint64) * _M3)
-        row_hash = np.zeros(n_rows, dtype=np.uint64)
-        full = lens > 0
-        row_hash[full] = np.add.reduceat(h, indptr[:-1][full])
-        row_hash = _mix(row_hash ^ (lens.view(np.uint64) * _M1))
-    del h
+    if numba_path:
+        row_hash = np.empty(n_rows, dtype=np.uint64)
+        _nb_hashes(indptr, matrix.indices, bits, anchor_div, mul, row_hash)
+    else:
+        row_of = np.repeat(np.arange(n_rows, dtype=np.int64), lens)
+        offsets = matrix.indices.astype(np.int64) - (row_of // anchor_div) * mul
+        del row_of
+        pos = np.arange(nnz, dtype=np.int64) - np.repeat(indptr[:-1], lens)
+        row_hash = _hashes_numpy(matrix, indptr, lens, offsets, bits, pos)
     keys, first, inverse = np.unique(row_hash, return_index=True, return_inverse=True)
     n_templates = keys.size
     if n_templates > TEMPLATES_MAX:
         return None
     inverse = inverse.reshape(-1)
     rep = first[inverse]                      # the representative row of each row
-    if not np.array_equal(lens[rep], lens):   # a collision between lengths
-        return None
-    src = np.repeat(indptr[rep], lens) + pos  # the representative's entry for each entry
-    if not (np.array_equal(offsets[src], offsets) and np.array_equal(bits[src], bits)):
-        return None                           # a collision between rows: keep the CSR
+    if numba_path:
+        if not _nb_rows_equal(indptr, matrix.indices, bits, anchor_div, mul, rep):
+            return None                       # a collision between rows: keep the CSR
+    else:
+        if not np.array_equal(lens[rep], lens):   # a collision between lengths
+            return None
+        src = np.repeat(indptr[rep], lens) + pos  # the representative's entry for each entry
+        if not (np.array_equal(offsets[src], offsets) and np.array_equal(bits[src], bits)):
+            return None                           # a collision between rows: keep the CSR
     tlens = lens[first]
     tptr = np.zeros(n_templates + 1, dtype=np.int64)
     np.cumsum(tlens, out=tptr[1:])
     take = np.repeat(indptr[first], tlens) + (np.arange(tptr[-1]) - np.repeat(tptr[:-1], tlens))
+    anchors = np.repeat((first.astype(np.int64) // anchor_div) * mul, tlens)
+    t_offsets = matrix.indices[take].astype(np.int64) - anchors
     tid = inverse.astype(np.uint8 if n_templates <= 256 else np.uint16)
-    return RowTemplates(tid, tptr, np.ascontiguousarray(offsets[take]).view(np.uint64),
+    return RowTemplates(tid, tptr, t_offsets.view(np.uint64),
                         np.ascontiguousarray(matrix.data[take]), int(mul))

@@ -44,10 +44,11 @@ def test_templates_rebuild_the_matrix_bit_for_bit(model):
     n_s, n_a = model.n_states, model.n_actions
     back = model._backward_op.matrix
     fwd = model._forward_op.matrix
-    t = _templates.row_templates(back, n_a, 1)
-    _assert_same_csr(_rebuild(t, n_s * n_a, n_s, n_a), back)
-    f = _templates.row_templates(fwd, 1, n_a)
-    _assert_same_csr(_rebuild(f, n_s, n_s * n_a, 1), fwd)
+    for use_numba in (True, False):
+        t = _templates.row_templates(back, n_a, 1, use_numba=use_numba)
+        _assert_same_csr(_rebuild(t, n_s * n_a, n_s, n_a), back)
+        f = _templates.row_templates(fwd, 1, n_a, use_numba=use_numba)
+        _assert_same_csr(_rebuild(f, n_s, n_s * n_a, 1), fwd)
     assert len(t.tptr) - 1 <= n_s * n_a
 
 
@@ -76,13 +77,27 @@ def test_a_hash_collision_keeps_the_csr(monkeypatch):
     # every row hashes alike: the exact check after the hash finds the rows differ
     model = random_model(1, 20, 2, sparse=True)
     monkeypatch.setattr(_templates, "_mix", lambda x: np.zeros_like(x))
-    assert _templates.row_templates(model._backward_op.matrix, 2, 1) is None
+    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=False) is None
+    monkeypatch.setattr(_templates, "_nb_hashes", lambda *a: a[-1].fill(7))
+    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=True) is None
 
 
-def test_too_many_templates_keep_the_csr(monkeypatch):
+@settings(max_examples=40)
+@given(models(max_states=7, max_actions=4, observed=True, zeros=None))
+def test_numba_and_numpy_find_the_same_templates(model):
+    for matrix, div, mul in ((model._backward_op.matrix, model.n_actions, 1),
+                             (model._forward_op.matrix, 1, model.n_actions)):
+        a = _templates.row_templates(matrix, div, mul, use_numba=True)
+        b = _templates.row_templates(matrix, div, mul, use_numba=False)
+        for x, y in zip(a, b, strict=True):
+            assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.parametrize("use_numba", [True, False])
+def test_too_many_templates_keep_the_csr(monkeypatch, use_numba):
     model = random_model(1, 20, 2, sparse=True)
     monkeypatch.setattr(_templates, "TEMPLATES_MAX", 3)
-    assert _templates.row_templates(model._backward_op.matrix, 2, 1) is None
+    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=use_numba) is None
 
 
 @pytest.mark.parametrize("which", ["backward", "forward"])
