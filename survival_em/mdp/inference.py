@@ -25,6 +25,8 @@ from survival_em.core import _kernels, _sparse
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, check_horizon, state_policy_at
+from survival_em.mdp import _forward
+from survival_em.mdp._forward import _forward_step, _fused_forward, _log_forward
 
 __all__ = [
     "Evaluation",
@@ -188,93 +190,6 @@ def median_lifetime(survival_curve: np.ndarray) -> int | None:
     return int(below[0]) if below.size else None
 
 
-#: The forward step restricted to the weighted (s, a) when they are at most this share of S·A.
-_SUPPORT_SHARE = 1 / 8
-
-
-def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
-                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``).
-
-    Three ways, the same sums in the same order (equal bitwise to the fused kernel's products:
-    tests/mdp/test_inference_shortcuts.py):
-
-    * every (s, a) weighted: the fused kernel, one read of Pᵀ;
-    * at most :data:`_SUPPORT_SHARE` of them (a deterministic policy on the paper grid reaches
-      ~300 of 196,344 states): the rows of P of the weighted (s, a) only, ``P[rows]ᵀ w[rows]``
-      (each output adds its terms in increasing (s, a) as Pᵀ's rows do; the left-out terms are
-      exact zeros), the rows below ``EXACT_BELOW`` that a finite input reaches recomputed
-      exactly, the others exactly −inf (as :func:`~survival_em.core._sparse.log_finish`);
-    * else the scipy products and ``log_finish``. The kernel's exact fallback would take log
-      of every non-zero of a row that no weighted (s, a) reaches.
-    """
-    unweighted = np.isneginf(log_w)
-    if not unweighted.any():
-        return _kernels.forward_step(model, weights, log_w, top, scaled)
-    live = (~unweighted | (weights > 0)).reshape(-1)
-    n_live = int(np.count_nonzero(live))
-    if n_live > _SUPPORT_SHARE * live.size:
-        return (_kernels.matvec(model, weights.reshape(-1), "forward"),
-                bk.log_push_forward(model, log_w, top, scaled))
-    return _support_forward(model, weights, log_w, top, scaled, live)
-
-
-def _support_forward(model, weights, log_w, top, scaled, live):
-    """:func:`_forward_step` from the rows of P of the (s, a) in ``live`` only."""
-    rows = np.flatnonzero(live)
-    sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
-    return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
-
-
-#: log 1e-300: evaluate_scale's smallest scaled value times the smallest coefficient above it
-#: cannot underflow to 0.
-_LOG_NO_UNDERFLOW = float(np.log(1e-300))
-
-
-def _fused_forward(model: SurvivalModel, x2: np.ndarray, log_w: np.ndarray, top: float,
-                   low: float, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_forward_step` on the numba kernels' interleaved ``x2`` = (w, e^{log w − top}).
-
-    ``rows``: the live (s, a), when at most :data:`_SUPPORT_SHARE` of them (else None): P's
-    rows of those only, scattered. Else one read of Pᵀ; when no finite input's product with
-    a coefficient can underflow (``low``, the smallest scaled value of a finite log w, times
-    the smallest coefficient is > 1e-300), a row summing to exactly 0 reaches only −inf
-    inputs and is −inf without its exact walk.
-    """
-    if rows is not None:
-        return _kernels.support_forward(model, rows, x2, log_w, top)
-    zero_dead = low == np.inf or (
-        low > 0 and float(np.log(low)) + model._forward_op.log_min_coefficient > _LOG_NO_UNDERFLOW)
-    return _kernels.forward_fused(model, x2, log_w, top, zero_dead)
-
-
-def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
-    """``log Pᵀ e^{log w}`` from the columns ``rows`` (every finite log w among them)."""
-    y = sub_t @ scaled.reshape(-1)[rows]
-    with np.errstate(divide="ignore"):
-        log_d = np.log(y)
-    log_d += top
-    low = np.flatnonzero(y < _sparse._EXACT_BELOW)
-    if low.size:
-        finite = np.isfinite(log_w.reshape(-1)[rows]).astype(np.float64)
-        low = low[(sub_t @ finite)[low] > 0]  # reached by a finite input: exact; else −inf
-        if low.size:
-            log_d[low] = _sparse.exact_rows(model._forward_op.matrix, low, log_w.reshape(-1))
-    return log_d
-
-
-def _log_forward(model: SurvivalModel, log_w: np.ndarray) -> np.ndarray:
-    """``log Pᵀ e^{log w}`` alone (``log w`` not all −inf): the support path of
-    :func:`_forward_step` when few (s, a) are finite, else the scipy product and log_finish."""
-    top = float(np.max(log_w))
-    scaled = np.exp(log_w - top)
-    finite = np.isfinite(log_w).reshape(-1)
-    if np.count_nonzero(finite) > _SUPPORT_SHARE * finite.size:
-        return bk.log_push_forward(model, log_w, top, scaled)
-    rows = np.flatnonzero(finite)
-    return _support_log(model, model._matrix[rows].T, rows, log_w, top, scaled)
-
-
 def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     """Exact log P(Ā_T | π), T·J_T(π) and the survival curve of a policy.
 
@@ -353,7 +268,7 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
     from the step where S(t) = 0 on."""
     n = model.n_states * model.n_actions
     x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
-    cap = int(_SUPPORT_SHARE * n)
+    cap = int(_forward._SUPPORT_SHARE * n)
     for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
         parts, top, rows = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
                                                      sure_death, x2, log_w, live_rows, cap)
