@@ -7,9 +7,12 @@ slows them alike), each row's figure the median over the rounds:
 
 * floor: a streaming read of the transition matrix's arrays (data, indices, indptr) split
   over the cores (numpy ``bitwise_xor.reduce`` over 8-byte words: no arithmetic to wait on):
-  the time no step that reads the matrix as stored can beat; and the same for the arrays the
-  numba kernels stream when the matrix has a codebook (one- or two-byte codes instead of the
-  8-byte coefficients: ``survival_em.core._kernels.codebook``);
+  the time no step that reads the matrix as stored can beat; and the same for the arrays a
+  CSR walk streams through the codebook (one- or two-byte codes instead of the 8-byte
+  coefficients: ``survival_em.core._kernels.codebook``). The numba kernels read the paper
+  grid through its row templates (``survival_em.core._templates``: a 2-byte template number
+  per row, the 1,368 templates in cache), which goes below both floors; the CSR rows show
+  what the templates gain;
 * per step: the hard backup (VI), the survival-DP step, the soft E-step step (writes π_Q and
   log π_Q), the soft step with the record columns (EM), one ``evaluate`` forward step; numba
   kernels (through the codebook, and reading the stored coefficients) and numpy;
@@ -131,16 +134,21 @@ def main() -> None:
     if book is not None:
         rows["floor: stream the codebook arrays"] = coded_floor
 
-    def stored(fn):
+    def stored(fn, codebook=False):
         def run():
-            with _kernels.use_backend("numba"), _kernels.use_codebook(False):
+            with (_kernels.use_backend("numba"), _kernels.use_codebook(codebook),
+                  _kernels.use_templates(False)):
                 return fn()
         return run
 
     if _kernels.HAVE_NUMBA:
-        rows["[numba, stored f64] hard step"] = stored(lambda: _kernels.hard_backup(model, z))
-        rows["[numba, stored f64] soft step + record"] = stored(lambda: _kernels.em_backup(
+        rows["[numba, CSR stored f64] hard step"] = stored(lambda: _kernels.hard_backup(model, z))
+        rows["[numba, CSR codebook] hard step"] = stored(lambda: _kernels.hard_backup(model, z),
+                                                         codebook=True)
+        rows["[numba, CSR stored f64] soft step + record"] = stored(lambda: _kernels.em_backup(
             model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)))
+        rows["[numba, CSR codebook] soft step + record"] = stored(lambda: _kernels.em_backup(
+            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)), codebook=True)
     for b in backends:
         rows[f"[{b}] hard step (VI)"] = with_backend(b, lambda: _kernels.hard_backup(model, z))
         rows[f"[{b}] survival-DP step"] = with_backend(b, lambda: _kernels.log_hard_backup(model, z))
@@ -157,6 +165,9 @@ def main() -> None:
     rows[f"[{b}] run_em(iterations=1), T"] = with_backend(
         b, lambda: run_em(model, horizon, 1, progress=False))
     rows[f"[{b}] evaluate, T"] = with_backend(b, lambda: evaluate(model, uniform, horizon))
+    vi_policy = value_iteration(model, horizon).policy
+    rows[f"[{b}] evaluate (VI's deterministic policy), T"] = with_backend(
+        b, lambda: evaluate(model, vi_policy, horizon))
     phi = 0.1 * rng.standard_normal((model.n_observations, n_a))  # memoryless logits
     theta = np.zeros_like(phi)
     rows["[numba] value + gradient (memoryless), T"] = lambda: neg_free_energy_and_grad(
@@ -211,6 +222,10 @@ def main() -> None:
         cf = med["floor: stream the codebook arrays"]
         print(f"codebook: {len(book[1])} distinct coefficients, {book[0].dtype} codes; the kernels "
               f"stream {coded_bytes / 2**20:.1f} MiB per step: {cf * 1e3:.2f} ms")
+    ops = _kernels.matrix_operands(model) if _kernels.HAVE_NUMBA else ()
+    if len(ops) == 5:
+        print(f"row templates: {len(ops[1]) - 1} for {tm.shape[0]} rows, {ops[1][-1]} entries; "
+              f"a step streams {ops[0].nbytes / 2**20:.1f} MiB of template numbers")
     try:
         load = os.getloadavg()[0]
     except OSError:  # pragma: no cover - platforms without a load average

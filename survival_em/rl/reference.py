@@ -318,20 +318,15 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
       :func:`with_best_memoryless`; not an optimum: a lower bound on the class's).
 
     Each policy is evaluated exactly (:func:`~survival_em.mdp.inference.evaluate` and
-    :func:`discounted_value`; a deterministic policy on the sub-model of the actions it uses,
-    the same sums without the terms of weight 0).  Cost on the default paper grid: 2T backward
-    sweeps, the discounted optimum (22 hard backups and ~650 sweeps over 1/A of the matrix),
-    four forward passes of T steps (over 1, ≤ 3 and ≤ 4 of the A = 5 actions for the greedy,
-    VI and DP policies), two finite discounted sums and one sparse solve (the uniform policy).
-    Measured at T = 300 (``benchmarks/bench_groundtruth.py``, a 2-CPU machine shared with
-    other jobs, load 7–13, so CPU seconds): the parts take 160 CPU s (370 s wall) against 275
-    CPU s (626 s wall) before (the discounted optimum 3.9 against 15.2 CPU s for 400 value
-    iteration sweeps; the greedy, VI and DP policies' evaluations 7.8, 23.4 and 34.2 against
-    52–58 CPU s each); the rest is unchanged: survival DP 28, VI 10, the uniform policy's
-    evaluation 20 and discounted solve 19, the two finite sums 14 CPU s.  Peak resident memory
-    about 1 GiB (model included; a sub-model adds up to (A − 1)/A of the matrix while used).
-    With the codebook kernels merged, the whole call at T = 300 takes 69–84 s wall, 95–115 CPU s
-    on the idle machine (two runs, load ~1.5–1.7).
+    :func:`discounted_value`; with the numba kernels a deterministic policy is read as its
+    actions and only the rows it reaches are scattered; with numpy, on the sub-model of the
+    actions it uses, the same sums without the terms of weight 0).  Cost on the default paper
+    grid: 2T backward sweeps, the discounted optimum (22 hard backups and ~650 sweeps over the
+    chosen rows), four forward passes of T steps, two finite discounted sums over the chosen
+    rows and one iterative solve (the uniform policy).  Measured at T = 300 on the idle 2-core
+    machine (load ~1.5): 37 s wall, 54 CPU s (55 s before the chosen-rows kernel and the direct
+    evaluation, 69–84 s before the row templates); about a third is the four evaluations, a
+    quarter the discounted sums and solve, the rest the survival DP and value iteration.
 
     Parameters
     ----------
