@@ -31,12 +31,13 @@ def _env(**extra):
 
 
 def _stop(procs):
-    for p in procs:
+    # the workers first, while the scheduler still answers their goodbye (a worker stopped
+    # after its scheduler waits for it: 15 s of teardown were measured), then the scheduler
+    for p in reversed(procs):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGTERM)  # its own session: the process and its children
-    for p in procs:
         try:
-            p.wait(timeout=15)
+            p.wait(timeout=10)
         except subprocess.TimeoutExpired:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait(timeout=15)
