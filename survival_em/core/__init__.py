@@ -7,8 +7,8 @@ command line checks before work), ``_checks`` (real dtypes, tolerances, discount
 (raw sparse arrays checked before scipy runs), ``_sparse`` and ``_backups`` (the row-block
 products every recursion runs on), ``_kernels`` (the fused step kernels: numba in
 ``_numba_kernels``, numpy as the reference) and ``_operands`` (the arrays they read: the
-matrix's codebook, row excess, survival table), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing
-else of the package.
+matrix's row templates from ``_templates`` or its codebook, row excess, per-state reward and
+survival), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing else of the package.
 
 Reproducibility: the same inputs with the same numpy/scipy/BLAS build, CPU and BLAS thread count
 give bit-identical results. Across BLAS thread counts the reductions that go through BLAS (e.g.
