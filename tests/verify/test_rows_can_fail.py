@@ -5,7 +5,7 @@ policy, or a recursion corrupted through a test double — and asserts that the 
 A row that compared a value with itself would pass every one of these. Rows that are
 identities (``verify.rows.ROWS`` kind ``"identity"``) are asserted to say so; findings never
 fail (C9, C11) and are asserted to be findings. The POMDP rows Q1–Q8 (``pomdp_checks``) are
-not covered here.
+in tests/verify/test_pomdp_rows_can_fail.py.
 """
 
 from __future__ import annotations
