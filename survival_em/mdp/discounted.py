@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from survival_em.core import _kernels
@@ -313,7 +314,8 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
              if method == "direct" else _selected_operator(selected, gamma))
     else:
         probs = state_policy_at(model, pol, 0)
-        r_pi = np.einsum("sa,sa->s", probs, model.reward)
+        with np.errstate(invalid="ignore"):  # 0·log 0 = 0: an action never taken adds nothing
+            r_pi = np.where(probs > 0, probs * model.reward, 0.0).sum(axis=1)
         # ρ = max_s Σ_a π(a|s) Σ_{s'} P(s'|s,a), the largest row sum of P_π
         row_sums = np.asarray(model.transition_matrix.sum(axis=1)).reshape(model.n_states,
                                                                            model.n_actions)
@@ -326,12 +328,56 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
     factor = 1.0 / (1.0 - gamma * rho)
     if guess is not None and np.shape(guess) != (model.n_states,):
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
+    if np.isneginf(r_pi).any():  # a sure death under π: −inf wherever it can be reached
+        p_pi = selected.csr if actions is not None else _policy_matrix(model, probs)
+        return _with_sure_death(model, p_pi, r_pi, gamma, tol, factor, method, guess)
     v, err = _solve_discounted(m, r_pi, tol / factor, method, guess)
     bound = err * factor
     if bound > tol:
         warnings.warn(f"discounted_value: the {method} solve reached an error bound {bound:.3g} > "
                       f"`tol` {tol:g}", RuntimeWarning, stacklevel=2)
     return DiscountedValue(float(model.initial @ v), v, bound, err, None, method)
+
+
+def _doomed(p_pi: sp.csr_array, dead: np.ndarray) -> np.ndarray:
+    """The states from which P_π reaches a state of ``dead`` with positive probability (those
+    included): a breadth-first search from a source joined to every dead state, along the
+    reversed edges of P_π's positive entries."""
+    n = p_pi.shape[0]
+    edges = sp.coo_array(p_pi)
+    keep = edges.data > 0
+    sources = np.flatnonzero(dead)
+    rows = np.concatenate([edges.col[keep], np.full(sources.size, n)])  # s' -> s, source -> dead
+    cols = np.concatenate([edges.row[keep], sources])
+    graph = sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1))
+    reached = csgraph.breadth_first_order(graph, n, directed=True, return_predecessors=False)
+    out = np.zeros(n + 1, dtype=bool)
+    out[reached] = True
+    return out[:n]
+
+
+def _with_sure_death(model: SurvivalModel, p_pi: sp.csr_array, r_pi: np.ndarray, gamma: float,
+                     tol: float, factor: float, method: str, guess) -> DiscountedValue:
+    """The infinite sum when r_π(s) = −inf somewhere (a sure death, log 0).
+
+    From a state that reaches such an s with positive probability the sum is −inf (a term
+    γᵗ·(−inf) of positive probability); the other states form a closed set (none of their
+    successors reaches it either), on which (I − γP_π)V = r_π is solved as usual, with the
+    same bound. A policy that never risks the sure death keeps finite values."""
+    doomed = _doomed(p_pi, np.isneginf(r_pi))
+    live = np.flatnonzero(~doomed)
+    v = np.full(model.n_states, -np.inf)
+    err = 0.0
+    if live.size:
+        sub = p_pi[live][:, live]
+        m = sp.csr_array(sp.identity(live.size, format="csr") - gamma * sub)
+        sub_guess = None if guess is None else np.asarray(guess, dtype=np.float64)[live]
+        v[live], err = _solve_discounted(m, r_pi[live], tol / factor, method, sub_guess)
+    bound = err * factor
+    if bound > tol:
+        warnings.warn(f"discounted_value: the {method} solve reached an error bound {bound:.3g} > "
+                      f"`tol` {tol:g}", RuntimeWarning, stacklevel=3)
+    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, bound, err, None, method)
 
 
 def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT, *,

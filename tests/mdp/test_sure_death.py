@@ -227,3 +227,44 @@ def test_discounted_solvers_with_sure_death():
     assert est.policy.table[0, 1] == 0.0 and est.policy.table[2, 0] == 0.0  # fatal: exactly 0
     assert_allclose(est.policy.table[[0, 2]], [[1.0, 0.0], [0.0, 1.0]], rtol=0, atol=1e-12)
     assert est.value == -np.inf  # P(s₀ = 1) > 0
+
+
+def _two_parts(seed):
+    """States 0–2 closed among themselves (finite rewards); 3–5 can reach state 5, whose
+    survival is 0 under every action: the discounted sum is finite on 0–2, −inf on 3–5."""
+    rng = np.random.default_rng(seed)
+    n_s, n_a = 6, 2
+    p = np.zeros((n_s, n_a, n_s))
+    for s in range(n_s):
+        block = range(3) if s < 3 else range(3, 6)
+        for a in range(n_a):
+            w = rng.random(3) * (rng.random(3) < 0.8) + np.eye(3)[rng.integers(3)]
+            p[s, a, list(block)] = w / w.sum()
+    survival = rng.uniform(0.3, 1.0, (n_s, n_a))
+    survival[5] = 0.0
+    survival[4, 1] = 0.0  # a sure death for one action only
+    return SurvivalModel(p.transpose(1, 0, 2), survival, np.full(n_s, 1 / n_s))  # (A, S, S)
+
+
+@pytest.mark.parametrize("method", ["direct", "iterative"])
+@pytest.mark.parametrize("seed", range(4))
+def test_discounted_value_with_sure_death_is_minus_inf_where_it_is_reachable(seed, method):
+    # the infinite sum by the split solve against the backward sum truncated at T (the
+    # backward induction's own −inf, and γᵀ·max|r|/(1 − γ) < 1e-25 of truncation)
+    from survival_em.core.policy import deterministic_policy
+    from survival_em.mdp.discounted import discounted_value
+
+    model, gamma = _two_parts(seed), 0.9
+    safe_first = deterministic_policy(model, np.zeros(6, dtype=int))  # action 0: 4 is safe
+    for pol in (uniform_policy(model), safe_first):
+        inf = discounted_value(model, pol, gamma, method=method)
+        fin = discounted_value(model, pol, gamma, horizon=600)
+        _same(inf.state_values, fin.state_values, atol=1e-10, rtol=1e-12)
+        assert np.all(np.isfinite(inf.state_values[:3]))
+        assert np.all(np.isneginf(inf.state_values[3:]))  # 5 is reached from 3, 4 by both
+        assert inf.value == -np.inf and inf.error_bound <= 1e-10
+    live_only = SurvivalModel(model.transition_matrix, model.survival,
+                              np.array([0.5, 0.5, 0, 0, 0, 0]))
+    v = discounted_value(live_only, uniform_policy(live_only), gamma, method=method)
+    assert np.isfinite(v.value)  # no weight on a doomed state: a finite value, 0·(−inf) = 0
+    assert v.value == pytest.approx(0.5 * (v.state_values[0] + v.state_values[1]), rel=1e-15)
