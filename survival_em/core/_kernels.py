@@ -204,7 +204,8 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
 
     ``z``: Vₜ₊₁ (soft-Bellman, Ψ = r + P z) or log βₜ₊₁ (posterior, ``log_space``), shifted.
     ``prior``, ``log_prior``: π^k_t and log π^k_t, (S, A); ``out_p``, ``out_log`` receive
-    π_Q,t and log π_Q,t and may be the same arrays (each state is read before it is written).
+    π_Q,t and log π_Q,t and may be the same arrays (each state is read before it is written);
+    ``out_log`` None: log π_Q,t is not kept (one (S, A) table less to write a step).
     ``record = (zb, zj)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
     Jₜ are returned too (unshifted by this step). ``offsets``: the shifts of the additive
     columns (Vₜ₊₁ when not ``log_space``, and Jₜ₊₁), for the row-sum correction of
@@ -234,7 +235,9 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         out_b = out_j = v  # not written
     mat = matrix_operands(model)
     reward = reward_operand(model)
-    args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1), out_log.reshape(-1))
+    write_log = out_log is not None
+    args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1),
+            out_log.reshape(-1) if write_log else _NO_CORR, write_log)
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),
@@ -292,7 +295,8 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
     lp[dead] = log_prior[dead]
     change = float(np.max(np.abs(p - prior))) if p.size else 0.0
     out_p[...] = p
-    out_log[...] = lp
+    if out_log is not None:
+        out_log[...] = lp
     if record is not None:
         lb = _log_column(model, np.ascontiguousarray(y[:, 1]), zb, topb).reshape(n_s, n_a)
         pj = y[:, 2].copy()

@@ -207,9 +207,12 @@ def _nb_log_hard(mat, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
 @_jit
 def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
            zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
-           out_p, out_log, out_v, out_b, out_j):
+           out_p, out_log, write_log, out_v, out_b, out_j):
+    # write_log: log π_Q goes to out_log (else it is kept for the state only, in lq: the
+    # record's exact path reads it)
     x = np.empty(n_a)
     xs = np.empty(n_a)
+    lq = np.empty(n_a)
     yb = np.empty(n_a)
     pj = np.empty(n_a)
     change = 0.0
@@ -237,7 +240,9 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
             out_v[s] = -np.inf
             for a in range(n_a):
                 x[a] = prior[s * n_a + a]
-                out_log[s * n_a + a] = log_prior[s * n_a + a]
+                lq[a] = log_prior[s * n_a + a]
+                if write_log:
+                    out_log[s * n_a + a] = lq[a]
                 out_p[s * n_a + a] = x[a]
         else:
             tot = 0.0
@@ -253,7 +258,9 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                 d = abs(p - prior[row])
                 if d > change:
                     change = d
-                out_log[row] = xs[a] - lt
+                lq[a] = xs[a] - lt
+                if write_log:
+                    out_log[row] = lq[a]
                 out_p[row] = p
                 x[a] = p
         if record:
@@ -276,7 +283,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     row = s * n_a + a
                     if x[a] > 0:
                         yb[a] = _log_of_sum(mat, yb[a], zb, topb, row, s)
-                        u = out_log[row] + _rew(reward, s, row) + yb[a]
+                        u = lq[a] + _rew(reward, s, row) + yb[a]
                         if u > bt:
                             bt = u
                 acc_b = 0.0
@@ -284,7 +291,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     for a in range(n_a):
                         row = s * n_a + a
                         if x[a] > 0:
-                            acc_b += np.exp(out_log[row] + _rew(reward, s, row) + yb[a] - bt)
+                            acc_b += np.exp(lq[a] + _rew(reward, s, row) + yb[a] - bt)
                     out_b[s] = np.log(acc_b) + bt
                 else:
                     out_b[s] = -np.inf

@@ -131,7 +131,6 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
         stationary = state_policy_at(model, pol, 0)
         stationary_log = bk.log_of(stationary)
     max_change = 0.0
-    scratch = np.empty((n_s, n_a)) if log_table is None else None
     for t in range(horizon - 1, -1, -1):
         if stationary is not None:
             probs, log_probs = stationary, stationary_log
@@ -140,7 +139,7 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
         else:
             probs = state_policy_at(model, pol, t)
             log_probs = bk.log_of(probs)
-        out_log = scratch if log_table is None else log_table[t]
+        out_log = None if log_table is None else log_table[t]  # None: log π_Q not kept
         v, change, b, j = _kernels.em_backup(
             model, z, log_space, probs, log_probs, table[t], out_log,
             (zb, zj) if record else None, (0.0 if log_space else shift.value, shift_j.value))
@@ -361,7 +360,7 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     prior, prior_log = pol, None
     log_space = e_step == "posterior"
     for k in range(iterations):
-        # log π^{k+1} is kept only for a next iteration (the last one writes it to scratch).
+        # log π^{k+1} is kept only for a next iteration (the last one does not write it).
         keep_log = log_table if k < iterations - 1 else None
         est, rec = _backward_e_step(model, prior, horizon, table, log_space, keep_log, prior_log,
                                     record=True)

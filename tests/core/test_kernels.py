@@ -125,8 +125,8 @@ def test_a_broken_codebook_is_caught():
 
 @settings(max_examples=100)
 @given(mdps, st.integers(0, 2**32 - 1), st.booleans(), st.booleans(),
-       st.sampled_from([1.0, 800.0]), st.sampled_from(READS))
-def test_em_backup_agrees(model, seed, log_space, record, spread, read):
+       st.sampled_from([1.0, 800.0]), st.sampled_from(READS), st.booleans())
+def test_em_backup_agrees(model, seed, log_space, record, spread, read, keep_log):
     rng = np.random.default_rng(seed)
     z = _messages(model, rng, spread)
     if not log_space:
@@ -135,13 +135,18 @@ def test_em_backup_agrees(model, seed, log_space, record, spread, read):
     log_pol = log_of(pol)
     rec = (_messages(model, rng, spread), -rng.random(model.n_states)) if record else None
 
-    def run():
+    def run(keep=True):  # keep=False: log π_Q not written (out_log None)
         out_p, out_log = np.empty_like(pol), np.empty_like(pol)
-        v, change, b, j = _kernels.em_backup(model, z, log_space, pol, log_pol, out_p, out_log,
-                                             rec, (0.0 if log_space else -7.0, -3.0))
+        v, change, b, j = _kernels.em_backup(model, z, log_space, pol, log_pol, out_p,
+                                             out_log if keep else None, rec,
+                                             (0.0 if log_space else -7.0, -3.0))
         return v, change, b, j, out_p, out_log
 
     ref, got = _both(run, read)
+    if not keep_log:  # the same results without writing log π_Q (the record reads it too)
+        _, unkept = _both(lambda: run(False), read)
+        for a, b in zip(got[:5], unkept[:5], strict=True):
+            assert (a is None and b is None) or np.array_equal(np.asarray(a), np.asarray(b))
     # V = max + log Σ e^{x − max} and log β may cancel to near 0 (−1.3e-11 from terms of
     # size ~0.8 was seen; the two paths take log β in log and in linear scale): their
     # rounding error is relative to the size of their terms, not to the result
