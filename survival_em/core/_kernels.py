@@ -185,8 +185,9 @@ def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
     mat = matrix_operands(model)
     reward = reward_operand(model)
+    surv = survival_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
-        mat, scaled, z, top, reward, n_a, lo, hi, v, arg))
+        mat, scaled, z, top, reward, surv, n_a, lo, hi, v, arg))
     return v, arg
 
 

@@ -191,8 +191,30 @@ def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
         out_arg[s] = arg
 
 @_jit
-def _nb_log_hard(mat, scaled, z, top, reward, n_a, s0, s1, out_v, out_arg):
+def _nb_log_hard(mat, scaled, z, top, reward, surv, n_a, s0, s1, out_v, out_arg):
+    # In linear scale first: u_a = p(s,a)·(P e^{z − top})(s,a), the first argmax, one log per
+    # state. Exact when every sum is ≥ EXACT_BELOW (no term of it underflowed) and the best
+    # u is too (a u that underflowed is then far below the best); else the state is redone
+    # in log space, row by row, with the exact rows. The values equal the log-space ones to
+    # rounding (log(y·p) against log y + log p); the argmax can differ only on near-ties.
     for s in range(s0, s1):
+        best_u = 0.0
+        arg = 0
+        linear = True
+        for a in range(n_a):
+            row = s * n_a + a
+            y = _dot(mat, scaled, row, s)
+            if y < EXACT_BELOW:
+                linear = False
+                break
+            u = y * _rew(surv, s, row)
+            if a == 0 or u > best_u:
+                best_u = u
+                arg = a
+        if linear and best_u >= EXACT_BELOW:
+            out_v[s] = np.log(best_u) + top
+            out_arg[s] = arg
+            continue
         best = -np.inf
         arg = 0
         for a in range(n_a):

@@ -83,8 +83,33 @@ def test_backups_agree(model, seed, spread, codebook):
     _same(v0, v1)
     assert_array_equal(a1, a0)
     (v0, a0), (v1, a1) = _both(lambda: _kernels.log_hard_backup(model, z), codebook)
-    _same(v0, v1)
-    assert_array_equal(a1, a0)
+    # numba takes log(p·y) + top, numpy log y + top + log p: both round to ~ulp of the terms
+    # (|z|, |r|), so a value that cancels to near 0 agrees in absolute terms only
+    terms = [z[np.isfinite(z)], model.reward[np.isfinite(model.reward)], [1.0]]
+    scale = max(float(np.max(np.abs(t), initial=0.0)) for t in terms)
+    _same(v0, v1, rtol=1e-13, atol=1e-14 * scale)
+    _same_argmax(model, z, a0, a1)
+
+
+def _same_argmax(model, z, a0, a1):
+    """The survival DP's argmax: numba compares p·(P e^z) in linear scale, numpy log P e^z + r,
+    so on a near-tie (the best two within rounding) they may choose differently. Where the
+    best action leads by more than 1e-12 relative both choose it; everywhere the chosen
+    action's exact log-space value is the best to 1e-13."""
+    from survival_em.core._backups import log_q_values
+
+    with _kernels.use_backend("numpy"):
+        q = log_q_values(model, z)
+    rows = np.arange(model.n_states)
+    best = q.max(axis=1)
+    alive = best > -np.inf
+    scale = np.maximum(1.0, np.abs(np.where(alive, best, 0.0)))
+    chosen = q[rows, a1]
+    assert np.all(~alive | (chosen >= best - 1e-13 * scale))
+    second = np.sort(q, axis=1)[:, -2] if model.n_actions > 1 else np.full(model.n_states, -np.inf)
+    with np.errstate(invalid="ignore"):  # −inf − (−inf) where the state is dead: not `clear`
+        clear = alive & ((second == -np.inf) | (best - second > 1e-12 * scale))
+    assert_array_equal(a1[clear], a0[clear])
 
 
 def test_codebook_reproduces_the_coefficients_bit_for_bit():
