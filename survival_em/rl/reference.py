@@ -324,9 +324,10 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     grid: 2T backward sweeps, the discounted optimum (22 hard backups and ~650 sweeps over the
     chosen rows), four forward passes of T steps, two finite discounted sums over the chosen
     rows and one iterative solve (the uniform policy).  Measured at T = 300 on the idle 2-core
-    machine (load ~1.5): 37 s wall, 54 CPU s (55 s before the chosen-rows kernel and the direct
-    evaluation, 69–84 s before the row templates); about a third is the four evaluations, a
-    quarter the discounted sums and solve, the rest the survival DP and value iteration.
+    machine (load ~1.5): 34–37 s wall, 53–54 CPU s (55 s before the chosen-rows kernel and the
+    direct evaluation, 69–84 s before the row templates); about a third is the four
+    evaluations, a quarter the discounted sums and solve, the rest the survival DP and value
+    iteration.
 
     Parameters
     ----------
