@@ -139,7 +139,8 @@ def _masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------
 # the kernels, dispatched
 # ---------------------------------------------------------------------------------------
-_NO_CORR = np.zeros(1)
+_NO_CORR = np.zeros(1)  # no row-sum correction (never read)
+_NO_OUT = np.zeros(1)  # log π_Q not kept (never written)
 _NO_X3 = np.zeros((1, 3))
 
 
@@ -238,7 +239,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     reward = reward_operand(model)
     write_log = out_log is not None
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1),
-            out_log.reshape(-1) if write_log else _NO_CORR, write_log)
+            out_log.reshape(-1) if write_log else _NO_OUT, write_log)
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),

@@ -65,14 +65,20 @@ def use_codebook(flag: bool):
         _USE_CODEBOOK = old
 
 
-def _book(model, key: str, data: np.ndarray):
-    """The codebook of ``data`` under ``key`` in the model's cache (None: no codebook)."""
+def _cached(model, key: str, make):
+    """``make()`` under ``key`` in the model's one cache of derived arrays (built on the first
+    call; None is a value too)."""
     cache = _VALUES.get(model)
     if cache is None:
         cache = _VALUES.setdefault(model, {})
     if key not in cache:
-        cache[key] = codebook(data)
+        cache[key] = make()
     return cache[key]
+
+
+def _book(model, key: str, data: np.ndarray):
+    """The codebook of ``data`` under ``key`` in the model's cache (None: no codebook)."""
+    return _cached(model, key, lambda: codebook(data))
 
 
 @contextlib.contextmanager
@@ -91,15 +97,9 @@ def use_templates(flag: bool, min_shrink: int = MIN_SHRINK):
 
 
 def _templates(model, which: str, matrix):
-    cache = _VALUES.get(model)
-    if cache is None:
-        cache = _VALUES.setdefault(model, {})
-    key = "templates-" + which
-    if key not in cache:
-        n_a = model.n_actions
-        cache[key] = (row_templates(matrix, n_a, 1) if which == "backward"
-                      else row_templates(matrix, 1, n_a))
-    return cache[key]
+    n_a = model.n_actions
+    anchor = (n_a, 1) if which == "backward" else (1, n_a)  # (anchor_div, mul)
+    return _cached(model, "templates-" + which, lambda: row_templates(matrix, *anchor))
 
 
 def matrix_operands(model, which: str = "backward"):
@@ -126,10 +126,10 @@ def row_excess(model) -> np.ndarray | None:
     A backward message shifted by a scalar M, z = V − M, needs P V = P z + M(1 + δ): dropping
     M·δ (|δ| ≤ ~1e-15 for rows normalised in float64) drifts by T²·|r|·|δ|/2 over T steps.
     """
-    try:
-        return _EXCESS[model]
-    except KeyError:
-        pass
+    return _cached(model, "excess", lambda: _row_excess(model))
+
+
+def _row_excess(model) -> np.ndarray | None:
     m = model.transition_matrix
     if np.finfo(np.longdouble).eps < 1e-18:
         rho = np.add.reduceat(m.data.astype(np.longdouble), m.indptr[:-1].astype(np.intp))
@@ -139,49 +139,35 @@ def row_excess(model) -> np.ndarray | None:
 
         excess = np.array([math.fsum(m.data[a:b]) - 1.0
                            for a, b in zip(m.indptr[:-1], m.indptr[1:], strict=True)])
-    out = excess if np.any(excess != 0) else None
-    _EXCESS[model] = out
-    return out
-
-
-_EXCESS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_SURVIVAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+    return excess if np.any(excess != 0) else None
 
 
 def survival_table(model) -> np.ndarray:
     """P(A = 1 | s, a) as one contiguous (S·A,) array (the model's own numbers, broadcast over
     the actions when survival is per state). Cached per model."""
-    try:
-        return _SURVIVAL[model]
-    except KeyError:
-        pass
     p = model.survival if model.survival.ndim == 2 else model.survival[:, None]
-    out = np.ascontiguousarray(np.broadcast_to(p, (model.n_states, model.n_actions)),
-                               dtype=np.float64).reshape(-1)
-    _SURVIVAL[model] = out
-    return out
+    return _cached(model, "survival-table", lambda: np.ascontiguousarray(
+        np.broadcast_to(p, (model.n_states, model.n_actions)), dtype=np.float64).reshape(-1))
 
 
 def row_excess_operand(model):
     """:func:`row_excess` as the numba kernels read it: its codebook when it has one (and the
     codebook is in use), else the array. Not None: call it only when the excess is."""
     excess = row_excess(model)
-    book = _book(model, "excess", excess) if _USE_CODEBOOK else None
+    book = _book(model, "excess-codes", excess) if _USE_CODEBOOK else None
     return excess if book is None else book
 
 
 def _per_state(model, key: str, table: np.ndarray):
     """``(table[:, 0],)`` (contiguous) when every column of the (S, A) ``table`` equals the
     first bit for bit (survival per state), else the (S·A,) table. Cached per model."""
-    cache = _VALUES.get(model)
-    if cache is None:
-        cache = _VALUES.setdefault(model, {})
-    if key not in cache:
+    def make():
         first = np.ascontiguousarray(table[:, 0])
-        bits = table.view(np.uint64) if table.flags.c_contiguous else table.copy().view(np.uint64)
+        bits = np.ascontiguousarray(table).view(np.uint64)
         same = bool(np.all(bits == first.view(np.uint64)[:, None]))
-        cache[key] = (first,) if same else np.ascontiguousarray(table).reshape(-1)
-    return cache[key]
+        return (first,) if same else np.ascontiguousarray(table).reshape(-1)
+
+    return _cached(model, key, make)
 
 
 def reward_operand(model):

@@ -21,7 +21,8 @@ _SUPPORT_SHARE = 1 / 8
 
 def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
                   scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``).
+    """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``): the numpy
+    backend's forward step (the numba backend's evaluate calls :func:`_fused_forward`).
 
     Three ways, the same sums in the same order (equal bitwise to the fused kernel's products:
     tests/mdp/test_inference_shortcuts.py):

@@ -305,13 +305,13 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         raise HorizonError(f"`tol` is {tol!r}: expected > 0")
     if method == "auto":
         method = "direct" if model.n_states <= DIRECT_SOLVE_MAX_STATES else "iterative"
+    if guess is not None and np.shape(guess) != (model.n_states,):
+        raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     actions = _state_actions(model, pol)
     if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
         selected = _selected_rows(model, actions)
         r_pi = _chosen(model, model.reward, actions)
         rho = float(np.max(selected.csr.sum(axis=1)))
-        m = (sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * selected.csr)
-             if method == "direct" else _selected_operator(selected, gamma))
     else:
         probs = state_policy_at(model, pol, 0)
         with np.errstate(invalid="ignore"):  # 0·log 0 = 0: an action never taken adds nothing
@@ -320,17 +320,18 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         row_sums = np.asarray(model.transition_matrix.sum(axis=1)).reshape(model.n_states,
                                                                            model.n_actions)
         rho = float(np.max(np.einsum("sa,sa->s", probs, row_sums)))
-        if method == "direct":
-            m = sp.csr_array(sp.identity(model.n_states, format="csr")
-                             - gamma * _policy_matrix(model, probs))
-        else:
-            m = _operator(model, probs, gamma)
     factor = 1.0 / (1.0 - gamma * rho)
-    if guess is not None and np.shape(guess) != (model.n_states,):
-        raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     if np.isneginf(r_pi).any():  # a sure death under π: −inf wherever it can be reached
         p_pi = selected.csr if actions is not None else _policy_matrix(model, probs)
         return _with_sure_death(model, p_pi, r_pi, gamma, tol, factor, method, guess)
+    if actions is not None:
+        m = (sp.csr_array(sp.identity(model.n_states, format="csr") - gamma * selected.csr)
+             if method == "direct" else _selected_operator(selected, gamma))
+    elif method == "direct":
+        m = sp.csr_array(sp.identity(model.n_states, format="csr")
+                         - gamma * _policy_matrix(model, probs))
+    else:
+        m = _operator(model, probs, gamma)
     v, err = _solve_discounted(m, r_pi, tol / factor, method, guess)
     bound = err * factor
     if bound > tol:

@@ -83,7 +83,7 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
 
 @pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba is not installed")
 @pytest.mark.parametrize("gap", [0.0, 30.0, 800.0])
-def test_the_zero_row_shortcut_only_when_nothing_underflows(gap):
+def test_the_zero_row_shortcut_only_when_nothing_underflows(monkeypatch, gap):
     """Inputs `gap` apart: at 800 a finite input's e^{log w − top} underflows to 0, so the
     fused forward step must walk the rows summing to 0 exactly (zero_dead off); below, the
     shortcut is on. Both give the plain kernel's values; a shortcut that ignored the
@@ -104,11 +104,9 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(gap):
     with _kernels.use_backend("numba"):
         total, low = _kernels.evaluate_scale(model, log_w, 0.0, x2)
         assert total == np.sum(np.exp(log_w)) and (low == 0.0) == (gap == 800.0)
-        old, inference._kernels.forward_fused = _kernels.forward_fused, spy
-        try:
-            d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
-        finally:
-            inference._kernels.forward_fused = old
+        monkeypatch.setattr(_kernels, "forward_fused", spy)
+        d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
+        monkeypatch.undo()
         ref_d, ref_log = _kernels.forward_fused(model, x2, log_w, 0.0, False)
     assert calls == [gap != 800.0]
     np.testing.assert_array_equal(d, ref_d)
