@@ -33,6 +33,7 @@ import scipy.sparse as sp
 from survival_em.core import _sparse
 from survival_em.core._checks import check_tolerance, real_array
 from survival_em.core._csr import canonical_csr as _canonical_csr
+from survival_em.core._csr import interleave_rows as _interleave_rows
 from survival_em.core._csr import safe_sparse as _safe_sparse
 from survival_em.core.errors import ModelError
 
@@ -125,9 +126,8 @@ def _stack(transitions) -> tuple[sp.csr_array, int, int]:
                 f"`transitions[{a}]` has shape {mat.shape}: expected ({n_states}, {n_states})"
             )
     # Interleave: row s*A + a of the result is row s of action a.
-    stacked = sp.vstack([sp.csr_array(m, dtype=np.float64) for m in mats], format="csr")
-    order = (np.arange(n_states)[:, None] + n_states * np.arange(n_actions)[None, :]).ravel()
-    return _canonical_csr(stacked[order], (n_states * n_actions, n_states)), n_states, n_actions
+    canonical = [_canonical_csr(m, (n_states, n_states)) for m in mats]
+    return _interleave_rows(canonical, n_states), n_states, n_actions
 
 
 def _row_cumsum(matrix: sp.csr_array) -> np.ndarray:

@@ -170,3 +170,29 @@ def test_a_models_own_read_only_arrays_can_build_another_model():
                           model.observations)
     assert (again.transition_matrix != model.transition_matrix).nnz == 0
     assert (again.observations != model.observations).nnz == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_interleaved_rows_equal_scipy_stack_and_permute(seed):
+    """_csr.interleave_rows (the stacked matrix built from the arrays) against scipy's vstack
+    and row permutation, re-canonicalised: the same indptr, indices and values, bit for bit,
+    with empty rows, duplicate entries summed and explicit zeros dropped."""
+    from survival_em.core._csr import canonical_csr, interleave_rows
+
+    rng = np.random.default_rng(seed)
+    n_s, n_a = int(rng.integers(1, 30)), int(rng.integers(1, 5))
+    mats = []
+    for _ in range(n_a):
+        nnz = int(rng.integers(0, 3 * n_s))
+        coo = sp.coo_array((rng.choice([0.0, 0.25, 0.5, 1.0], size=nnz),
+                            (rng.integers(0, n_s, nnz), rng.integers(0, n_s, nnz))),
+                           shape=(n_s, n_s))
+        mats.append(canonical_csr(coo, (n_s, n_s)))
+    got = interleave_rows(mats, n_s)
+    order = (np.arange(n_s)[:, None] + n_s * np.arange(n_a)[None, :]).ravel()
+    want = canonical_csr(sp.vstack(mats, format="csr")[order], (n_s * n_a, n_s))
+    assert got.shape == want.shape
+    for name in ("indptr", "indices", "data"):
+        assert_array_equal(getattr(got, name), getattr(want, name))
+        assert getattr(got, name).dtype == getattr(want, name).dtype
+    assert got.has_canonical_format
