@@ -4,4 +4,5 @@ import sys
 
 from survival_em.verify.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a worker process re-imports this module (spawn)
+    sys.exit(main())

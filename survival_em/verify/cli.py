@@ -21,6 +21,7 @@ from survival_em.core._progress import progress
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
 from survival_em.verify.timing import Timings, format_timings
+from survival_em.verify.worker import WorldsRows, default_jobs
 from survival_em.worlds.catalog import (
     add_model_file_arguments,
     model_file_options,
@@ -103,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="PATH",
                         help="write a machine-readable report (atomically)")
     parser.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
+    parser.add_argument("--jobs", type=int_arg("--jobs"), default=default_jobs(), metavar="N",
+                        help="processes: with N >= 2 the built-in worlds' rows (Q1-Q8) run in a "
+                             "worker process beside the model's stages (default: 2 on two or "
+                             "more cores, else 1)")
     parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
     parser.add_argument("--timings", action="store_true",
                         help="also print the wall and CPU seconds of each stage and the rows it "
@@ -229,15 +234,26 @@ def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
 
 
 def _run(args, model, say=None, timings=None) -> tuple[list[CheckResult], object]:
-    from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
-    from survival_em.verify.experiment import experiment_rows, experiment_run, is_paper_grid
-    from survival_em.verify.rows import label
-    from survival_em.verify.timing import Timings
-
     say = say or progress(enabled=False)
     timings = Timings() if timings is None else timings
     only = args.claims
     self_check, worlds = _scope(args)
+    worlds = worlds and (only is None or bool(only & WORLD_IDS))
+    # the Q rows read only the built-in worlds: started first, beside the model's stages
+    world_rows = WorldsRows(args.policy_class, args.jobs) if worlds else None
+    try:
+        return _run_stages(args, model, say, timings, self_check, world_rows)
+    finally:
+        if world_rows is not None:
+            world_rows.close()
+
+
+def _run_stages(args, model, say, timings, self_check, world_rows):
+    from survival_em.verify.claims import CLAIMS, check_claims, main_run, tiny_runs
+    from survival_em.verify.experiment import experiment_rows, experiment_run, is_paper_grid
+    from survival_em.verify.rows import label
+
+    only = args.claims
     say.set_description("verify: planning on the model (VI, survival DP, uniform π)")
     run = timings.shared("planning on the model: VI, survival DP, 3 evaluations", run_model, model,
                       args.horizon)
@@ -257,11 +273,9 @@ def _run(args, model, say=None, timings=None) -> tuple[list[CheckResult], object
     if not self_check:
         claim_ids = claim_ids - SELF_CHECK_IDS
     results += check_claims(main, tiny, claim_ids, timings)
-    if worlds and (only is None or only & WORLD_IDS):
-        from survival_em.verify.pomdp_checks import pomdp_checks
-
+    if world_rows is not None:
         say.set_description("verify: built-in worlds (POMDP rows)")
-        results += pomdp_checks(args.policy_class, timings=timings)
+        results += world_rows.take(timings)
     if is_paper_grid(model) and (only is None or any(i.startswith("X") for i in only)):
         # X1–X5: the paper's experiment, a short seeded Sarsa(λ) run scored exactly.
         say.set_description("verify: the paper's experiment (X rows)")
