@@ -1,7 +1,12 @@
-"""Shared test configuration: hypothesis settings profiles.
+"""Shared test configuration: hypothesis settings profiles, and no transparent huge pages.
 
 ``ci`` (the default) is derandomised, so every run draws the same examples;
 ``dev`` explores more.  Choose with ``HYPOTHESIS_PROFILE=dev pytest``.
+
+The test run turns transparent huge pages off for itself and its xdist workers (they inherit
+the flag), as the command-line tools do (:func:`survival_em.core.resources.huge_pages_off`):
+on the 2-core machines CI runs on, the fast subset took 95 s with them (17 s of it in the
+kernel, touching fresh huge pages) and 65 s without. ``SURVIVAL_EM_HUGE_PAGES=1`` keeps them.
 """
 
 from __future__ import annotations
@@ -9,6 +14,10 @@ from __future__ import annotations
 import os
 
 from hypothesis import HealthCheck, settings
+
+from survival_em.core.resources import huge_pages_off
+
+huge_pages_off()
 
 settings.register_profile(
     "ci",

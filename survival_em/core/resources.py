@@ -17,13 +17,15 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 from typing import NamedTuple
 
 from survival_em.core.errors import HorizonError
 
 __all__ = ["MemoryEstimate", "estimate_run_memory", "estimate_dense_build", "available_memory",
            "parse_size", "format_bytes", "MemoryLimitError", "check_memory",
-           "BYTES_PER_TABLE_ENTRY", "BYTES_PER_NONZERO", "BASELINE_BYTES"]
+           "BYTES_PER_TABLE_ENTRY", "BYTES_PER_NONZERO", "BASELINE_BYTES",
+           "HUGE_PAGES_ENV", "huge_pages_off"]
 
 #: Bytes per (t, s, a) entry at the peak of a run (five float64 ``(T, S, A)`` tables).
 BYTES_PER_TABLE_ENTRY = 40
@@ -163,3 +165,34 @@ def check_memory(estimate: MemoryEstimate, limit: float | None, what: str) -> No
         f"{what} needs about {format_bytes(estimate.bytes)} ({parts}); {format_bytes(limit)} "
         f"{source}. Reduce the sizes or the horizon, or pass `--max-memory SIZE` "
         "(or `--max-memory unlimited`) to insist")
+
+
+#: Set to 1 to keep transparent huge pages in the command-line tools (see below).
+HUGE_PAGES_ENV = "SURVIVAL_EM_HUGE_PAGES"
+_PR_SET_THP_DISABLE = 41  # linux/prctl.h
+
+
+def huge_pages_off() -> bool:
+    """Turn transparent huge pages off for this process (Linux; the command-line tools call it
+    first). Returns True when they were turned off.
+
+    numpy asks for huge pages (``madvise``) on every array of 4 MiB or more. On the 2-core
+    virtual machines this project is measured on, a huge page's first touch costs ~8 ms
+    (1 GiB: 6.8 s of system time in a fresh process, against 1.1 s in 4 KiB pages), and a run
+    pays it on every byte of its peak memory: ``python -m survival_em.verify`` spent 15-18 of
+    its 36 s in the kernel with them and 2-4 of 23-29 s without, while the kernels' steps,
+    once the memory is touched, take the same time either way (measured: hard, soft and
+    record steps and ``run_em(iterations=1)`` on the paper grid). ``prctl(PR_SET_THP_DISABLE)``
+    applies to this process and the processes it starts only. Not called on import: a
+    program that imports the library keeps its own setting. ``SURVIVAL_EM_HUGE_PAGES=1``
+    keeps huge pages in the tools too.
+    """
+    if os.environ.get(HUGE_PAGES_ENV) == "1" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_THP_DISABLE, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):  # no libc, or no prctl in it
+        return False

@@ -247,4 +247,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from survival_em.core.resources import huge_pages_off
+
+    huge_pages_off()
     sys.exit(main())

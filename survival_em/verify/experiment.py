@@ -391,4 +391,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
+    from survival_em.core.resources import huge_pages_off
+
+    huge_pages_off()
     raise SystemExit(main())

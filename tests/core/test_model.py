@@ -1,5 +1,9 @@
 """Model validation: every defect raises ModelError naming argument, index and value."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -196,3 +200,22 @@ def test_interleaved_rows_equal_scipy_stack_and_permute(seed):
         assert_array_equal(getattr(got, name), getattr(want, name))
         assert getattr(got, name).dtype == getattr(want, name).dtype
     assert got.has_canonical_format
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux's")
+@pytest.mark.parametrize(("env", "turned_off"), [(None, True), ("1", False)])
+def test_huge_pages_off_sets_the_process_flag(env, turned_off):
+    """huge_pages_off() (the command-line tools call it first) sets PR_SET_THP_DISABLE for its
+    process only, unless SURVIVAL_EM_HUGE_PAGES=1; read back with PR_GET_THP_DISABLE in a
+    fresh interpreter, so this test process keeps its own setting."""
+    # the flag is inherited: cleared first (the test run may have set it, tests/conftest.py)
+    code = ("import ctypes; from survival_em.core.resources import huge_pages_off; "
+            "ctypes.CDLL(None).prctl(41, 0, 0, 0, 0); "
+            "before = ctypes.CDLL(None).prctl(42, 0, 0, 0, 0); r = huge_pages_off(); "
+            "print(before, r, ctypes.CDLL(None).prctl(42, 0, 0, 0, 0))")
+    environ = {k: v for k, v in os.environ.items() if k != "SURVIVAL_EM_HUGE_PAGES"}
+    if env is not None:
+        environ["SURVIVAL_EM_HUGE_PAGES"] = env
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=environ, check=True).stdout.split()
+    assert out == ["0", str(turned_off), "1" if turned_off else "0"]
