@@ -1,6 +1,6 @@
 """The recursion engine on the paper grid against its baselines and the bandwidth floor (issue 14).
 
-    python benchmarks/bench_kernels.py [--horizon 100] [--repeats 5] [--no-storm]
+    python benchmarks/bench_kernels.py [--horizon 100] [--repeats 5] [--no-storm] [--huge-pages]
 
 One process, every row timed in rounds that interleave the rows (so a noisy neighbour
 slows them alike), each row's figure the median over the rounds:
@@ -24,7 +24,9 @@ slows them alike), each row's figure the median over the rounds:
   built and the counter reset), against the policy tables (π and log π, 2·T·S·A·8 bytes)
   plus the model's arrays.
 
-Ratios against the goals of issue 14 are printed at the end.
+Ratios against the goals of issue 14 are printed at the end. Like the command-line tools, the
+bench runs with transparent huge pages off (``survival_em.core.resources.huge_pages_off``: a
+fresh huge page's first touch is slow on virtual machines); ``--huge-pages`` keeps them.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 from survival_em import evaluate, uniform_policy, value_iteration  # noqa: E402
 from survival_em.core import _kernels  # noqa: E402
 from survival_em.core._backups import log_of  # noqa: E402
+from survival_em.core.resources import huge_pages_off  # noqa: E402
 from survival_em.mdp.em import run_em  # noqa: E402
 from survival_em.pomdp.gradient import neg_free_energy_and_grad  # noqa: E402
 from survival_em.worlds.grid import paper_grid  # noqa: E402
@@ -80,7 +83,10 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--no-storm", action="store_true")
+    parser.add_argument("--huge-pages", action="store_true",
+                        help="keep transparent huge pages (the tools turn them off)")
     args = parser.parse_args()
+    huge = not (huge_pages_off() if not args.huge_pages else False)
     horizon = args.horizon
     cores = len(os.sched_getaffinity(0))
     model = paper_grid()
@@ -215,7 +221,8 @@ def main() -> None:
     fl = med["floor: stream the matrix arrays"]
     print(f"paper grid: S={n_s}, A={n_a}, nnz={tm.nnz}; matrix {matrix_bytes / 2**20:.1f} MiB "
           f"(transpose {fwd_bytes / 2**20:.1f} MiB); {cores} cores; T={horizon}; "
-          f"medians of {args.repeats} interleaved rounds; kernels default: {_kernels.backend()}")
+          f"medians of {args.repeats} interleaved rounds; kernels default: {_kernels.backend()}; "
+          f"transparent huge pages {'on' if huge else 'off'}")
     print(f"floor: {fl * 1e3:.2f} ms per read of the matrix "
           f"({matrix_bytes / fl / 1e9:.1f} GB/s on {cores} cores)")
     if book is not None:

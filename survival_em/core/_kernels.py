@@ -144,12 +144,14 @@ _NO_OUT = np.zeros(1)  # log π_Q not kept (never written)
 _NO_X3 = np.zeros((1, 3))
 
 
-def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
-                ) -> tuple[np.ndarray, np.ndarray]:
+def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0,
+                out_arg: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``max_a [r + γ P z + offset·δ]`` and its first argmax, shape (S,) each.
 
     ``offset``: the scalar M that ``z`` is shifted by (z = V − M), so that the result is
     ``max_a [r + P V] − M`` exactly for rows whose sums are off 1 by δ (:func:`row_excess`).
+    ``out_arg``: an (S,) integer array the argmax is written to (and returned), e.g. a row of
+    a planner's action table.
     """
     n_s, n_a = model.n_states, model.n_actions
     corr = row_excess(model) if offset != 0.0 else None
@@ -161,8 +163,8 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
             y += offset * corr
         from survival_em.core._backups import max_actions
 
-        return max_actions(y.reshape(n_s, n_a) + model.reward)
-    v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
+        return _into(max_actions(y.reshape(n_s, n_a) + model.reward), out_arg)
+    v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
     reward = reward_operand(model)
     c = _NO_CORR if corr is None else row_excess_operand(model)
@@ -172,24 +174,39 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     return v, arg
 
 
-def log_hard_backup(model, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``max_a [r + log P e^z]`` and its first argmax, exact in log space."""
+def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``max_a [r + log P e^z]`` and its first argmax, exact in log space (``out_arg`` as in
+    :func:`hard_backup`)."""
     top = float(np.max(z))
     n_s, n_a = model.n_states, model.n_actions
     if top == -np.inf:
-        return np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)
+        return _into((np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)), out_arg)
     if _BACKEND == "numpy":
         from survival_em.core import _backups as bk
 
-        return bk.max_actions(bk.log_q_values(model, z))
+        return _into(bk.max_actions(bk.log_q_values(model, z)), out_arg)
     scaled = np.exp(z - top)
-    v, arg = np.empty(n_s), np.empty(n_s, dtype=np.int32)
+    v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
     reward = reward_operand(model)
     surv = survival_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
         mat, scaled, z, top, reward, surv, n_a, lo, hi, v, arg))
     return v, arg
+
+
+def _arg_out(n_s: int, out_arg: np.ndarray | None) -> np.ndarray:
+    return np.empty(n_s, dtype=np.int32) if out_arg is None else out_arg
+
+
+def _into(result, out_arg):
+    """``(v, arg)`` with ``arg`` copied into ``out_arg`` (and returned as it) when given."""
+    v, arg = result
+    if out_arg is None:
+        return v, arg
+    out_arg[...] = arg
+    return v, out_arg
 
 
 def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:

@@ -97,6 +97,23 @@ def _trusted(table: np.ndarray, over: Over, n_actions: int) -> Policy:
     return _PolicyFields.__new__(Policy, table, over, n_actions)
 
 
+def _action_table(model: SurvivalModel, horizon: int) -> np.ndarray:
+    """An empty (T, S) table of action indices in the dtype :func:`deterministic_policy` keeps
+    (int8 for up to 127 actions), for a planner to fill in place (private)."""
+    return np.empty((horizon, model.n_states), dtype=_action_dtype(model.n_actions))
+
+
+def _trusted_actions(model: SurvivalModel, actions: np.ndarray) -> Policy:
+    """The deterministic policy of a planner's own filled :func:`_action_table` (its argmaxes:
+    valid by construction), made read-only in place, without a copy (private)."""
+    actions.flags.writeable = False
+    return _PolicyFields.__new__(Policy, actions, "state", model.n_actions)
+
+
+def _action_dtype(n_actions: int):
+    return np.int8 if n_actions <= 127 else np.int32
+
+
 def _validate_fields(table, over, n_actions, atol) -> tuple[np.ndarray, str, int]:
     if over not in ("state", "observation"):
         raise PolicyError(f"`over` is {over!r}: expected 'state' or 'observation'")
@@ -210,8 +227,7 @@ def deterministic_policy(model: SurvivalModel, actions, *, over: Over = "state")
     if raw.dtype.kind not in "iu":
         raise PolicyError(f"`actions` has dtype {raw.dtype}: expected integer action indices")
     _check_actions("actions", raw, model.n_actions)
-    dtype = np.int8 if model.n_actions <= 127 else np.int32
-    return _trusted(_readonly(raw.astype(dtype)), over, model.n_actions)
+    return _trusted(_readonly(raw.astype(_action_dtype(model.n_actions))), over, model.n_actions)
 
 
 def uniform_policy(model: SurvivalModel) -> Policy:

@@ -20,7 +20,7 @@ from survival_em.core import _kernels
 from survival_em.core._checks import check_discount, check_tolerance
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import Policy, deterministic_policy
+from survival_em.core.policy import Policy, _action_table, _trusted_actions, deterministic_policy
 from survival_em.mdp.inference import _check_horizon, _Sum
 
 __all__ = ["ValueIteration", "SurvivalDP", "value_iteration", "survival_dp"]
@@ -108,15 +108,15 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     # unshifted, T = 10⁵ drifted 2.8e-12 relative (issue 10). P Vₜ₊₁ = P z + M(1 + δ) with δ the
     # rows' excess over 1 (kept: a row off by 1e-15 would otherwise drift by T²|r|·1e-15/2).
     z, shift = np.zeros(model.n_states), _Sum()
-    actions = np.empty((horizon, model.n_states), dtype=np.int32)
+    actions = _action_table(model, horizon)  # the argmaxes go straight into it
     for t in range(horizon - 1, -1, -1):
-        v, actions[t] = _kernels.hard_backup(model, z, offset=shift.value)
+        v, _ = _kernels.hard_backup(model, z, offset=shift.value, out_arg=actions[t])
         top = _finite_max(v)
         z = v - top
         shift.add(top)
     return ValueIteration(
         value=_kernels._masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,
-        policy=deterministic_policy(model, actions), horizon=horizon, discount=None,
+        policy=_trusted_actions(model, actions), horizon=horizon, discount=None,
         iterations=horizon, error_bound=0.0,
     )
 
@@ -167,14 +167,14 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     horizon = _check_horizon(horizon)
     # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
     z, shift = np.zeros(model.n_states), _Sum()
-    actions = np.empty((horizon, model.n_states), dtype=np.int32)
+    actions = _action_table(model, horizon)
     for t in range(horizon - 1, -1, -1):
-        z, actions[t] = _kernels.log_hard_backup(model, z)
+        z, _ = _kernels.log_hard_backup(model, z, out_arg=actions[t])
         top = _finite_max(z)
         z -= top
         shift.add(top)
     return SurvivalDP(
         log_survival=bk.log_total(model.log_initial + z) + shift.value,
         state_log_survival=z + shift.value,
-        policy=deterministic_policy(model, actions),
+        policy=_trusted_actions(model, actions),
     )

@@ -303,3 +303,25 @@ def test_backward_messages_agree(model, seed, spread, read, kind):
         model = SurvivalModel(model.transition_matrix, surv, model.initial)
     ref, got = _both(lambda: backward_messages(model, pol, horizon), read)
     _same(ref, got, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("dead", [False, True])
+def test_backups_write_the_argmax_into_out_arg(backend, dead):
+    """hard_backup and log_hard_backup with ``out_arg`` (the planners pass a row of their int8
+    action table): the same values, and the argmax they return without it, written into
+    ``out_arg`` and returned as it; ``dead``: z = −inf everywhere (the DP's early return)."""
+    if backend == "numba" and not _kernels.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    model = random_model(5, 40, 3, sparse=True)
+    z = np.full(model.n_states, -np.inf) if dead else -np.random.default_rng(5).random(40) * 3
+    with _kernels.use_backend(backend):
+        for fn in (lambda o: _kernels.hard_backup(model, np.where(np.isinf(z), -9.0, z),
+                                                  offset=2.0, out_arg=o),
+                   lambda o: _kernels.log_hard_backup(model, z, out_arg=o)):
+            v0, a0 = fn(None)
+            out = np.full(model.n_states, 99, dtype=np.int8)
+            v1, a1 = fn(out)
+            assert a1 is out
+            assert_array_equal(v1, v0)
+            assert_array_equal(out, a0)
