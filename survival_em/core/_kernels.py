@@ -209,6 +209,17 @@ def _into(result, out_arg):
     return v, out_arg
 
 
+def _scaled_into(z: np.ndarray, out: np.ndarray) -> float:
+    """:func:`_scaled` written into ``out``; returns the top. A message already shifted to
+    top 0 (the E-step's) is exp'd directly: e^{z − 0} is e^z bit for bit."""
+    top = float(np.max(z))
+    if top == -np.inf:
+        out[...] = 0.0
+        return 0.0
+    np.exp(z if top == 0.0 else z - top, out=out)
+    return top
+
+
 def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
     top = float(np.max(z))
     if top == -np.inf:
@@ -218,7 +229,7 @@ def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
 
 def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prior: np.ndarray,
               out_p: np.ndarray, out_log: np.ndarray, record: tuple | None = None,
-              offsets: tuple[float, float] = (0.0, 0.0)):
+              offsets: tuple[float, float] = (0.0, 0.0), columns: np.ndarray | None = None):
     """One backward E-step: ``x = Ψ + log π``, ``V = log Σ_a e^x``, ``π_Q = e^{x−max}/Σ``.
 
     ``z``: Vₜ₊₁ (soft-Bellman, Ψ = r + P z) or log βₜ₊₁ (posterior, ``log_space``), shifted.
@@ -228,7 +239,9 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     ``record = (zb, zj)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
     Jₜ are returned too (unshifted by this step). ``offsets``: the shifts of the additive
     columns (Vₜ₊₁ when not ``log_space``, and Jₜ₊₁), for the row-sum correction of
-    :func:`hard_backup`.
+    :func:`hard_backup`. ``columns``: an (S, 3) float64 scratch array the record's three
+    columns are packed into (a caller running many steps passes the same one: a fresh 4.7 MB
+    array a step on the paper grid cost more than the packing).
 
     Returns ``(V, max |π_Q − π^k|, log β or None, J or None)``.
     """
@@ -244,9 +257,10 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     scaled, top = _scaled(z) if log_space else (z, 0.0)
     if record is not None:
         zb, zj = record
-        sb, topb = _scaled(zb)
-        x3 = np.empty((n_s, 3))
-        x3[:, 0], x3[:, 1], x3[:, 2] = (scaled if log_space else z), sb, zj
+        x3 = np.empty((n_s, 3)) if columns is None else columns
+        x3[:, 0] = scaled if log_space else z
+        topb = _scaled_into(zb, x3[:, 1])
+        x3[:, 2] = zj
     else:
         zb = z
         x3 = _NO_X3

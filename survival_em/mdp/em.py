@@ -126,6 +126,7 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     n_s, n_a = model.n_states, model.n_actions
     z, shift = np.zeros(n_s), _Sum()
     zb, zj, shift_b, shift_j = np.zeros(n_s), np.zeros(n_s), _Sum(), _Sum()
+    columns = np.empty((n_s, 3)) if record else None  # the record's packed columns, reused
     stationary = None
     if not pol.time_varying:
         stationary = state_policy_at(model, pol, 0)
@@ -142,13 +143,18 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
         out_log = None if log_table is None else log_table[t]  # None: log π_Q not kept
         v, change, b, j = _kernels.em_backup(
             model, z, log_space, probs, log_probs, table[t], out_log,
-            (zb, zj) if record else None, (0.0 if log_space else shift.value, shift_j.value))
+            (zb, zj) if record else None, (0.0 if log_space else shift.value, shift_j.value),
+            columns)
+        # shifted in place (the kernel's fresh outputs; no array of this step is kept)
         top = _shift(v)
-        z = v - top
+        z = v
+        z -= top
         shift.add(top)
         if record:
             top_b, top_j = _shift(b), _shift(j)
-            zb, zj = b - top_b, j - top_j
+            zb, zj = b, j
+            zb -= top_b
+            zj -= top_j
             shift_b.add(top_b)
             shift_j.add(top_j)
         max_change = max(max_change, change)
