@@ -106,8 +106,8 @@ def _action_table(model: SurvivalModel, horizon: int) -> np.ndarray:
 def _trusted_actions(model: SurvivalModel, actions: np.ndarray) -> Policy:
     """The deterministic policy of a planner's own filled :func:`_action_table` (its argmaxes:
     valid by construction), made read-only in place, without a copy (private)."""
-    actions.flags.writeable = False
-    return _PolicyFields.__new__(Policy, actions, "state", model.n_actions)
+    actions.flags.writeable = False  # so that _trusted keeps it as it is
+    return _trusted(actions, "state", model.n_actions)
 
 
 def _action_dtype(n_actions: int):

@@ -110,9 +110,9 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     z, shift = np.zeros(model.n_states), _Sum()
     actions = _action_table(model, horizon)  # the argmaxes go straight into it
     for t in range(horizon - 1, -1, -1):
-        v, _ = _kernels.hard_backup(model, z, offset=shift.value, out_arg=actions[t])
-        top = _finite_max(v)
-        z = v - top
+        z, _ = _kernels.hard_backup(model, z, offset=shift.value, out_arg=actions[t])
+        top = _finite_max(z)
+        z -= top  # in place: the step's fresh output
         shift.add(top)
     return ValueIteration(
         value=_kernels._masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,

@@ -109,7 +109,18 @@ def test_the_exported_policies_and_values_are_the_planners(written, small_grid):
     vd = value_iteration(small_grid, discount=0.9)
     assert np.array_equal(arrays["vi_finite_policy"], vi.policy.table)
     assert np.array_equal(arrays["survival_dp_policy"], dp.policy.table)
-    assert np.array_equal(arrays["vi_discounted_policy"], vd.policy.table)
+    # The discounted policy comes from modified policy iteration, not from value_iteration:
+    # both are greedy for the discounted optimum, so they agree wherever the best action leads
+    # by more than the solvers' tolerance, and the export is optimal to it everywhere.
+    q = (small_grid.reward + 0.9 * (small_grid.transition_matrix @ vd.state_values)
+         .reshape(small_grid.n_states, small_grid.n_actions))
+    exported = arrays["vi_discounted_policy"]
+    chosen = q[np.arange(small_grid.n_states), exported]
+    assert np.all(chosen >= q.max(axis=1) - 1e-9)
+    top2 = np.sort(q, axis=1)[:, -2:]
+    clear = top2[:, 1] - top2[:, 0] > 1e-9
+    assert clear.mean() >= 0.4  # the comparison below is not vacuous (half the states tie)
+    assert np.array_equal(exported[clear], vd.policy.table[clear])
     assert np.array_equal(arrays["vi_finite_state_values"], vi.state_values)
     assert np.array_equal(arrays["survival_dp_state_log_survival"], dp.state_log_survival)
     ev = evaluate(small_grid, dp.policy, 9)
