@@ -324,10 +324,9 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     grid: 2T backward sweeps, the discounted optimum (22 hard backups and ~650 sweeps over the
     chosen rows), four forward passes of T steps, two finite discounted sums over the chosen
     rows and one iterative solve (the uniform policy).  Measured at T = 300 on the idle 2-core
-    machine (load ~1.5): 34–37 s wall, 53–54 CPU s (55 s before the chosen-rows kernel and the
-    direct evaluation, 69–84 s before the row templates); about a third is the four
-    evaluations, a quarter the discounted sums and solve, the rest the survival DP and value
-    iteration.
+    machine (load ~1.5): 15.5–16.0 s wall, 24–26 CPU s, with huge pages on or off (34–37 s
+    before the planners wrote their action tables in place, 55 s before the chosen-rows kernel
+    and the direct evaluation, 69–84 s before the row templates).
 
     Parameters
     ----------
