@@ -45,6 +45,17 @@ def _worlds(policy_class: str) -> tuple[list, list[StageTime]]:
     return rows, timings.stages
 
 
+def _worker_env() -> dict:
+    """This environment with the folder holding this ``survival_em`` first on PYTHONPATH, so
+    the worker imports the same package even when this process found it by a path of its own."""
+    import survival_em
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(survival_em.__file__)))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return env
+
+
 class WorldsRows:
     """The Q rows for ``policy_class``, started in a worker process when ``jobs`` > 1.
 
@@ -62,15 +73,16 @@ class WorldsRows:
         if jobs > 1:
             try:
                 self._proc = subprocess.Popen(
-                    [sys.executable, "-m", __name__, policy_class],
-                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                    [sys.executable, "-m", __name__, policy_class], env=_worker_env(),
+                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                    stderr=subprocess.DEVNULL)  # a failure is redone here, with its traceback
             except OSError:  # no process can be started here
                 self._proc = None
 
     def take(self, timings) -> list:
         """The rows; their stages are appended to ``timings`` (tagged when from the worker)."""
         if self._proc is not None:
-            out, _ = self._proc.communicate()
+            out, _ = self._proc.communicate()  # stdout only: stderr is not piped
             ok = self._proc.returncode == 0
             self._proc = None
             if ok:

@@ -84,3 +84,16 @@ def test_jobs_option(monkeypatch):
     assert worker.default_jobs() == 2
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--jobs", "0"])
+
+
+def test_the_worker_imports_this_package(monkeypatch, tmp_path):
+    """The worker's PYTHONPATH starts with the folder holding this survival_em (a process
+    that found the package by a path of its own still runs the same code in the worker)."""
+    import os
+
+    import survival_em
+
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    parts = worker._worker_env()["PYTHONPATH"].split(os.pathsep)
+    assert parts == [os.path.dirname(os.path.dirname(os.path.abspath(survival_em.__file__))),
+                     str(tmp_path)]
