@@ -48,9 +48,8 @@ def _worlds(policy_class: str) -> tuple[list, list[StageTime]]:
 def _worker_env() -> dict:
     """This environment with the folder holding this ``survival_em`` first on PYTHONPATH, so
     the worker imports the same package even when this process found it by a path of its own."""
-    import survival_em
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(survival_em.__file__)))
+    # this file is <root>/survival_em/verify/worker.py
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     return env
