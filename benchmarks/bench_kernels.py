@@ -86,7 +86,7 @@ def main() -> None:
     parser.add_argument("--huge-pages", action="store_true",
                         help="keep transparent huge pages (the tools turn them off)")
     args = parser.parse_args()
-    huge = not (huge_pages_off() if not args.huge_pages else False)
+    huge = args.huge_pages or not huge_pages_off()  # on unless turned off here
     horizon = args.horizon
     cores = len(os.sched_getaffinity(0))
     model = paper_grid()

@@ -24,7 +24,7 @@ def canonical_csr(matrix, shape: tuple[int, int]) -> sp.csr_array:
     m.sum_duplicates()
     m.sort_indices()
     m.eliminate_zeros()
-    index_dtype = np.int32 if max(m.nnz, *shape) < np.iinfo(np.int32).max else np.int64
+    index_dtype = _index_dtype(m.nnz, *shape)
     return sp.csr_array(
         (m.data, m.indices.astype(index_dtype), m.indptr.astype(index_dtype)), shape=shape
     )
@@ -41,7 +41,7 @@ def interleave_rows(mats: list[sp.csr_array], n_states: int) -> sp.csr_array:
     n_a = len(mats)
     lengths = np.stack([np.diff(m.indptr) for m in mats], axis=1).reshape(-1)
     nnz = int(lengths.sum())
-    index_dtype = np.int32 if max(nnz, n_states * n_a) < np.iinfo(np.int32).max else np.int64
+    index_dtype = _index_dtype(nnz, n_states * n_a, n_states)
     indptr = np.zeros(n_states * n_a + 1, dtype=np.int64)
     np.cumsum(lengths, out=indptr[1:])
     data = np.empty(nnz)
@@ -54,6 +54,11 @@ def interleave_rows(mats: list[sp.csr_array], n_states: int) -> sp.csr_array:
         indices[dest] = m.indices
     return sp.csr_array((data, indices, indptr.astype(index_dtype)),
                         shape=(n_states * n_a, n_states))
+
+
+def _index_dtype(*sizes: int):
+    """int32 when every size (non-zeros, rows, columns) fits in it, else int64."""
+    return np.int32 if max(sizes) < np.iinfo(np.int32).max else np.int64
 
 
 def _first(mask: np.ndarray) -> int:

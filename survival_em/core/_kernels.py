@@ -221,10 +221,9 @@ def _scaled_into(z: np.ndarray, out: np.ndarray) -> float:
 
 
 def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
-    top = float(np.max(z))
-    if top == -np.inf:
-        return np.zeros_like(z), 0.0
-    return np.exp(z - top), top
+    """``(e^{z − top}, top)`` with top = max z (zeros and 0 when z is all −inf)."""
+    out = np.empty_like(z)
+    return out, _scaled_into(z, out)
 
 
 def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prior: np.ndarray,

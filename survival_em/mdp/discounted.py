@@ -138,11 +138,6 @@ class _Selected:
                                       self.actions)
 
 
-def _selected_rows(model: SurvivalModel, actions: np.ndarray) -> _Selected:
-    """P_a of the actions a(s) (:class:`_Selected`)."""
-    return _Selected(model, actions)
-
-
 def _chosen(model: SurvivalModel, table: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """table[s, a(s)] for an (S, A) table."""
     return table[np.arange(model.n_states), actions]
@@ -163,9 +158,9 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
             a_t = actions[t] if pol.time_varying else actions
             same = t < horizon - 1 and (not pol.time_varying or np.array_equal(a_t, actions[t + 1]))
             if _kernels.backend() == "numba":  # the kernel reads the chosen rows in place
-                selected = selected if same else _selected_rows(model, a_t)
+                selected = selected if same else _Selected(model, a_t)
             elif same and selected is None:  # a second step with these actions: their CSR
-                selected = _selected_rows(model, a_t)
+                selected = _Selected(model, a_t)
             elif not same:
                 selected = None
             y = (selected @ v if selected is not None
@@ -184,7 +179,7 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
 
 
 def _selected_operator(selected: _Selected, gamma: float) -> spla.LinearOperator:
-    """(I − γP_a) for the rows P_a of a deterministic policy (:func:`_selected_rows`)."""
+    """(I − γP_a) for the rows P_a of a deterministic policy (:class:`_Selected`)."""
     def apply(v):
         v = np.asarray(v, dtype=np.float64).reshape(-1)
         out = selected @ v
@@ -309,7 +304,7 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     actions = _state_actions(model, pol)
     if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
-        selected = _selected_rows(model, actions)
+        selected = _Selected(model, actions)
         r_pi = _chosen(model, model.reward, actions)
         rho = float(np.max(selected.csr.sum(axis=1)))
     else:
@@ -333,10 +328,7 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
     else:
         m = _operator(model, probs, gamma)
     v, err = _solve_discounted(m, r_pi, tol / factor, method, guess)
-    bound = err * factor
-    if bound > tol:
-        warnings.warn(f"discounted_value: the {method} solve reached an error bound {bound:.3g} > "
-                      f"`tol` {tol:g}", RuntimeWarning, stacklevel=2)
+    bound = _bounded(err * factor, tol, method)
     return DiscountedValue(float(model.initial @ v), v, bound, err, None, method)
 
 
@@ -374,11 +366,16 @@ def _with_sure_death(model: SurvivalModel, p_pi: sp.csr_array, r_pi: np.ndarray,
         m = sp.csr_array(sp.identity(live.size, format="csr") - gamma * sub)
         sub_guess = None if guess is None else np.asarray(guess, dtype=np.float64)[live]
         v[live], err = _solve_discounted(m, r_pi[live], tol / factor, method, sub_guess)
-    bound = err * factor
+    bound = _bounded(err * factor, tol, method, stacklevel=4)
+    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, bound, err, None, method)
+
+
+def _bounded(bound: float, tol: float, method: str, stacklevel: int = 3) -> float:
+    """``bound``, with a RuntimeWarning (at discounted_value's caller) when it exceeds ``tol``."""
     if bound > tol:
         warnings.warn(f"discounted_value: the {method} solve reached an error bound {bound:.3g} > "
-                      f"`tol` {tol:g}", RuntimeWarning, stacklevel=3)
-    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, bound, err, None, method)
+                      f"`tol` {tol:g}", RuntimeWarning, stacklevel=stacklevel)
+    return bound
 
 
 def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT, *,
@@ -448,7 +445,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
             break
         same = held is not None and np.array_equal(actions, held)
         if not same:
-            held, selected = actions, _selected_rows(model, actions)
+            held, selected = actions, _Selected(model, actions)
         r_a = _chosen(model, model.reward, actions)
         if method == "policy_iteration":
             if same:  # the same policy again: its last solve was not accurate enough

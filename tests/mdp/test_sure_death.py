@@ -268,3 +268,19 @@ def test_discounted_value_with_sure_death_is_minus_inf_where_it_is_reachable(see
     v = discounted_value(live_only, uniform_policy(live_only), gamma, method=method)
     assert np.isfinite(v.value)  # no weight on a doomed state: a finite value, 0·(−inf) = 0
     assert v.value == pytest.approx(0.5 * (v.state_values[0] + v.state_values[1]), rel=1e-15)
+
+
+@pytest.mark.filterwarnings("default")
+@pytest.mark.parametrize("sure_death", [False, True])
+def test_a_loose_discounted_bound_warns_at_the_caller(sure_death):
+    """A tol the iterative solve cannot reach (1e-300) gives a RuntimeWarning naming the bound,
+    pointing at the caller of discounted_value, on the plain and the split (sure-death)
+    solves alike; the returned error_bound is that bound."""
+    from survival_em.mdp.discounted import discounted_value
+    from survival_em.verify.testing import random_model
+
+    model = _two_parts(0) if sure_death else random_model(1, 30, 3)
+    with pytest.warns(RuntimeWarning, match="iterative solve reached an error bound") as rec:
+        res = discounted_value(model, uniform_policy(model), 0.9, tol=1e-300, method="iterative")
+    assert rec[0].filename == __file__
+    assert res.error_bound > 1e-300
