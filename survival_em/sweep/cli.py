@@ -1,26 +1,39 @@
 """``python -m survival_em.sweep {claims,grid,sarsa}``: a sweep on Dask from the command line.
 
-Bad arguments exit 2 with the message; an interrupt (Ctrl-C) keeps what finished, writes the
-outputs and exits 130 (rerun the same command with ``--resume``).
+A bad argument exits 2 with one line on stderr, before anything is created or connected to: each
+option, the tasks (counted, never listed), the ``--out`` folder, the memory of the results, then
+the scheduler; the folder is made only once the cluster is reached. ``--plan`` prints what would
+run and exits. An interrupt (Ctrl-C) keeps what finished, writes the outputs and exits 130 (rerun
+the same command with ``--resume``); a write that fails mid-sweep exits 1 with one line.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
+from survival_em.core.resources import format_bytes
 from survival_em.sweep.claims import SUPPORTED_CLAIMS
-from survival_em.sweep.engine import run_sweep
+from survival_em.sweep.engine import SweepWarning, plan_sweep, run_sweep
 from survival_em.sweep.tasks import claims_sweep, grid_sweep, parse_param, sarsa_sweep
+from survival_em.worlds.cli_args import max_memory_arg
 
 __all__ = ["main", "build_parser"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (``PROG: error: MESSAGE``), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m survival_em.sweep",
-                                description="Sweeps over models, grid parameters or seeds, on Dask.")
+    p = _Parser(prog="python -m survival_em.sweep",
+                description="Sweeps over models, grid parameters or seeds, on Dask.")
     sub = p.add_subparsers(dest="kind", required=True)
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--out", required=True, help="output directory (results.csv, summary.json, ...)")
     common.add_argument("--scheduler", default=None,
                         help="a running Dask scheduler, tcp://HOST:PORT (default: $DASK_SCHEDULER_ADDRESS, "
@@ -34,6 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="progress bar (default: when stderr is a terminal)")
     common.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
                         help="write figure.png")
+    common.add_argument("--max-memory", type=max_memory_arg, default=None, metavar="SIZE",
+                        help="refuse (exit 2) a sweep whose results would take more than SIZE in this "
+                             "process, e.g. 8G (default: the memory available); 'unlimited' insists")
+    common.add_argument("--plan", action="store_true",
+                        help="check everything, print the tasks and what --out holds, and exit: "
+                             "nothing is created or connected to")
     c = sub.add_parser("claims", parents=[common], help="claims over seeded random models")
     c.add_argument("--models", required=True, help="random:A-B:S,A[,O]")
     c.add_argument("--horizon", type=int, required=True)
@@ -83,17 +102,47 @@ def _report(result) -> None:
     print(f"outputs in {result.out_dir}")
 
 
+def _print_plan(spec, plan, batch) -> None:
+    where = (f"the cluster at {plan.scheduler[0]}" if plan.scheduler
+             else f"a LocalCluster of {plan.workers or 'one worker per core'}"
+                  + (" worker(s)" if plan.workers else ""))
+    state = (f"resumes the sweep in {plan.out_dir} ({len(plan.done):,} tasks done)" if plan.resume
+             else f"starts a new sweep in {plan.out_dir}")
+    print(f"{spec.kind}: {plan.total:,} tasks, {plan.total - len(plan.done):,} to run on {where}, "
+          f"{f'{batch} per batch' if batch else 'default batches'}; {state}; results about "
+          f"{format_bytes(plan.memory)} in this process")
+
+
+def _fail(parser, args, exc: BaseException, status: int) -> int:
+    print(f"{parser.prog} {args.kind}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+    return status
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        spec = _spec(args)
-        result = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                           resume=args.resume, batch=args.batch, progress=args.progress, plot=args.plot)
-    except KeyboardInterrupt:
-        print(f"interrupted: what finished is in {args.out}; rerun with --resume", file=sys.stderr)
-        return 130
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    """Run the command line ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", SweepWarning)
+        warnings.showwarning = _one_line_warning
+        try:
+            spec = _spec(args)
+            options = dict(scheduler=args.scheduler, workers=args.workers, resume=args.resume,
+                           batch=args.batch, max_memory=args.max_memory)
+            if args.plan:
+                _print_plan(spec, plan_sweep(spec, args.out, **options), args.batch)
+                return 0
+            result = run_sweep(spec, args.out, progress=args.progress, plot=args.plot, **options)
+        except KeyboardInterrupt:
+            print(f"interrupted: what finished is in {args.out}; rerun with --resume", file=sys.stderr)
+            return 130
+        except ValueError as exc:  # SweepError and the other argument errors
+            return _fail(parser, args, exc, 2)
+        except OSError as exc:
+            return _fail(parser, args, exc, 1)
     _report(result)
     return 0

@@ -5,6 +5,11 @@ sweep: ``--resume`` refuses a directory written by another config), and the task
 :class:`Task` with a unique ``key`` and the ``params`` that seed and define it. A task is a
 pure function of ``(kind, config, params)``: the same sweep gives the same rows.
 
+The tasks are never listed: :class:`SeedTasks` (a range of seeds) and :class:`GridTasks` (a
+product of keyword values) count them by arithmetic (``len``), make task ``i`` on demand
+(``tasks[i]``, iteration) and find the index of a key (``position``), so a sweep of 10⁸ tasks
+costs nothing until it runs, and then only the batches in flight.
+
 * ``claims``: a task per model ``random:SEED:S,A[,O]`` (the model of ``verify --model``, drawn
   by :func:`~survival_em.worlds.catalog.load_model_spec` from SEED), a row per claim
   (:mod:`survival_em.sweep.claims` defines verdict, residual and value).
@@ -20,15 +25,18 @@ never the end of the sweep.
 
 from __future__ import annotations
 
-import itertools
+import math
 import re
+import sys
 import tracemalloc
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from survival_em.sweep.claims import check_model_claims, model_runs, parse_claims
 
-__all__ = ["SweepError", "Task", "SweepSpec", "parse_range", "parse_models", "parse_param",
-           "claims_sweep", "grid_sweep", "sarsa_sweep", "run_batch", "error_rows", "grid_task_memory"]
+__all__ = ["SweepError", "Task", "SweepSpec", "SeedTasks", "GridTasks", "as_tasks", "parse_range",
+           "parse_models", "parse_param", "claims_sweep", "grid_sweep", "sarsa_sweep", "run_batch",
+           "error_rows", "grid_task_memory", "MAX_TASKS"]
 
 #: Memory a grid task may use, per model state (bytes) and per state and step of the horizon:
 #: the paper grid (196,344 states, T = 100) traced 0.86 GB at its peak (tracemalloc: the model,
@@ -58,14 +66,153 @@ class Task(NamedTuple):
 
 
 class SweepSpec(NamedTuple):
-    """kind, the shared ``config`` (JSON), the tasks in row order, the CSV columns, and the
-    memory one task needs (bytes; 0 when small), checked against the workers' limits."""
+    """kind, the shared ``config`` (JSON), the tasks in row order (a :class:`SeedTasks`,
+    :class:`GridTasks` or any sequence of :class:`Task`), the CSV columns, the memory one task
+    needs (bytes; 0 when small), checked against the workers' limits, and the most rows one task
+    gives (for the memory of the results, checked before the sweep starts)."""
 
     kind: str
     config: dict
-    tasks: tuple
+    tasks: Sequence
     columns: tuple
     task_memory: int = 0
+    rows_per_task: int = 1
+
+
+#: The most tasks a sweep may have (a Python ``len``): far beyond what memory allows, which
+#: :func:`~survival_em.sweep.engine.plan_sweep` checks; this bound only keeps ``len`` exact.
+MAX_TASKS = sys.maxsize
+
+
+def _check_count(name: str, count: int) -> None:
+    if count > MAX_TASKS:
+        raise SweepError(f"`{name}` gives {count:,} tasks: more than the {MAX_TASKS:,} a sweep can count")
+
+
+class _LazyTasks(Sequence):
+    """A read-only sequence of :class:`Task` made on demand: ``len`` by arithmetic, ``tasks[i]``
+    and iteration make one task at a time, a slice makes the tasks it names, ``position(key)``
+    is the index of a key (None when no task has it)."""
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self._make(i) for i in range(*index.indices(self._count))]
+        if isinstance(index, bool) or not isinstance(index, int):
+            raise TypeError(f"task indices are integers, not {type(index).__name__}")
+        i = index + self._count if index < 0 else index
+        if not 0 <= i < self._count:
+            raise IndexError(f"task {index} of {self._count}")
+        return self._make(i)
+
+    def __iter__(self):
+        for i in range(self._count):
+            yield self._make(i)
+
+    def __contains__(self, task) -> bool:
+        if not isinstance(task, tuple) or len(task) != 2:
+            return False
+        i = self.position(task[0])
+        return i is not None and self._make(i) == tuple(task)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__}: {self._count:,} tasks>"
+
+
+class SeedTasks(_LazyTasks):
+    """A task per seed of ``seeds`` (a ``range``): key ``template.format(seed)``, params
+    ``{"seed": seed}``. ``template`` holds ``{}`` once, e.g. ``"random:{}:3,2"``."""
+
+    def __init__(self, seeds: range, template: str):
+        if template.count("{}") != 1:
+            raise ValueError(f"`template` is {template!r}: expected one '{{}}'")
+        self.seeds, self.template = seeds, template
+        self._prefix, self._suffix = template.split("{}")
+        self._count = len(seeds)
+
+    def _make(self, i: int) -> Task:
+        seed = self.seeds[i]
+        return Task(self.template.format(seed), {"seed": seed})
+
+    def position(self, key) -> int | None:
+        if not isinstance(key, str) or not key.startswith(self._prefix) or not key.endswith(self._suffix):
+            return None
+        text = key[len(self._prefix):len(key) - len(self._suffix)]
+        if not text.isdigit() or not text.isascii():
+            return None
+        seed = int(text)
+        if seed not in self.seeds or self.template.format(seed) != key:
+            return None
+        return self.seeds.index(seed)
+
+
+class GridTasks(_LazyTasks):
+    """A task per point of the product of ``grid`` (keyword → values), the last keyword varying
+    fastest (``itertools.product``'s order): key ``"k1=v1,k2=v2"`` (values by ``repr``), params
+    ``{k1: v1, k2: v2}``. Each keyword's values must differ by ``repr`` (so keys are unique)."""
+
+    def __init__(self, grid: dict):
+        self.grid = {name: list(values) for name, values in grid.items()}
+        self._index = {}
+        for name, values in self.grid.items():
+            seen = {}
+            for j, v in enumerate(values):
+                if repr(v) in seen:
+                    raise SweepError(f"`--param {name}`[{j}] is {v!r}: a repeat of [{seen[repr(v)]}]")
+                seen[repr(v)] = j
+            self._index[name] = seen
+        self._count = math.prod(len(v) for v in self.grid.values())
+
+    def _make(self, i: int) -> Task:
+        point = {}
+        for name in reversed(self.grid):
+            values = self.grid[name]
+            i, j = divmod(i, len(values))
+            point[name] = values[j]
+        params = {name: point[name] for name in self.grid}
+        return Task(_point(params), params)
+
+    def position(self, key) -> int | None:
+        if not isinstance(key, str):
+            return None
+        parts = key.split(",") if key else []
+        if len(parts) != len(self.grid):
+            return None
+        i = 0
+        for part, (name, values) in zip(parts, self.grid.items(), strict=True):
+            given, sep, text = part.partition("=")
+            j = self._index[name].get(text)
+            if not sep or given != name or j is None:
+                return None
+            i = i * len(values) + j
+        return i
+
+
+class _ListTasks(_LazyTasks):
+    """Tasks given as a list (``SweepSpec(tasks=(Task(…), …))``): keys must be unique."""
+
+    def __init__(self, tasks):
+        self._tasks = [Task(*t) for t in tasks]
+        self._positions = {}
+        for i, t in enumerate(self._tasks):
+            if t.key in self._positions:
+                raise SweepError(f"task {i} has the key {t.key!r} of task {self._positions[t.key]}")
+            self._positions[t.key] = i
+        self._count = len(self._tasks)
+
+    def _make(self, i: int) -> Task:
+        return self._tasks[i]
+
+    def position(self, key) -> int | None:
+        return self._positions.get(key) if isinstance(key, str) else None
+
+
+def as_tasks(tasks) -> _LazyTasks:
+    """``tasks`` as a sequence with ``position(key)``: a :class:`SeedTasks` or :class:`GridTasks`
+    as it is, any other sequence of :class:`Task` (or ``(key, params)``) wrapped."""
+    return tasks if isinstance(tasks, _LazyTasks) else _ListTasks(tasks)
 
 
 def parse_range(name: str, text: str) -> range:
@@ -106,10 +253,11 @@ def claims_sweep(models: str, horizon: int, iterations: int, claims=("C9", "C11"
     claims = parse_claims(claims)
     config = {"models": models, "sizes": list(sizes), "horizon": _positive("--horizon", horizon),
               "iterations": _positive("--iterations", iterations), "claims": list(claims)}
-    size_text = ",".join(map(str, sizes))
-    tasks = tuple(Task(f"random:{s}:{size_text}", {"seed": s}) for s in seeds)
+    _check_count("--models", seeds.stop - seeds.start)
+    tasks = SeedTasks(seeds, "random:{}:" + ",".join(map(str, sizes)))
     return SweepSpec("claims", config, tasks,
-                     ("model", "seed", "claim", "verdict", "residual", "value", "message"))
+                     ("model", "seed", "claim", "verdict", "residual", "value", "message"),
+                     rows_per_task=len(claims))
 
 
 #: Short names the command line accepts for ``paper_grid`` keywords.
@@ -162,11 +310,9 @@ def grid_sweep(params, horizon: int, max_count: int = 20) -> SweepSpec:
     grid = _grid_params(params)
     config = {"grid": grid, "horizon": _positive("--horizon", horizon),
               "max_count": _positive("--max-count", max_count)}
-    names = list(grid)
-    tasks = tuple(Task(",".join(f"{k}={v!r}" for k, v in zip(names, point, strict=True)),
-                       dict(zip(names, point, strict=True)))
-                  for point in itertools.product(*grid.values()))
-    columns = ("point", *names, "verdict", "n_states", "uniform_median_lifetime", "vi_value",
+    _check_count("--param", math.prod(len(v) for v in grid.values()))
+    tasks = GridTasks(grid)
+    columns = ("point", *grid, "verdict", "n_states", "uniform_median_lifetime", "vi_value",
                "vi_log_survival", "dp_log_survival", "gap", "battery_at_death_dp",
                "battery_at_death_vi", "peak_traced_mb", "message")
     return SweepSpec("grid", config, tasks, columns, grid_task_memory(_grid_states(config), horizon))
@@ -187,12 +333,15 @@ def sarsa_sweep(seeds: str, episodes: int, *, eval_every: int | None = None, eva
               "eval_every": _positive("--eval-every", eval_every or max(1, episodes // 10)),
               "eval_episodes": _positive("--eval-episodes", eval_episodes),
               "exact_horizon": _positive("--exact-horizon", exact_horizon), "grid": grid}
-    tasks = tuple(Task(f"seed={s}", {"seed": s}) for s in seed_range)
+    _check_count("--seeds", seed_range.stop - seed_range.start)
+    tasks = SeedTasks(seed_range, "seed={}")
     columns = ("seed", "episodes", "verdict", "median_lifetime", "mean_lifetime", "log_survival",
                "regret_log_survival", "regret_expected_log_reward", "battery_mean",
                "simulated_median_lifetime", "optimum_median_lifetime", "message")
     states = _grid_states({"grid": {k: [v] for k, v in grid.items()}})
-    return SweepSpec("sarsa", config, tasks, columns, grid_task_memory(states, config["exact_horizon"]))
+    checkpoints = episodes // config["eval_every"] + 2  # 0, e, 2e, …, and the last when apart
+    return SweepSpec("sarsa", config, tasks, columns, grid_task_memory(states, config["exact_horizon"]),
+                     rows_per_task=checkpoints)
 
 
 # -- on the worker ---------------------------------------------------------------------------

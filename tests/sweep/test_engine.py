@@ -9,7 +9,7 @@ import signal
 import numpy as np
 import pytest
 
-from survival_em.sweep.engine import format_csv, read_journal, run_sweep
+from survival_em.sweep.engine import SweepWarning, format_csv, read_journal, run_sweep
 from survival_em.sweep.tasks import SweepError, claims_sweep, grid_sweep, run_batch
 
 MODELS = "random:0-23:3,2"
@@ -109,7 +109,8 @@ def test_interrupt_then_resume(client, spec, expected, tmp_path):
         f.write('"random:23:3,2",23,C9,fin')
     with pytest.raises(SweepError, match="pass --resume"):
         run_sweep(spec, tmp_path, client=client)
-    res = run_sweep(spec, tmp_path, client=client, resume=True)
+    with pytest.warns(SweepWarning, match="cut short"):
+        res = run_sweep(spec, tmp_path, client=client, resume=True)
     assert (res.skipped, res.computed) == (len(done), 24 - len(done))
     assert (tmp_path / "results.csv").read_text() == expected
 
@@ -125,5 +126,5 @@ def test_refuses_workers_with_less_memory_than_a_task_needs(client, tmp_path):
     limit = min(w["memory_limit"] for w in client.scheduler_info()["workers"].values())
     spec = grid_sweep({"battery_max": [4]}, horizon=3)._replace(task_memory=limit + 1)
     with pytest.raises(SweepError, match=r"memory_limit .* GiB .* needs"):
-        run_sweep(spec, tmp_path, client=client)
-    assert not read_journal(tmp_path / "journal.jsonl")
+        run_sweep(spec, tmp_path / "out", client=client)
+    assert list(tmp_path.iterdir()) == []  # checked before the folder is made
