@@ -25,6 +25,8 @@ ALLOWED = {
     "verify": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1", "rl"},
     "rl": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1"},
     "sweep": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1", "verify", "rl"},
+    # the `survival-em` command line sits on top of everything; no layer imports it
+    "cli": {"core", "formats", "mdp", "pomdp", "worlds", "algorithm1", "verify", "rl", "sweep"},
 }
 
 #: Every public name of the flat 0.1 layout's ``survival_em.__all__``.

@@ -17,10 +17,14 @@ from survival_em.core.resources import check_memory, estimate_run_memory, parse_
 from survival_em.worlds.catalog import ModelSpecError, load_model_spec, parse_model_spec
 
 __all__ = ["int_arg", "model_spec_arg", "max_memory_arg", "preflight", "load_checked",
-           "check_run_memory", "MAX_MEMORY_HELP"]
+           "check_run_memory", "MAX_MEMORY_HELP", "MODEL_SPEC_HELP"]
 
 MAX_MEMORY_HELP = ("refuse (exit 2) a run whose memory estimate exceeds SIZE, e.g. 8G "
                    "(default: the memory available); 'unlimited' insists")
+#: What a ``--model`` spec may be (:func:`~survival_em.worlds.catalog.parse_model_spec`).
+MODEL_SPEC_HELP = ("a model file (.npz, .POMDP, PRISM, JANI, DRN), paper-grid, "
+                   "random:SEED[:S,A[,O]], or gym:ID[:KEY=VALUE,...] (a Gymnasium toy-text "
+                   "environment; --death says which transitions kill)")
 
 
 def int_arg(flag: str, minimum: int = 1):
@@ -37,7 +41,8 @@ def int_arg(flag: str, minimum: int = 1):
 
 
 def model_spec_arg(spec: str) -> tuple[str, dict]:
-    """``--model``: :func:`~survival_em.worlds.catalog.parse_model_spec`; bad specs exit 2."""
+    """``--model``: :func:`~survival_em.worlds.catalog.parse_model_spec` (``paper-grid``,
+    ``random:SEED[:S,A[,O]]``, ``gym:ID[:KEY=VALUE,...]`` or a path); bad specs exit 2."""
     try:
         return parse_model_spec(spec)
     except ModelSpecError as exc:
