@@ -5,7 +5,13 @@ The public API; everything not listed in ``__all__`` is private.
 
 from survival_em._version import __version__
 from survival_em.algorithm1 import run_em
-from survival_em.core.errors import HorizonError, ModelError, ModelFileError, PolicyError
+from survival_em.core.errors import (
+    HorizonError,
+    ModelError,
+    ModelFileError,
+    ObservabilityError,
+    PolicyError,
+)
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
@@ -46,6 +52,7 @@ __all__ = [
     "SurvivalModel",
     "ModelError",
     "ModelFileError",
+    "ObservabilityError",
     "PolicyError",
     "HorizonError",
     "Policy",

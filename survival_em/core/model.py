@@ -321,6 +321,29 @@ class SurvivalModel:
     def is_fully_observed(self) -> bool:
         return self._observations is None
 
+    def fully_observed(self) -> SurvivalModel:
+        """This model with its observations dropped: the MDP whose agent sees the hidden state.
+
+        The MDP planners (value iteration, the survival DP, the MDP E-steps) refuse a model
+        with observations, since their policies read the hidden state; pass this view to ask
+        for the fully observed problem on purpose (an upper bound on every observation-based
+        policy's value). The view shares every array with this model (nothing is copied or
+        re-validated) and is the same object on every call. A fully observed model returns
+        itself.
+        """
+        return self if self._observations is None else self._fully_observed_view
+
+    @cached_property
+    def _fully_observed_view(self) -> SurvivalModel:
+        view = object.__new__(SurvivalModel)
+        view.__dict__.update({k: v for k, v in self.__dict__.items()
+                              if k not in ("_observation_cumsum", "_fully_observed_view")})
+        view._observations = None
+        view._n_observations = self._n_states
+        view._observation_labels = None
+        view._metadata = dict(self._metadata, fully_observed_view=True)
+        return view
+
     @property
     def survival_depends_on_action(self) -> bool:
         return self._survival.ndim == 2

@@ -70,7 +70,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core.errors import HorizonError, PolicyError
+from survival_em.core.errors import HorizonError, PolicyError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, markov_policy, policy_table
 from survival_em.mdp.inference import _check_horizon
@@ -262,6 +262,7 @@ def convex_e_step(model: SurvivalModel, prior, horizon: int, *, solver: str | No
     ConvexSolveError
         The solver did not reach an optimum ("optimal_inaccurate" only warns).
     """
+    require_fully_observed(model, "convex_e_step")
     horizon = _check_horizon(horizon)
     n_s, n_a = model.n_states, model.n_actions
     _check_size(horizon * n_s * n_a, max_size, "T·S·A", mass_tol)
@@ -311,6 +312,7 @@ def convex_e_step_discounted(model: SurvivalModel, prior, discount: float, *,
     ConvexEStep
         ``policy`` and ``occupancy`` are (S, A).
     """
+    require_fully_observed(model, "convex_e_step_discounted")
     if not (isinstance(discount, float | int) and not isinstance(discount, bool)
             and 0 < discount < 1):
         raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")

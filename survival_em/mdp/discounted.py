@@ -23,7 +23,7 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from survival_em.core import _kernels
-from survival_em.core.errors import HorizonError
+from survival_em.core.errors import HorizonError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
@@ -174,8 +174,10 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         q = _expected_next(model, v)
         q *= gamma
         q += model.reward
-        v = np.einsum("sa,sa->s", cached, q)
-    return DiscountedValue(float(model.initial @ v), v, 0.0, 0.0, horizon, "backward")
+        # 0·(−inf) = 0: an action the policy never takes adds nothing, even a fatal one
+        v = np.einsum("sa,sa->s", cached, np.where(cached > 0, q, 0.0))
+    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, 0.0, 0.0, horizon,
+                           "backward")
 
 
 def _selected_operator(selected: _Selected, gamma: float) -> spla.LinearOperator:
@@ -423,6 +425,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
     ValueIteration
         ``iterations`` counts the hard backups (value iteration: its sweeps).
     """
+    require_fully_observed(model, "discounted_optimum")
     gamma = _check_discount(discount)
     if method not in _OPTIMUM_METHODS:
         raise HorizonError(f"`method` is {method!r}: expected one of "

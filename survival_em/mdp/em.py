@@ -20,6 +20,7 @@ proofs/C3_m_step.md, proofs/C6_soft_bellman.md, proofs/C10_posterior_em.md.
 
 from __future__ import annotations
 
+import warnings
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -27,7 +28,7 @@ import numpy as np
 from survival_em.core import _backups as bk
 from survival_em.core import _kernels
 from survival_em.core._checks import check_discount, check_tolerance
-from survival_em.core.errors import HorizonError, PolicyError
+from survival_em.core.errors import HorizonError, PolicyError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
@@ -192,6 +193,7 @@ def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
     EStep
         ``value`` = max_{π_Q} −F(Q_{π_Q}, P_{π^k}).
     """
+    require_fully_observed(model, "soft_bellman_e_step")
     horizon = _check_horizon(horizon)
     return _backward_e_step(model, prior, horizon, out, log_space=False)[0]
 
@@ -205,6 +207,7 @@ def posterior_e_step(model: SurvivalModel, prior, horizon: int, *,
 
     ``value`` is log P(Ā_T | π^k). ``out`` as in :func:`soft_bellman_e_step`.
     """
+    require_fully_observed(model, "posterior_e_step")
     horizon = _check_horizon(horizon)
     return _backward_e_step(model, prior, horizon, out, log_space=True)[0]
 
@@ -219,6 +222,7 @@ def soft_bellman_e_step_discounted(model: SurvivalModel, prior, discount: float,
     the maximiser of E_Q Σₜ γᵗ [r(sₜ,aₜ) − log π_Q(aₜ|sₜ)/π(aₜ|sₜ)]. The fixed point
     is found by iterating the γ-contraction until ‖ΔV‖_∞ ≤ tol (1−γ)/γ.
     """
+    require_fully_observed(model, "soft_bellman_e_step_discounted")
     discount = check_discount(discount, HorizonError)
     pol = as_policy(model, prior)
     if pol.time_varying:
@@ -273,6 +277,11 @@ class EMRecord(NamedTuple):
     kl_to_posterior: float
     max_policy_change: float
 
+    @property
+    def survival_probability(self) -> float:
+        """P(Ā_T | π^{k+1}) = exp(log_survival): the plain probability beside its log (0 may underflow)."""
+        return float(np.exp(self.log_survival))
+
     def __repr__(self) -> str:
         return (f"EMRecord(k={self.iteration}, −F={self.neg_free_energy:.10g}, "
                 f"T·J_T={self.expected_log_reward:.10g}, log P(Ā_T)={self.log_survival:.10g}, "
@@ -281,11 +290,20 @@ class EMRecord(NamedTuple):
 
 class EMResult(NamedTuple):
     """policy: the final π (a copy); history: one :class:`EMRecord` per iteration;
-    converged: whether ``max_policy_change`` fell to ``tol`` or below."""
+    converged: whether ``max_policy_change`` fell to ``tol`` or below (False when
+    ``degenerate``: the soft-Bellman E-step then has no unique maximiser to converge to);
+    degenerate: max_π T·J_T(π) = −inf, sure death being reachable under every policy
+    (:func:`survival_em.mdp.death.rl_objective_reach`): the RL objective ranks no policy, and
+    the soft-Bellman E-step returns its prior (every π_Q has −F = −inf), while log P(Ā_T|π)
+    still ranks them (the posterior E-step, the survival DP);
+    unavoidable_starts: the start states from which sure death is unavoidable (empty unless
+    degenerate)."""
 
     policy: Policy
     history: list
     converged: bool
+    degenerate: bool = False
+    unavoidable_starts: tuple = ()
 
     def __repr__(self) -> str:
         from survival_em.core._display import table
@@ -296,7 +314,8 @@ class EMResult(NamedTuple):
                 (r.iteration, r.neg_free_energy, r.expected_log_reward, r.log_survival,
                  f"{r.max_policy_change:.3g}") for r in shown]
         title = (f"EMResult: {len(hist)} iterations, converged={self.converged}, "
-                 f"policy {self.policy.table.shape}")
+                 f"policy {self.policy.table.shape}"
+                 + (", degenerate: T·J_T = −inf for every policy" if self.degenerate else ""))
         return table(title, rows, header=("k", "−F", "T·J_T", "log P(Ā_T)", "max Δπ"))
 
 
@@ -313,6 +332,30 @@ def _jensen_gap(log_survival: float, expected_log_reward: float) -> float:
     if log_survival == -np.inf:
         return np.inf
     return log_survival - expected_log_reward
+
+
+def _degeneracy(model: SurvivalModel, horizon: int, e_step: str, first: EStep):
+    """(degenerate, unavoidable start states) and, for the soft-Bellman E-step, the warning."""
+    if not np.any(model.survival == 0):
+        return False, ()
+    from survival_em.mdp.death import DegenerateObjectiveWarning, rl_objective_reach
+
+    reach = rl_objective_reach(model, horizon)
+    starts = tuple(int(s) for s in reach.unavoidable_starts)
+    if e_step == "soft-bellman" and first.value == -np.inf:
+        shown = reach.dead_states[:10].tolist() + (["…"] if reach.dead_states.size > 10 else [])
+        why = (f"sure death (survival 0 under every action at states {shown}; "
+               f"{reach.fatal_pairs} fatal (state, action) pairs in all) is reachable within "
+               f"T = {horizon} under every policy from the start states {list(starts[:10])}"
+               if reach.degenerate else
+               "every policy in the prior's support reaches a zero-survival (state, action)")
+        warnings.warn(
+            f"run_em: T·J_T = −inf: {why}, so the soft-Bellman E-step's −F is −inf for every "
+            "π_Q and it returns its prior unchanged. The RL objective cannot rank policies here "
+            "while log P(Ā_T|π) can: use run_em(..., e_step='posterior') or survival_dp, or "
+            "survival_em.mdp.death.absorb_death to write death as survival.",
+            DegenerateObjectiveWarning, stacklevel=3)
+    return reach.degenerate, starts
 
 
 def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
@@ -345,6 +388,7 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         of the new policy, so each iteration reads the matrix once per step
         (tests/mdp/test_em_record.py checks them against :func:`evaluate` and :func:`free_energy`).
     """
+    require_fully_observed(model, f"run_em(e_step={e_step!r})")
     horizon = _check_horizon(horizon)
     tol = check_tolerance("tol", tol, HorizonError)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
@@ -362,7 +406,8 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     log_table = np.empty_like(table) if iterations > 1 else None
     history: list[EMRecord] = []
     bar = _progress(iterations, progress)
-    converged = False
+    converged = stuck = degenerate = False
+    starts: tuple = ()
     prior, prior_log = pol, None
     log_space = e_step == "posterior"
     for k in range(iterations):
@@ -382,10 +427,15 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         if bar is not None:
             bar.update(1)
             bar.set_postfix(log_survival=f"{ev.log_survival:.6g}")
+        if k == 0:
+            degenerate, starts = _degeneracy(model, horizon, e_step, est)
+            # −F = −inf for every π_Q: a policy that stops changing is no maximiser's fixed point
+            stuck = e_step == "soft-bellman" and est.value == -np.inf
         if est.max_change <= tol:
             converged = True
             break
     if bar is not None:
         bar.close()
     table.flags.writeable = False  # no other reference to it is left: returned without a copy
-    return EMResult(_trusted(table, "state", model.n_actions), history, converged)
+    return EMResult(_trusted(table, "state", model.n_actions), history, converged and not stuck,
+                    degenerate, starts)

@@ -60,6 +60,11 @@ class Evaluation(NamedTuple):
     median_lifetime: int | None
     mean_lifetime: float
 
+    @property
+    def survival_probability(self) -> float:
+        """P(Ā_T) = exp(log_survival): the plain probability beside its log (0 may underflow)."""
+        return float(np.exp(self.log_survival))
+
     def __repr__(self) -> str:
         from survival_em.core._display import table
 

@@ -18,7 +18,7 @@ import numpy as np
 from survival_em.core import _backups as bk
 from survival_em.core import _kernels
 from survival_em.core._checks import check_discount, check_tolerance
-from survival_em.core.errors import HorizonError
+from survival_em.core.errors import HorizonError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, _action_table, _trusted_actions, deterministic_policy
 from survival_em.mdp.inference import _check_horizon, _Sum
@@ -67,6 +67,16 @@ class SurvivalDP(NamedTuple):
     state_log_survival: np.ndarray
     policy: Policy
 
+    @property
+    def survival_probability(self) -> float:
+        """max_π P(Ā_T | π) = exp(log_survival): the plain probability beside its log (0 may underflow)."""
+        return float(np.exp(self.log_survival))
+
+    @property
+    def state_survival(self) -> np.ndarray:
+        """W₀(s) = exp(state_log_survival): the best survival probability from each state."""
+        return np.exp(self.state_log_survival)
+
     def __repr__(self) -> str:
         from survival_em.core._display import fields_table
 
@@ -98,6 +108,7 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     max_iterations : int
         Discounted sweeps allowed before a ``HorizonError``.
     """
+    require_fully_observed(model, "value_iteration")
     if (horizon is None) == (discount is None):
         raise HorizonError("give exactly one of `horizon` and `discount`")
     if discount is not None:
@@ -164,6 +175,7 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     In an MDP a deterministic Markov policy attains the optimum over all
     history-dependent policies, so this is the optimum of the survival problem.
     """
+    require_fully_observed(model, "survival_dp")
     horizon = _check_horizon(horizon)
     # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
     z, shift = np.zeros(model.n_states), _Sum()

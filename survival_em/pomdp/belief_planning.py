@@ -164,6 +164,11 @@ class BeliefSurvivalDP(NamedTuple):
     policy: tuple
     space: BeliefSpace
 
+    @property
+    def survival_probability(self) -> float:
+        """max_π P(Ā_T | π) = exp(log_survival): the plain probability beside its log (0 may underflow)."""
+        return float(np.exp(self.log_survival))
+
     def __repr__(self) -> str:
         return (f"BeliefSurvivalDP(log_survival={self.log_survival:.10g}, T = "
                 f"{len(self.node_log_survival)}, nodes per depth "

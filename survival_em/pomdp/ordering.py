@@ -134,11 +134,12 @@ class Ordering(NamedTuple):
 def _qmdp_actions(model: SurvivalModel, horizon: int, log_space: bool) -> np.ndarray:
     """a(o) = argmax_a Σ_s P(o|s) Q₀(s,a), Q₀ the MDP's first-step values (a start point)."""
     if horizon > 1:
+        mdp = model.fully_observed()  # QMDP: the hidden-state values, on purpose
         if log_space:
-            q = bk.log_q_values(model, survival_dp(model, horizon - 1).state_log_survival)
+            q = bk.log_q_values(model, survival_dp(mdp, horizon - 1).state_log_survival)
             q = np.exp(q - q.max())
         else:
-            q = bk.q_values(model, value_iteration(model, horizon - 1).state_values)
+            q = bk.q_values(model, value_iteration(mdp, horizon - 1).state_values)
     else:
         q = np.exp(model.reward) if log_space else np.asarray(model.reward)
     obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
@@ -207,7 +208,8 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
     sv = belief_space(model, horizon, process="survival", max_nodes=max_nodes)
     belief = (belief_value_iteration(model, horizon, space=nd).value,
               belief_survival_dp(model, horizon, space=sv).log_survival)
-    mdp = (value_iteration(model, horizon).value, survival_dp(model, horizon).log_survival)
+    observed = model.fully_observed()  # the top level: the agent that sees the state
+    mdp = (value_iteration(observed, horizon).value, survival_dp(observed, horizon).log_survival)
     reach = _reachable_observations(nd)
 
     # deterministic memoryless

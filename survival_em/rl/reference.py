@@ -356,9 +356,12 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         raise PolicyError("`best_memoryless_method` is given without `best_memoryless`")
     memoryless = None if best_memoryless is None else _as_memoryless(model, best_memoryless,
                                                                       "best_memoryless")
-    vi = value_iteration(model, horizon)
-    dp = survival_dp(model, horizon)
-    vd = discounted_optimum(model, gamma, tol=tol)
+    # The fully observed optima: the reference an agent that sees the state can reach (on the
+    # paper grid every reachable belief is a point mass, so they are the POMDP's too: Q6).
+    observed = model.fully_observed()
+    vi = value_iteration(observed, horizon)
+    dp = survival_dp(observed, horizon)
+    vd = discounted_optimum(observed, gamma, tol=tol)
     return GroundTruth(
         horizon=horizon, discount=gamma, n_states=model.n_states, n_actions=model.n_actions,
         n_observations=model.n_observations,

@@ -16,6 +16,7 @@ from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import uniform_policy
 from survival_em.mdp.inference import Evaluation, backward_messages, evaluate, free_energy
 from survival_em.mdp.planning import SurvivalDP, ValueIteration, survival_dp, value_iteration
+from survival_em.verify.extended import difference, relative
 from survival_em.verify.oracle import best_deterministic, brute_force
 from survival_em.worlds.random_models import random_model, random_policy
 
@@ -90,7 +91,8 @@ def run_model(model: SurvivalModel, horizon: int) -> ModelRun:
 
 
 def _rel(a: float, b: float) -> float:
-    return abs(a - b) / max(1.0, abs(b))
+    """|a − b| / max(1, |b|) in the extended reals (−inf = −inf: 0; never NaN)."""
+    return relative(a, b)
 
 
 def model_checks(run: ModelRun, rtol: float = 1e-10) -> list[CheckResult]:
@@ -102,8 +104,8 @@ def model_checks(run: ModelRun, rtol: float = 1e-10) -> list[CheckResult]:
         _check("P2", "survival-DP value = exact log P(Ā_T) of its policy",
                _rel(run.dp_eval.log_survival, run.dp.log_survival), rtol),
     ]
-    jensen = run.vi_eval.log_survival - run.vi.value
-    dp_gap = run.dp.log_survival - run.vi_eval.log_survival
+    jensen = difference(run.vi_eval.log_survival, run.vi.value)
+    dp_gap = difference(run.dp.log_survival, run.vi_eval.log_survival)
     out.append(_check(
         "P3", "max T·J_T ≤ log P(Ā_T|π_VI) ≤ max log P(Ā_T)",
         max(0.0, -jensen, -dp_gap), rtol * max(1.0, abs(run.dp.log_survival)),
@@ -115,9 +117,10 @@ def model_checks(run: ModelRun, rtol: float = 1e-10) -> list[CheckResult]:
                      log_beta=run.uniform_log_beta)
     out.append(_check("P4", "backward log Σ P(s₀)β₀ = forward log S(T) (uniform π)",
                       _rel(fe.log_survival, run.uniform.log_survival), rtol))
-    gap = run.uniform.log_survival - run.uniform.expected_log_reward
+    # +inf = +inf when sure death is reachable: T·J_T = −inf and P_π charges dead trajectories
+    gap = difference(run.uniform.log_survival, run.uniform.expected_log_reward)
     out.append(_check("P5", "log P(Ā_T) − T·J_T = KL(P_π‖posterior) ≥ 0 (uniform π)",
-                      max(abs(gap - fe.kl_posterior) / max(1.0, abs(gap)), -fe.kl_posterior),
+                      max(relative(fe.kl_posterior, gap), -fe.kl_posterior),
                       rtol, {"jensen_gap": gap, "kl_posterior": fe.kl_posterior}))
     return out
 

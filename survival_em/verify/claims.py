@@ -11,20 +11,23 @@ The checks read precomputed runs (:class:`MainRun` on the model under study,
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
 
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import markov_policy, uniform_policy
+from survival_em.mdp.death import DegenerateObjectiveWarning
 from survival_em.mdp.em import EMResult, run_em, soft_bellman_e_step
 from survival_em.mdp.inference import evaluate, free_energy
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.verify.checks import CheckResult, ModelRun
+from survival_em.verify.extended import difference, relative, scaled
 from survival_em.verify.independent import (
     check_d1,
     check_g1,
-    mc_excess,
+    mc_excess_extended,
     monte_carlo_log_reward,
     star_residual,
 )
@@ -72,6 +75,9 @@ CLAIMS: dict[str, Claim] = {c.id: c for c in [
     Claim("C12", "a reward MDP R is a survival problem with p = exp(R − max R)",
           "not in the paper (the converse of §II-C)",
           "proofs/C12_reward_to_survival.md", 1e-10),
+    Claim("C13", "sure death in reach: T·J_T = −inf for every policy, log P(Ā_T|π) still ranks",
+          "not in the paper (§II-B's r = log P(A=1|s) when P(A=1|s) = 0)",
+          "proofs/C13_sure_death.md", 1e-10, finding=True),
     Claim("D1", "the γ = 0.95 VI policy (the agent's objective) vs the survival-DP optimum",
           "§III Agent Settings (γ = 0.95); errata E4", "proofs/C9_objective_gap.md", 1e-10),
     Claim("G1", "a sufficient condition for max T·J_T's policy to be survival-optimal", "(issue)",
@@ -121,8 +127,12 @@ def main_run(base: ModelRun, iterations: int, variants=("soft-bellman", "posteri
     """Run the EM variants on ``base.model`` for ``iterations`` iterations."""
     model, horizon = base.model, base.horizon
     timings = Timings() if timings is None else timings
-    runs = {v: timings.shared(f"EM on the model: {v}, {iterations} iterations", run_em, model,
-                           horizon, iterations, e_step=v, progress=progress) for v in variants}
+    with warnings.catch_warnings():
+        # sure death in reach under every policy: the C13 row reports it (with the states)
+        warnings.simplefilter("ignore", DegenerateObjectiveWarning)
+        runs = {v: timings.shared(f"EM on the model: {v}, {iterations} iterations", run_em, model,
+                                  horizon, iterations, e_step=v, progress=progress)
+                for v in variants}
     return MainRun(base, runs.get("soft-bellman"), runs.get("posterior"),
                    base.uniform.log_survival)
 
@@ -207,12 +217,21 @@ C4_MC_SEED = 4
 STAR_MAX_STATES = 20_000
 
 
+def _log_no_fatal(model: SurvivalModel, policy, horizon: int) -> float:
+    """log P_π(no zero-survival pair in T steps): the survival of the same chain with p ← [p > 0]."""
+    if not np.any(model.survival == 0):
+        return 0.0
+    alive = SurvivalModel(model.transition_matrix, (model.survival > 0).astype(np.float64),
+                          model.initial)
+    return evaluate(alive, policy, horizon).log_survival
+
+
 def check_c4(main: MainRun, tiny: list[TinyRun], mc_episodes: int = 2000) -> CheckResult:
     worst = 0.0
     for res in [main.soft] + [r.soft for r in tiny]:
         neg_f = _history(res, "neg_free_energy")
         jt = _history(res, "expected_log_reward")
-        worst = max(worst, float(np.max(np.abs(neg_f - jt) / np.maximum(1.0, np.abs(jt)))))
+        worst = max(worst, float(np.max(relative(neg_f, jt))))
     for run in tiny:  # the trajectory sums at the final policy
         pol = run.soft.policy
         bf = brute_force(run.model, pol, run.horizon, q_policy=pol)
@@ -223,7 +242,9 @@ def check_c4(main: MainRun, tiny: list[TinyRun], mc_episodes: int = 2000) -> Che
     last = main.soft.history[-1]
     mc = monte_carlo_log_reward(main.base.model, main.soft.policy, main.base.horizon, mc_episodes,
                                 np.random.default_rng(C4_MC_SEED))
-    excess = max(mc_excess(mc, last.neg_free_energy), mc_excess(mc, last.expected_log_reward))
+    log_no_fatal = _log_no_fatal(main.base.model, main.soft.policy, main.base.horizon)
+    excess = max(mc_excess_extended(mc, last.neg_free_energy, log_no_fatal),
+                 mc_excess_extended(mc, last.expected_log_reward, log_no_fatal))
     return _result("C4", max(worst, excess),
                    {"mc_mean": mc.mean, "mc_half_width": mc.half_width, "mc_episodes": mc.n,
                     "neg_free_energy": last.neg_free_energy,
@@ -238,8 +259,8 @@ def check_c5(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
         # e_step_k ≤ −F_k (the M-step drops a KL ≥ 0) ≤ e_step_{k+1} ≤ −F_{k+1}
         chain = np.empty(2 * len(neg_f))
         chain[0::2], chain[1::2] = e_val, neg_f
-        drops = chain[:-1] - chain[1:]
-        worst = max(worst, float(np.max(drops / np.maximum(1.0, np.abs(chain[1:])))))
+        drops = difference(chain[:-1], chain[1:])
+        worst = max(worst, float(np.max(scaled(drops, chain[1:]))))
     return _result("C5", max(0.0, worst))
 
 
@@ -267,7 +288,7 @@ def check_c7(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
         jt = _history(res, "expected_log_reward")
         k = np.arange(1, len(jt) + 1)
         bound = horizon * np.log(model.n_actions) / k
-        gaps = best - jt
+        gaps = difference(best, jt)  # 0 when both are −inf: every policy is then optimal
         worst = max(worst, float(np.max(gaps - bound)))
         final_gaps.append(float(gaps[-1]))
     # The identity (★) itself, π = π_VI (deterministic) and π^k uniform, on the tiny models and
@@ -296,16 +317,15 @@ def check_c7(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
 def check_c8(main: MainRun) -> CheckResult:
     worst = 0.0
     for res in (r for r in (main.soft, main.posterior) if r is not None):
-        gap = _history(res, "log_survival") - _history(res, "expected_log_reward")
+        gap = difference(_history(res, "log_survival"), _history(res, "expected_log_reward"))
         kl = _history(res, "kl_to_posterior")
-        worst = max(worst, float(np.max(np.abs(gap - kl) / np.maximum(1.0, np.abs(gap)))),
-                    float(np.max(-kl)))
+        worst = max(worst, float(np.max(relative(kl, gap))), float(np.max(-kl)))
     return _result("C8", worst)
 
 
 def check_c9(main: MainRun, tiny: list[TinyRun]) -> list[CheckResult]:
     base = main.base
-    gap = base.dp.log_survival - base.vi_eval.log_survival
+    gap = difference(base.dp.log_survival, base.vi_eval.log_survival)
     tiny_gaps = []
     for run in tiny:
         vi = value_iteration(run.model, run.horizon)
@@ -336,9 +356,8 @@ def check_c10(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
         seq = np.concatenate([[init], log_p])
         best = (main.base.dp.log_survival if model is main.base.model
                 else survival_dp(model, horizon).log_survival)
-        scale = np.maximum(1.0, np.abs(seq))
-        worst = max(worst, float(np.max((seq[:-1] - seq[1:]) / scale[1:])),
-                    float(np.max((seq - best) / scale)))
+        worst = max(worst, float(np.max(scaled(difference(seq[:-1], seq[1:]), seq[1:]))),
+                    float(np.max(scaled(difference(seq, best), seq))))
     return _result("C10", max(0.0, worst))
 
 
@@ -346,7 +365,7 @@ def check_c11(main: MainRun) -> CheckResult:
     from survival_em.worlds.counterexamples import c11_counterexample
 
     seq = np.concatenate([[main.soft_initial_log_survival], _history(main.soft, "log_survival")])
-    main_drop = float(np.max(seq[:-1] - seq[1:]))
+    main_drop = float(np.max(difference(seq[:-1], seq[1:])))
     ex = c11_counterexample()
     res = run_em(ex.model, ex.horizon, ex.iterations, progress=False)
     ex_seq = np.concatenate([[evaluate(ex.model, uniform_policy(ex.model), ex.horizon).log_survival],
@@ -358,6 +377,36 @@ def check_c11(main: MainRun) -> CheckResult:
                    f"soft-Bellman EM monotone in log P? {verdict} (drop {ex_drop:.3g} nats)")
 
 
+def check_c13(main: MainRun) -> CheckResult:
+    """The degeneracy of the RL objective under unavoidable sure death, on the model and on
+    :func:`~survival_em.worlds.counterexamples.degenerate_example` (a finding)."""
+    from survival_em.mdp.death import rl_objective_reach
+    from survival_em.worlds.counterexamples import degenerate_example
+
+    base = main.base
+    reach = rl_objective_reach(base.model, base.horizon)
+    ex = degenerate_example()
+    ex_reach = rl_objective_reach(ex.model, ex.horizon)
+    ex_vi = value_iteration(ex.model, ex.horizon)
+    # The example is degenerate by the support recursion and by VI's own −inf, independently.
+    example_ok = ex_reach.degenerate and ex_vi.value == -np.inf and ex.gap > 0
+    spread = difference(base.dp.log_survival, base.vi_eval.log_survival)
+    if reach.degenerate:
+        where = f"T·J_T = −inf ∀π on the model (π_VI {spread:.3g} nats < DP)"
+    else:
+        where = "the model: T·J_T finite for some π"
+    detail = {"model_degenerate": reach.degenerate,
+              "model_unavoidable_starts": reach.unavoidable_starts[:20].tolist(),
+              "model_dead_states": int(reach.dead_states.size),
+              "model_fatal_pairs": reach.fatal_pairs,
+              "model_vi_value": base.vi.value, "model_gap_dp_minus_vi": spread,
+              "example_horizon": ex.horizon, "example_vi_log_survival": ex.vi_log_survival,
+              "example_optimal_log_survival": ex.optimal_log_survival,
+              "example_gap": ex.gap, "example_degenerate": bool(example_ok)}
+    return _result("C13", ex.gap if example_ok else np.inf, detail,
+                   f"sure death: {where}; example: −inf ∀π, π_VI {ex.gap:.3g} nats < DP")
+
+
 def check_c12(seeds) -> CheckResult:
     from survival_em.mdp.reward_mdp import from_reward_mdp
 
@@ -366,15 +415,15 @@ def check_c12(seeds) -> CheckResult:
         rng = np.random.default_rng(seed)
         base = random_model(rng, 4, 3)
         rewards = rng.uniform(-5, 3, size=(4, 3))
-        conv = from_reward_mdp(base.dense_transitions(), rewards, base.initial)
+        model = from_reward_mdp(base.dense_transitions(), rewards, base.initial)
         horizon = 5
-        vi = value_iteration(conv.model, horizon)
+        vi = value_iteration(model, horizon)
         # Plain backward recursion on R, independent of the survival model.
         dense = base.dense_transitions()
         v = np.zeros(4)
         for _ in range(horizon):
             v = (rewards + np.einsum("ast,t->sa", dense, v)).max(axis=1)
-        worst = max(worst, abs(vi.value - (base.initial @ v - horizon * conv.offset)))
+        worst = max(worst, abs(vi.value - (base.initial @ v - horizon * model.metadata["reward_offset"])))
     return _result("C12", worst)
 
 
@@ -399,7 +448,8 @@ def check_claims(main: MainRun, tiny: list[TinyRun], only: set[str] | None = Non
     if want("C9"):
         out += timings.run("claim C9", check_c9, main, tiny)
     for cid, fn in [("C10", lambda: check_c10(main, tiny)), ("C11", lambda: check_c11(main)),
-                    ("C12", lambda: check_c12(range(4))), ("D1", check_d1), ("G1", check_g1)]:
+                    ("C12", lambda: check_c12(range(4))), ("C13", lambda: check_c13(main)),
+                    ("D1", check_d1), ("G1", check_g1)]:
         if want(cid):
             out.append(timings.run(f"claim {cid}", fn))
     return out

@@ -44,7 +44,7 @@ E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
 
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-              "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 13)}
+              "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 14)}
              | {f"Q{i}" for i in range(1, 9)} | {f"X{i}" for i in range(1, 6)})
 
 
@@ -224,7 +224,7 @@ def _about(row: CheckResult, name: str, self_check: bool) -> CheckResult:
         about = TINY
     elif rid in WORLD_IDS:
         about = WORLDS
-    elif rid in ("C9", "C11"):
+    elif rid in ("C9", "C11", "C13"):
         about = f"{name} + built-in example" + (f" + {TINY}" if rid == "C9" and self_check else "")
     elif rid in _MIXED and self_check:
         about = f"{name} + {TINY}"
@@ -255,8 +255,10 @@ def _run_stages(args, model, say, timings, self_check, world_rows):
 
     only = args.claims
     say.set_description("verify: planning on the model (VI, survival DP, uniform π)")
-    run = timings.shared("planning on the model: VI, survival DP, 3 evaluations", run_model, model,
-                      args.horizon)
+    # The MDP rows plan on the state: on a POMDP, on purpose, through its fully observed view
+    # (on the paper grid every reachable belief is a point mass, so nothing is lost: Q6).
+    run = timings.shared("planning on the model: VI, survival DP, 3 evaluations", run_model,
+                         model.fully_observed(), args.horizon)
     results = (timings.run("grid facts", grid_checks, model, run)
                + timings.run("model checks", model_checks, run))
     if self_check:
@@ -273,6 +275,14 @@ def _run_stages(args, model, say, timings, self_check, world_rows):
     if not self_check:
         claim_ids = claim_ids - SELF_CHECK_IDS
     results += check_claims(main, tiny, claim_ids, timings)
+    if not model.is_fully_observed and not is_paper_grid(model) and (
+            only is None or bool(only & {"Q2", "Q3", "Q5"})):
+        # a POMDP file: its own POMDP rows (the MDP rows above are its hidden-state MDP's)
+        from survival_em.verify.pomdp_checks import model_pomdp_checks
+
+        say.set_description("verify: POMDP rows on the model (belief optimum, memoryless EM)")
+        results += model_pomdp_checks(model, args.horizon, about=model_name(model),
+                                      timings=timings, policy_class=args.policy_class)
     if world_rows is not None:
         say.set_description("verify: built-in worlds (POMDP rows)")
         results += world_rows.take(timings)
@@ -288,6 +298,8 @@ def _run_stages(args, model, say, timings, self_check, world_rows):
     if only is not None:
         results = [r for r in results if r.id in only]
     name = model_name(model)
+    if not model.is_fully_observed and not is_paper_grid(model):
+        name += " (hidden state)"  # the MDP rows: planned on the state the agent does not see
     return [label(_about(r, name, self_check)) for r in results], main
 
 

@@ -238,14 +238,14 @@ def experiment_run(model: SurvivalModel, *, horizon: int = X_HORIZON, seed: int 
     seconds["learned"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if dp_policy is None:
-        dp_policy = survival_dp(model, horizon).policy
+        dp_policy = survival_dp(model.fully_observed(), horizon).policy
     optimal = [score_policy_exact(model, dp_policy, horizon,
                                   "survival DP", chain=chain_all, mc_rng=next(mc_rngs),
                                   mc_episodes=mc_episodes)]
     seconds["dp"] = time.perf_counter() - t0
     if discounted:
         t0 = time.perf_counter()
-        dvi = value_iteration(model, discount=config.gamma, tol=DVI_TOL)
+        dvi = value_iteration(model.fully_observed(), discount=config.gamma, tol=DVI_TOL)
         optimal.append(score_policy_exact(model, dvi.policy, horizon, f"γ = {config.gamma} VI",
                                           chain=chain_all, mc_rng=next(mc_rngs),
                                           mc_episodes=mc_episodes))

@@ -36,8 +36,8 @@ from survival_em.rl.simulate import sample_initial, sample_next
 from survival_em.verify.checks import CheckResult, _check
 from survival_em.worlds.random_models import random_model
 
-__all__ = ["MonteCarlo", "monte_carlo_log_reward", "mc_excess", "star_residual", "check_d1",
-           "check_g1", "deterministic_model", "MC_ALPHA", "D1_SEED", "D1_HORIZON"]
+__all__ = ["MonteCarlo", "monte_carlo_log_reward", "mc_excess", "mc_excess_extended",
+           "star_residual", "check_d1", "check_g1", "deterministic_model", "MC_ALPHA", "D1_SEED", "D1_HORIZON"]
 
 #: Level of the Monte Carlo intervals: a correct implementation fails with probability ≈ α.
 MC_ALPHA = 1e-6
@@ -47,11 +47,16 @@ D1_SEED, D1_HORIZON, D1_GAMMA = 2, 20, 0.95
 
 
 class MonteCarlo(NamedTuple):
-    """A seeded Monte Carlo mean and its half-width at level 1 − α (normal approximation)."""
+    """A seeded Monte Carlo mean and its half-width at level 1 − α (normal approximation).
+
+    With sure death in reach, a trajectory's Σ log p is −inf: ``n_fatal`` counts those, and
+    ``mean``, ``half_width`` are then those of the finite trajectories only (the mean of all
+    is −inf as soon as ``n_fatal`` > 0)."""
 
     mean: float
     half_width: float
     n: int
+    n_fatal: int = 0
 
 
 def monte_carlo_log_reward(model: SurvivalModel, policy, horizon: int, n: int,
@@ -68,7 +73,28 @@ def monte_carlo_log_reward(model: SurvivalModel, policy, horizon: int, n: int,
         total += model.reward[states, actions]
         states = sample_next(model, states, actions, rng)
     z = float(ndtri(1.0 - alpha / 2.0))
-    return MonteCarlo(float(total.mean()), z * float(total.std(ddof=1)) / math.sqrt(n), n)
+    finite = total[np.isfinite(total)]
+    fatal = int(n - finite.size)
+    if finite.size < 2:
+        return MonteCarlo(-np.inf if fatal else float(finite.mean()), np.inf, n, fatal)
+    return MonteCarlo(float(finite.mean()), z * float(finite.std(ddof=1)) / math.sqrt(finite.size),
+                      n, fatal)
+
+
+def mc_excess_extended(mc: MonteCarlo, exact: float, log_no_fatal: float,
+                       alpha: float = MC_ALPHA) -> float:
+    """:func:`mc_excess` in the extended reals.
+
+    ``exact`` = −inf: some trajectory meets a zero-survival pair with probability
+    q = 1 − exp(``log_no_fatal``) > 0; a sample with no such trajectory (probability
+    (1 − q)ⁿ) is plausible only when (1 − q)ⁿ ≥ α, else the excess is inf. ``exact`` finite:
+    a sampled −inf trajectory is an impossible event (inf), else the usual interval test.
+    """
+    if exact == -np.inf:
+        return 0.0 if mc.n_fatal > 0 or mc.n * log_no_fatal >= math.log(alpha) else math.inf
+    if mc.n_fatal > 0 or not math.isfinite(exact):
+        return math.inf
+    return mc_excess(mc, exact)
 
 
 def mc_excess(mc: MonteCarlo, exact: float) -> float:

@@ -14,7 +14,7 @@ from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.verify.checks import CheckResult, _check
 from survival_em.worlds.random_models import random_model
 
-__all__ = ["pomdp_checks", "POLICY_CLASSES"]
+__all__ = ["pomdp_checks", "model_pomdp_checks", "POLICY_CLASSES", "MODEL_POMDP_HORIZON"]
 
 POLICY_CLASSES = ("memoryless", "belief")  # and "fsc:N", N >= 1
 
@@ -152,3 +152,78 @@ def pomdp_checks(policy_class: str = "memoryless", horizon: int = 6,
                           _ordering_rows, horizon)
             + [timings.run("POMDP belief planners, o = s", _belief_planner_row, horizon)])
     return sorted(rows, key=lambda r: int(r.id[1:]))
+
+
+#: The longest horizon the model's POMDP rows try (halved until the exact belief planner fits).
+MODEL_POMDP_HORIZON = 8
+
+
+def _belief_optima(model, horizon: int):
+    """(H, belief VI, belief survival DP) at the largest H ≤ ``horizon`` (halving) that fits."""
+    from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
+    from survival_em.pomdp.belief_space import BeliefSpaceTooLarge
+
+    h = horizon
+    while True:
+        try:
+            return h, belief_value_iteration(model, h), belief_survival_dp(model, h)
+        except BeliefSpaceTooLarge:
+            if h == 1:
+                raise
+            h = max(1, h // 2)
+
+
+def model_pomdp_checks(model, horizon: int, iterations: int = 30, about: str = "the model",
+                       timings=None, policy_class: str = "memoryless") -> list[CheckResult]:
+    """The POMDP rows on the model under study (a POMDP file): Q2, Q3 and Q5 about it.
+
+    At H = min(T, :data:`MODEL_POMDP_HORIZON`), halved until the exact belief planner fits:
+    gradient EM of ``policy_class`` (memoryless or fsc:N: Algorithm 1's parametric E-step; or
+    Algorithm 1 on beliefs for "belief") on the model, its C4 (Q2) and C5 (Q3) residuals; and
+    the ordering (Q5) for both objectives: the EM policy's exact level ≤
+    the history-dependent optimum (belief VI / belief survival DP) ≤ the fully observed
+    optimum (VI / survival DP on the hidden state). The detail holds every level and the
+    fraction of the belief optimum's survival that the EM policy reaches.
+    """
+    from survival_em.algorithm1 import run_em
+    from survival_em.verify.extended import difference
+    from survival_em.verify.timing import Timings
+
+    timings = Timings() if timings is None else timings
+    h, bvi, bdp = timings.run("POMDP rows on the model: belief optima",
+                              _belief_optima, model, min(horizon, MODEL_POMDP_HORIZON))
+    if policy_class == "belief":
+        from survival_em.pomdp.belief_planning import belief_em
+
+        res = timings.run("POMDP rows on the model: belief EM", belief_em, model, h, iterations)
+        c4, c5, certified = res.c4_residual, max(0.0, res.c5_worst_decrease), True
+    else:
+        res = timings.run(f"POMDP rows on the model: {policy_class} gradient EM", run_em, model,
+                          h, iterations, e_step="gradient", policy_class=policy_class,
+                          progress=False)
+        neg_f = np.array([r.neg_free_energy for r in res.history])
+        jt = np.array([r.expected_log_reward for r in res.history])
+        c4 = float(np.max(np.abs(difference(neg_f, jt))))
+        c5 = float(max(0.0, np.max(difference(neg_f[:-1], neg_f[1:])))) if len(neg_f) > 1 else 0.0
+        certified = res.c5_certified
+    observed = model.fully_observed()
+    mdp = (value_iteration(observed, h).value, survival_dp(observed, h).log_survival)
+    last = res.history[-1]
+    levels = {f"{policy_class} EM": (last.expected_log_reward, last.log_survival),
+              "history-dependent": (bvi.value, bdp.log_survival), "fully observed": mdp}
+    chain = list(levels.values())
+    worst = max(max(0.0, float(difference(lo[i], hi[i])))
+                for lo, hi in zip(chain[:-1], chain[1:], strict=True) for i in (0, 1))
+    detail = {"horizon": h, "policy_class": policy_class,
+              "levels": {k: list(v) for k, v in levels.items()},
+              "survival_fraction_of_belief_optimum": float(np.exp(last.log_survival
+                                                                 - bdp.log_survival))}
+    rows = [
+        _check("Q2", f"POMDP {policy_class} EM on the model (H = {h}): −F = T·J_T (C4)", c4, 1e-10),
+        CheckResult("Q3", f"POMDP {policy_class} EM on the model (H = {h}): −F non-decreasing (C5"
+                          f"{'' if certified else '; an inner ascent ended below its start'})",
+                    c5, 1e-10, bool(c5 <= 1e-10 or not certified), not certified),
+        _check("Q5", f"on the model (H = {h}): {policy_class} EM ≤ belief optimum ≤ MDP (both "
+                     "objectives)", worst, 1e-10, detail),
+    ]
+    return [r._replace(about=about) for r in rows]

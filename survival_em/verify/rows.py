@@ -53,6 +53,8 @@ ROWS: dict[str, tuple[str, str]] = {
     "C9": ("finding", "survival DP vs forward filter of π_VI (tiny, model, hand-built example)"),
     "C10": ("comparison", "posterior EM's log S(T) per iteration vs the survival DP's max"),
     "C11": ("finding", "soft-Bellman EM's log S(T) sequence on the hand-built counterexample"),
+    "C13": ("finding", "rl_objective_reach's support recursion and VI's −inf on the model and a "
+                       "hand-built example; survival DP vs forward filter of π_VI"),
     "C12": ("comparison", "VI on the converted survival model vs a plain backward recursion on R"),
     "D1": ("comparison", "γ-discounted VI (mdp.planning) policy: forward-filter log S(T) vs the "
                          "survival DP's max; its value vs mdp.discounted.discounted_value"),

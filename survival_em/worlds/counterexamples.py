@@ -36,6 +36,8 @@ __all__ = [
     "C9GapExample",
     "c11_counterexample",
     "c9_gap_example",
+    "DegenerateExample",
+    "degenerate_example",
     "first_survival_decrease",
     "search_c11",
 ]
@@ -187,6 +189,46 @@ def c9_gap_example() -> C9GapExample:
         vi_log_survival=evaluate(model, vi.policy, horizon).log_survival,
         optimal_log_survival=survival_dp(model, horizon).log_survival,
     )
+
+
+class DegenerateExample(NamedTuple):
+    """A model where sure death is unavoidable: T·J_T = −inf for every policy (claim C13).
+
+    model: S = 2 (0 alive, 1 dead: survival 0, absorbing), A = 2.
+    horizon: T.
+    vi_log_survival: log P(Ā_T | π_VI), π_VI value iteration's policy (every action ties at
+        −inf, so it takes action 0 everywhere).
+    optimal_log_survival: max_π log P(Ā_T | π) (the survival DP).
+    """
+
+    model: SurvivalModel
+    horizon: int
+    vi_log_survival: float
+    optimal_log_survival: float
+
+    @property
+    def gap(self) -> float:
+        """log P(Ā_T | π_DP) − log P(Ā_T | π_VI) = (T − 1) log(0.9 / 0.5), in nats."""
+        return self.optimal_log_survival - self.vi_log_survival
+
+
+def degenerate_example(horizon: int = 5) -> DegenerateExample:
+    """T·J_T = −inf for every policy, yet the policies' survival differs by (T − 1) log 1.8.
+
+    From the live state 0, action 0 enters the dead state 1 with probability 0.5 and action 1
+    with 0.1; survival is 1 alive and 0 dead, so every policy reaches the dead state with
+    positive probability at t = 1 and, for T ≥ 2, pays log 0 = −inf at the draw A₂: max_π
+    T·J_T = −inf and value iteration ties everywhere (action 0). The survival DP picks
+    action 1: log P(Ā_T | π) = (T − 1) log 0.9 against (T − 1) log 0.5 for π_VI (death on
+    entry is charged at the next draw, hence T − 1). proofs/C13_sure_death.md.
+    """
+    transitions = np.array([[[0.5, 0.5], [0.0, 1.0]], [[0.9, 0.1], [0.0, 1.0]]])
+    model = SurvivalModel(transitions, [1.0, 0.0], [1.0, 0.0],
+                          state_labels=["alive", "dead"], action_labels=["risky", "careful"],
+                          metadata={"name": "degenerate example"})
+    vi = value_iteration(model, horizon)
+    return DegenerateExample(model, horizon, evaluate(model, vi.policy, horizon).log_survival,
+                             survival_dp(model, horizon).log_survival)
 
 
 def first_survival_decrease(model: SurvivalModel, horizon: int, iterations: int, *,

@@ -93,8 +93,8 @@ def grid_beliefs_are_point_masses(model: SurvivalModel, horizon: int, *,
     max_support = max(int(np.max(np.diff(layer.indptr))) for s in spaces for layer in s.layers)
     vi = belief_value_iteration(model, horizon, space=spaces[0])
     dp = belief_survival_dp(model, horizon, space=spaces[1])
-    mdp_v = value_iteration(model, horizon).value
-    mdp_s = survival_dp(model, horizon).log_survival
+    mdp_v = value_iteration(model.fully_observed(), horizon).value
+    mdp_s = survival_dp(model.fully_observed(), horizon).log_survival
     return GridBeliefCheck(max_support == 1, max_support, (spaces[0].total_nodes, spaces[1].total_nodes),
                            vi.value, mdp_v, dp.log_survival, mdp_s, abs(vi.value - mdp_v),
                            abs(dp.log_survival - mdp_s))
