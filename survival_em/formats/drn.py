@@ -7,13 +7,19 @@ reachability problem of an MDP with one extra absorbing state ``dead`` (index ``
     P⁺(dead | s, a) = 1 − p(s, a),               P⁺(dead | dead, ·) = 1.
 
 :func:`to_drn` writes it; Storm itself is used for checking in :mod:`survival_em.verify.storm`.
-``stormpy`` is optional and imported inside the functions (:func:`_stormpy`).
+``stormpy`` is optional and imported inside the functions (:func:`_stormpy`);
+:func:`_storm_output` keeps what Storm's C++ logger prints away from the terminal (the readers of
+:mod:`survival_em.formats.storm` turn it into their errors and warnings).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
 import re
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +30,7 @@ from survival_em.core.model import SurvivalModel
 __all__ = [
     "DEAD_LABEL",
     "INIT_LABEL",
+    "NO_LABEL",
     "REWARD_MODEL",
     "to_drn",
 ]
@@ -36,7 +43,10 @@ INIT_LABEL = "init"
 #: Name of the state-action reward model r(s, a) = log p(s, a).
 REWARD_MODEL = "reward"
 
-_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+#: The ``action`` name of an unlabelled choice in DRN.
+NO_LABEL = "__NOLABEL__"
+
+_DRN_NAME = re.compile(r"\S+\Z")
 
 
 def _stormpy():
@@ -50,6 +60,42 @@ def _stormpy():
             "install it with `pip install stormpy` (or `pip install survival-em[test]`)"
         ) from err
     return stormpy
+
+
+def _flush_c_streams() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
+
+
+@contextlib.contextmanager
+def _storm_output():
+    """File descriptors 1 and 2 write to a temporary file inside the block; the list yielded
+    then holds its text (Storm's C++ logger bypasses ``sys.stdout``). Not thread-safe."""
+    printed: list[str] = []
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            stream.flush()
+    _flush_c_streams()
+    try:
+        saved = (os.dup(1), os.dup(2))
+    except OSError:  # pragma: no cover - no descriptors 1 and 2 (a daemon): nothing to capture
+        yield printed
+        return
+    try:
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield printed
+            finally:
+                _flush_c_streams()
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                sink.seek(0)
+                printed.append(sink.read().decode("utf-8", errors="replace"))
+    finally:
+        os.close(saved[0])
+        os.close(saved[1])
 
 
 def _row_survival(model: SurvivalModel) -> np.ndarray:
@@ -78,13 +124,20 @@ def _survival_matrix(model: SurvivalModel) -> sp.csr_array:
     return out
 
 
-def _action_names(model: SurvivalModel) -> list[str]:
+def _action_names(model: SurvivalModel) -> tuple[list[str], list[str]]:
+    """The ``action`` name of each action and a comment line per label DRN cannot hold."""
     labels = model.action_labels
-    if labels is not None:
-        names = [str(x) for x in labels]
-        if all(_TOKEN.match(n) for n in names) and len(set(names)) == len(names):
-            return names
-    return [str(a) for a in range(model.n_actions)]
+    if labels is None:
+        return [str(a) for a in range(model.n_actions)], []
+    names, notes = [], []
+    for a, label in enumerate(labels.tolist()):
+        text = label.decode("utf-8", errors="replace") if isinstance(label, bytes) else str(label)
+        if _DRN_NAME.match(text) and text != NO_LABEL:
+            names.append(text)
+        else:
+            names.append(NO_LABEL)
+            notes.append(f"// action {a} is labelled {text!r}, no DRN name: written {NO_LABEL}")
+    return names, notes
 
 
 def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
@@ -102,9 +155,15 @@ def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
     str
         The DRN text, ``@type: MDP`` with ``@nr_states`` = S + 1 and
         ``@nr_choices`` = S·A + 1: states ``0 .. S−1`` in model order, each with
-        its A actions in order (named by ``model.action_labels`` when these are
-        distinct identifiers, else ``0 .. A−1``), and the dead state ``S`` with
-        one ``__NOLABEL__`` self-loop. The label ``init`` marks the states with
+        its A actions in order, and the dead state ``S`` with one ``__NOLABEL__``
+        self-loop. Action a is named ``model.action_labels[a]`` (bytes decoded as
+        UTF-8); a label DRN cannot hold (empty, with white space, or
+        ``__NOLABEL__`` itself, e.g. the ``"choice j"`` of
+        :mod:`survival_em.formats.storm`) is written ``__NOLABEL__`` (unlabelled),
+        with a comment line giving it; without ``action_labels`` the actions are
+        named ``0 .. A−1``. :func:`~survival_em.formats.storm.read_drn` reads
+        the names back as ``action_labels`` (an unlabelled action j as
+        ``"choice j"``). The label ``init`` marks the states with
         ``initial[s] > 0`` and ``dead`` the dead state; Storm computes a value
         for every state and :func:`storm_max_survival` weights them by
         ``initial``. There are no reward models.
@@ -120,12 +179,13 @@ def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
     """
     matrix = _survival_matrix(model)
     n_s, n_a = model.n_states, model.n_actions
-    names = _action_names(model)
+    names, notes = _action_names(model)
     indptr, cols, vals = matrix.indptr.tolist(), matrix.indices.tolist(), matrix.data.tolist()
     initial = model.initial
     lines = [
         "// survival_em.formats.drn.to_drn: the survival MDP of a SurvivalModel",
         f"// state {n_s} is the absorbing dead state; P(dead | s, a) = 1 - p(s, a)",
+        *notes,
         "@type: MDP",
         "@parameters",
         "",
@@ -145,7 +205,7 @@ def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
                 append(f"\t\t{cols[k]} : {vals[k]!r}")
             row += 1
     append(f"state {n_s} {DEAD_LABEL}")
-    append("\taction __NOLABEL__")
+    append(f"\taction {NO_LABEL}")
     append(f"\t\t{n_s} : 1.0")
     text = "\n".join(lines) + "\n"
     if path is not None:

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
+from survival_em.core.resources import MemoryLimitError
 from survival_em.formats import FormatError, load, read_drn, read_jani, read_prism
+from survival_em.formats import storm as storm_module
 from survival_em.formats.drn import to_drn
 from survival_em.mdp.planning import survival_dp
 from survival_em.worlds.random_models import random_model
@@ -85,3 +89,132 @@ def test_reader_errors():
         read_prism(files.prism_mdp_maze, survival_reward="x")
     with pytest.raises(FormatError, match=r"undefined constants"):
         read_prism(files.prism_mdp_firewire, death_label="deadlock")
+
+
+# -- reader edges (issue 23, item 5) ------------------------------------------------------------
+
+LEADER = files.testfile_dir + "/dtmc/leader-3-5.pm"
+
+
+@pytest.mark.parametrize("horizon", [1, 4, 10, 40])
+def test_leader_dtmc_loads_and_survival_dp_is_one_minus_storm_p_on_every_state(horizon):
+    # Its rows of five 1/5 sum to 1 + 7e-16 in floats: once refused as `survival[0, 0]` > 1.
+    model = load(LEADER, death_label="elected")
+    storm_model = stormpy.build_model(stormpy.parse_prism_program(LEADER))
+    prop = stormpy.parse_properties(f'P=? [F<={horizon} "elected"]')[0]
+    elected = np.asarray(stormpy.model_checking(storm_model, prop, only_initial_states=False)
+                         .get_value_vector())
+    ours = np.exp(survival_dp(model, horizon).state_log_survival)
+    np.testing.assert_allclose(ours, 1.0 - elected, rtol=0, atol=1e-12)
+    assert model.survival.max() == 1.0
+
+
+def test_a_row_without_a_dead_successor_survives_exactly():
+    # maze_2's start state moves to 13 states with 1/13 each: a float sum of 0.9999999999999998.
+    model = read_prism(files.prism_mdp_maze, death_label="goal")
+    assert np.all(model.survival[0] == 1.0)
+
+
+def _excess_prism(tmp_path, second):
+    path = tmp_path / "excess.pm"
+    path.write_text("dtmc\nmodule m\n  x : [0..2] init 0;\n"
+                    f"  [] x=0 -> 0.5:(x'=1) + {second}:(x'=2);\n  [] x>0 -> true;\nendmodule\n"
+                    'label "two" = x=2;\n')
+    return path
+
+
+def test_a_planted_excess_of_1e_6_is_refused_naming_the_file_and_the_storm_state(tmp_path):
+    path = _excess_prism(tmp_path, "0.500001")
+    with pytest.raises(FormatError, match=rf"`{re.escape(str(path))}`: Storm state 0 \[x=0\], "
+                                          r"choice 0: the successor probabilities sum to 1\.000001"):
+        read_prism(path, death_label="two")
+
+
+def _one_row_drn(tmp_path, second):
+    path = tmp_path / "row.drn"
+    path.write_text("@type: MDP\n@parameters\n\n@nr_states\n2\n@nr_choices\n2\n@model\n"
+                    f"state 0 init\n\taction a\n\t\t0 : 0.5\n\t\t1 : {second}\n"
+                    "state 1 goal\n\taction b\n\t\t1 : 1\n")
+    return path
+
+
+@pytest.mark.parametrize(("second", "total"), [("0.500001", r"1\.000001"),
+                                               ("0.499999", r"0\.99999"), ("0.6", r"1\.1,")])
+def test_drn_rows_off_one_are_refused_naming_the_state_and_its_labels(tmp_path, second, total):
+    path = _one_row_drn(tmp_path, second)      # Storm's DRN parser itself checks nothing
+    with pytest.raises(FormatError, match=r"row\.drn`: Storm state 0 \{init\}, choice 0: the "
+                                          rf"successor probabilities sum to {total}"):
+        read_drn(path, death_label="goal")
+
+
+def test_drn_rows_within_tolerance_are_accepted_and_p_above_one_is_one(tmp_path):
+    model = read_drn(_one_row_drn(tmp_path, repr(0.5 + 4e-13)), death_label="init")
+    assert model.survival.shape == (2, 1) and model.survival[0, 0] == 0.0   # init is death here
+    model = read_drn(_one_row_drn(tmp_path, repr(0.5 + 4e-13)), death_label="goal")
+    np.testing.assert_array_equal(model.survival[:, 0], [0.5, 0.0])
+    path = tmp_path / "over.drn"
+    path.write_text("@type: MDP\n@parameters\n\n@nr_states\n3\n@nr_choices\n3\n@model\n"
+                    "state 0 init\n\taction a\n\t\t0 : 0.6\n\t\t1 : 0.4000000000004\n\t\t2 : 1e-13\n"
+                    "state 1\n\taction b\n\t\t1 : 1\nstate 2 goal\n\taction c\n\t\t2 : 1\n")
+    model = read_drn(path, death_label="goal")            # alive sum 1 + 4e-13 > 1: p = 1
+    assert model.survival[0, 0] == 1.0
+    np.testing.assert_allclose(model.dense_transitions()[0, 0], [0.6 / 1.0000000000004,
+                               0.4000000000004 / 1.0000000000004, 0.0], rtol=0, atol=1e-16)
+
+
+def test_storm_errors_are_one_format_error_and_nothing_is_printed(tmp_path, capfd):
+    bad = tmp_path / "bad.nm"
+    bad.write_text("mdp\nmodule m\n x : [0..2] init 0;\n [] x<2 -> (x'=x+1)\nendmodule\n")
+    with pytest.raises(FormatError, match=r"bad\.nm`: not a PRISM program Storm can parse: "
+                                          r"WrongFormatException: Parsing error at 5:1"):
+        read_prism(bad, death_label="x")
+    drn = tmp_path / "bad.drn"
+    drn.write_text("@type: MDP\n@nr_states\n2\n@nr_choices\n1\n@model\nstate 0\n\taction a\n"
+                   "\t\t5 : 1\n")
+    with pytest.raises(FormatError, match=r"bad\.drn`: not a DRN file Storm can read: .*target "
+                                          r"state 5 is greater than state size 2"):
+        read_drn(drn, death_label="x")
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+def test_the_binary_export_and_the_row_by_row_read_give_the_same_model(monkeypatch):
+    paths = [files.prism_mdp_maze, files.prism_mdp_coin_2_2, LEADER]
+    fast = [read_prism(p, death_label=lab) for p, lab in zip(paths, ["goal", "finished", "elected"],
+                                                               strict=True)]
+    monkeypatch.setattr(storm_module, "_umb_csr", lambda *args: None)
+    for model, path, lab in zip(fast, paths, ["goal", "finished", "elected"], strict=True):
+        slow = read_prism(path, death_label=lab)
+        for a, b in zip((model.transition_matrix.indptr, model.transition_matrix.indices,
+                         model.transition_matrix.data, model.survival),
+                        (slow.transition_matrix.indptr, slow.transition_matrix.indices,
+                         slow.transition_matrix.data, slow.survival), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_the_reader_builds_sparse_transitions_linear_in_the_nonzeros():
+    model = read_prism(files.testfile_dir + "/dtmc/brp.pm", death_label="target",
+                       constants="N=64,MAX=5")            # 5192 states: dense (S, S) is 216 MB
+    storm_model = stormpy.build_model(stormpy.instantiate_constants(
+        stormpy.parse_prism_program(files.testfile_dir + "/dtmc/brp.pm"), "N=64,MAX=5")[0])
+    assert model.n_states == storm_model.nr_states == 5192
+    assert model.transition_matrix.nnz <= storm_model.transition_matrix.nr_entries
+    prop = stormpy.parse_properties('P=? [F<=30 "target"]')[0]
+    reached = np.asarray(stormpy.model_checking(storm_model, prop, only_initial_states=False)
+                         .get_value_vector())
+    np.testing.assert_allclose(np.exp(survival_dp(model, 30).state_log_survival), 1 - reached,
+                               rtol=0, atol=1e-12)
+
+
+def test_a_model_too_large_for_the_memory_budget_is_refused_before_building():
+    with pytest.raises(MemoryLimitError, match=r"loading `.*maze_2\.nm` \(S = 15, A = 4"):
+        read_prism(files.prism_mdp_maze, death_label="goal", max_bytes=1000)
+    assert read_prism(files.prism_mdp_maze, death_label="goal", max_bytes=np.inf).n_states == 15
+
+
+def test_from_storm_model_refuses_continuous_time_and_a_wrong_initial(tmp_path):
+    with pytest.raises(FormatError, match=r"dft\.drn`: Storm built a CTMC"), \
+            pytest.warns(UserWarning, match=r"Storm printed: WARN"):   # it has no @nr_choices
+        read_drn(files.drn_ctmc_dft, death_label="failed")
+    with pytest.raises(FormatError, match=r"`initial` has shape \(3,\): .* has 15 states"):
+        read_prism(files.prism_mdp_maze, death_label="goal", initial=[1, 0, 0])
