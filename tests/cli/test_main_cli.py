@@ -66,3 +66,11 @@ def test_python_dash_m_survival_em_cli_runs_main():
     bad = subprocess.run([sys.executable, "-m", "survival_em.cli", "solve", "random:0", "--horizon", "0"],
                          capture_output=True, text=True, env=env, timeout=300)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_the_console_script_is_this_main():
+    import tomllib
+
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["project"]["scripts"]
+    module, _, name = scripts["survival-em"].partition(":")
+    assert (module, name) == ("survival_em.cli.main", "main")
