@@ -330,7 +330,8 @@ def sarsa_sweep(seeds: str, episodes: int, *, eval_every: int | None = None, eva
             raise SweepError(f"`--param {name}` has {len(values)} values: a sarsa sweep takes one")
     grid = {k: v[0] for k, v in grid.items()}
     config = {"seeds": seeds, "episodes": episodes,
-              "eval_every": _positive("--eval-every", eval_every or max(1, episodes // 10)),
+              "eval_every": _positive("--eval-every",
+                                        max(1, episodes // 10) if eval_every is None else eval_every),
               "eval_episodes": _positive("--eval-episodes", eval_episodes),
               "exact_horizon": _positive("--exact-horizon", exact_horizon), "grid": grid}
     _check_count("--seeds", seed_range.stop - seed_range.start)

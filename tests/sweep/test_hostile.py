@@ -12,6 +12,7 @@ import itertools
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -176,7 +177,8 @@ def test_a_folder_of_other_files_or_of_a_sweep_is_refused_untouched(tmp_path, ca
 
 
 def test_a_failed_setup_removes_what_it_created_and_nothing_else(tmp_path, monkeypatch):
-    def full(*args):
+    def full(spec, out, done):  # a disk that fills while results.csv is written
+        (out / "results.csv.tmp").write_text("half a ro")
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(engine, "_write_csv", full)
@@ -349,9 +351,10 @@ def test_a_torn_last_line_is_dropped_with_a_warning_and_run_again(tmp_path):
     whole = _line("random:0:3,2", [{"seed": 0}]) + _line("random:1:3,2", [{"seed": 1}])
     folder = _sweep_folder(tmp_path / "s", spec, whole, '{"key": "random:2:3,2", "rows": [{"se')
     data = (folder / "journal.jsonl").read_bytes()
-    with pytest.warns(SweepWarning, match=r"journal.jsonl` line 3 is cut short .* its task runs again"):
+    with pytest.warns(SweepWarning, match=r"journal.jsonl` line 3 is cut short .* runs again") as w:
         assert read_journal(folder / "journal.jsonl") == {"random:0:3,2": [{"seed": 0}],
                                                          "random:1:3,2": [{"seed": 1}]}
+    assert w[0].filename == __file__  # said where read_journal was called
     with pytest.warns(SweepWarning, match="line 3"):
         plan = plan_sweep(spec, folder, resume=True)
     assert (plan.resume, sorted(plan.done), plan.journal_bytes) == (True, [0, 1], len(whole))
@@ -387,6 +390,15 @@ def test_a_bad_line_before_the_last_names_the_file_and_line(bad, tmp_path):
 
 def test_journals_read_as_they_are(tmp_path):
     assert read_journal(tmp_path / "absent.jsonl") == {}
+    spec = claims_sweep("random:0-3:3,2", 2, 2)
+    folder = _sweep_folder(tmp_path / "s", spec)
+    (folder / "journal.jsonl").unlink()  # sweep.json alone: killed before the first task ended
+    plan = plan_sweep(spec, folder, resume=True)
+    assert (plan.resume, plan.done, plan.journal_bytes) == (True, {}, 0)
+    long = "{" + "x" * 200 + "\n"
+    shown = re.escape(repr(long[:80].encode()))
+    with pytest.raises(SweepError, match=rf"line 1 is not a journal entry: {shown}$"):
+        read_journal(_journal(tmp_path / "long.jsonl", long))
     assert read_journal(_journal(tmp_path / "empty.jsonl", "")) == {}
     assert read_journal(_journal(tmp_path / "one.jsonl", _line("k", [{"a": 1}]))) == {"k": [{"a": 1}]}
     with pytest.raises(SweepError, match="cannot be read"):
