@@ -359,8 +359,8 @@ def _prepare(spec: SweepSpec, plan: SweepPlan) -> None:
         for d in reversed(missing):
             d.mkdir()
             created.append(d)
-        meta_path, journal, csv_path = out / "sweep.json", out / "journal.jsonl", out / "results.csv"
-        for path in (meta_path, journal, csv_path):
+        meta_path, journal = out / "sweep.json", out / "journal.jsonl"
+        for path in (meta_path, journal, out / "results.csv", out / "results.csv.tmp"):
             if not path.exists():
                 created.append(path)
         if not plan.resume:
@@ -370,11 +370,9 @@ def _prepare(spec: SweepSpec, plan: SweepPlan) -> None:
             fh.truncate(plan.journal_bytes)
         _write_csv(spec, out, plan.done)  # the live CSV may end mid-row: from the journal
     except BaseException as exc:
-        for path in reversed(created):
+        for path in reversed(created):  # the files, then the folders, innermost first
             with contextlib.suppress(OSError):
                 path.rmdir() if path.is_dir() else path.unlink()
-        with contextlib.suppress(OSError):
-            (out / "results.csv.tmp").unlink()
         if isinstance(exc, OSError):
             raise SweepError(f"`--out` {str(out)!r} cannot be written ({exc.strerror or _one_line(exc)})"
                              ) from None
