@@ -151,7 +151,8 @@ class SeedTasks(_LazyTasks):
 class GridTasks(_LazyTasks):
     """A task per point of the product of ``grid`` (keyword → values), the last keyword varying
     fastest (``itertools.product``'s order): key ``"k1=v1,k2=v2"`` (values by ``repr``), params
-    ``{k1: v1, k2: v2}``. Each keyword's values must differ by ``repr`` (so keys are unique)."""
+    ``{k1: v1, k2: v2}``. Each keyword's values must differ by ``repr`` (so keys are unique) and
+    hold no comma (so a key parts into its keywords)."""
 
     def __init__(self, grid: dict):
         self.grid = {name: list(values) for name, values in grid.items()}
@@ -159,6 +160,8 @@ class GridTasks(_LazyTasks):
         for name, values in self.grid.items():
             seen = {}
             for j, v in enumerate(values):
+                if "," in repr(v):
+                    raise SweepError(f"`--param {name}`[{j}] is {v!r}: a comma in a value splits its key")
                 if repr(v) in seen:
                     raise SweepError(f"`--param {name}`[{j}] is {v!r}: a repeat of [{seen[repr(v)]}]")
                 seen[repr(v)] = j

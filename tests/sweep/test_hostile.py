@@ -338,6 +338,8 @@ def test_repeated_values_and_keys_are_refused():
         grid_sweep([("recharge", [3, 5, 3])], 2)
     with pytest.raises(SweepError, match=r"`--param poison_factor`\[1\] is 0.5: a repeat of \[0\]"):
         grid_sweep({"poison_factor": [0.5, 0.50]}, 2)
+    with pytest.raises(SweepError, match=r"`--param scale`\[1\] is \(1, 2\): a comma in a value"):
+        GridTasks({"scale": [1.0, (1, 2)]})
     with pytest.raises(SweepError, match=r"task 1 has the key 'a' of task 0"):
         as_tasks([("a", {}), ("a", {"x": 1})])
     with pytest.raises(ValueError, match="expected one"):
