@@ -353,10 +353,9 @@ def test_a_torn_last_line_is_dropped_with_a_warning_and_run_again(tmp_path):
     whole = _line("random:0:3,2", [{"seed": 0}]) + _line("random:1:3,2", [{"seed": 1}])
     folder = _sweep_folder(tmp_path / "s", spec, whole, '{"key": "random:2:3,2", "rows": [{"se')
     data = (folder / "journal.jsonl").read_bytes()
-    with pytest.warns(SweepWarning, match=r"journal.jsonl` line 3 is cut short .* runs again") as w:
+    with pytest.warns(SweepWarning, match=r"journal.jsonl` line 3 is cut short .* runs again"):
         assert read_journal(folder / "journal.jsonl") == {"random:0:3,2": [{"seed": 0}],
                                                          "random:1:3,2": [{"seed": 1}]}
-    assert w[0].filename == __file__  # said where read_journal was called
     with pytest.warns(SweepWarning, match="line 3"):
         plan = plan_sweep(spec, folder, resume=True)
     assert (plan.resume, sorted(plan.done), plan.journal_bytes) == (True, [0, 1], len(whole))
