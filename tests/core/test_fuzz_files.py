@@ -1,20 +1,42 @@
 """Fuzz: model files truncated, bit-flipped, overwritten, with tampered headers, out-of-range
 indices or oversized declared members give ModelFileError/ModelError, every time, under a memory
 cap; a file that still loads must hold exactly the model that was saved (the zip CRC and the
-header checks leave no other way)."""
+header checks leave no other way).
+
+The other doors of survival_em.formats likewise: damaged Cassandra ``.POMDP`` files (tokens,
+numbers, declared sizes, lines, truncation, bytes), damaged pymdptoolbox arrays (values, dtypes,
+shapes, ragged lists, sparse formats) and damaged Gymnasium-style tables (junk fields, outcomes,
+rows, sizes, ``death`` and ``survival``) give a named ModelError (a FormatError) with a message
+or a valid model, within a time budget and the memory cap, leaving no file behind. The default
+run draws ``DOOR_EXAMPLES`` cases per door; the ``slow`` tests ``DOOR_EXAMPLES_DEEP``.
+"""
 
 import io
 import json
+import time
+import warnings
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import numpy.lib.format as npy_format
 import pytest
-from _fuzz import FUZZ, memory_cap
-from hypothesis import event, given
+from _fuzz import (
+    DOOR_EXAMPLES,
+    DOOR_EXAMPLES_DEEP,
+    FUZZ,
+    TIME_BUDGET_S,
+    damaged_arrays,
+    damaged_cassandra,
+    damaged_tables,
+    memory_cap,
+)
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from survival_em import ModelError
+from survival_em import ModelError, SurvivalModel
+from survival_em.formats import from_mdptoolbox, load
+from survival_em.formats.gymnasium import from_transition_table
 from survival_em.formats.npz import load_model, save_model
 from survival_em.worlds.random_models import random_model
 
@@ -160,3 +182,120 @@ def test_replaced_members(saved, tmp_path_factory, data):
             return
         payload = buf.getvalue() + original.tobytes()[: data.draw(st.integers(0, 64))]
     _load(tmp_path_factory.mktemp("m"), _rewrite(saved, member, payload), same=op == "drop")
+
+
+# -- the doors of survival_em.formats: Cassandra files, pymdptoolbox arrays, Gymnasium tables ------
+DOOR = settings(FUZZ, max_examples=DOOR_EXAMPLES)
+DEEP = settings(FUZZ, max_examples=DOOR_EXAMPLES_DEEP)
+DATA = Path(__file__).resolve().parents[1] / "data"
+SMALL_POMDP = """# a small file with every form of the grammar
+discount: 0.9
+values: cost
+states: a b c
+actions: 2
+observations: x y
+start include: a c
+T: * : * : a 1.0
+T: 1 : b
+0 0.5 0.5
+O: *
+uniform
+O: 1 : c : x 1.0
+O: 1 : c : y 0
+R: * : * : * : * 2
+R: 1 : b : c
+5 -inf
+"""
+POMDP_TEXTS = [SMALL_POMDP] + [(DATA / f"{name}.POMDP").read_text() for name in
+                               ("tiger.95", "4x3.95", "mini-hall2", "parr95.95", "1d.noisy")]
+
+
+def _through_door(call, folder: Path | None = None):
+    """``call()`` under the memory cap and the time budget: a named ModelError (FormatError is
+    one) with a message, or a valid model; no file left behind in ``folder``."""
+    before = sorted(folder.iterdir()) if folder is not None else None
+    start = time.monotonic()
+    with memory_cap(), warnings.catch_warnings():
+        warnings.simplefilter("error", np.exceptions.ComplexWarning)   # nothing coerced
+        warnings.simplefilter("error", RuntimeWarning)                 # no overflow leaks out
+        try:
+            model = call()
+        except ModelError as exc:
+            assert str(exc).strip()
+            event(f"refused: {type(exc).__name__}")
+            model = None
+    assert time.monotonic() - start < TIME_BUDGET_S
+    if folder is not None:
+        assert sorted(folder.iterdir()) == before
+    if model is not None:
+        event("accepted")
+        assert isinstance(model, SurvivalModel)
+        offset = model.metadata.get("reward_offset", 0.0)
+        assert np.isfinite(offset)
+    return model
+
+
+def _cassandra_case(tmp_path_factory, data):
+    blob = data.draw(damaged_cassandra(POMDP_TEXTS), label="file")
+    folder = tmp_path_factory.mktemp("pomdp")
+    path = folder / "fuzzed.POMDP"
+    path.write_bytes(blob)
+    renormalize = data.draw(st.booleans(), label="renormalize")
+    _through_door(lambda: load(path, format="cassandra", renormalize=renormalize), folder)
+
+
+@DOOR
+@given(data=st.data())
+def test_damaged_cassandra_files_are_refused_by_name_or_load(tmp_path_factory, data):
+    _cassandra_case(tmp_path_factory, data)
+
+
+@pytest.mark.slow
+@DEEP
+@given(data=st.data())
+def test_damaged_cassandra_files_deep(tmp_path_factory, data):
+    _cassandra_case(tmp_path_factory, data)
+
+
+FOREST_P, FOREST_R = (np.array([[[0.1, 0.9, 0.0], [0.1, 0.0, 0.9], [0.1, 0.0, 0.9]],
+                                [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]),
+                      np.array([[0.0, 0.0], [0.0, 1.0], [4.0, 2.0]]))   # mdptoolbox's forest(S=3)
+
+
+def _mdptoolbox_case(data):
+    R = data.draw(st.sampled_from([FOREST_R, FOREST_R[:, 0],
+                                   np.stack([np.repeat(FOREST_R[:, a:a + 1], 3, axis=1)
+                                             for a in range(2)])]), label="R form")
+    P, R = data.draw(damaged_arrays(FOREST_P, R), label="(P, R)")
+    _through_door(lambda: from_mdptoolbox(P, R))
+
+
+@DOOR
+@given(data=st.data())
+def test_damaged_mdptoolbox_arrays_are_refused_by_name_or_convert(data):
+    _mdptoolbox_case(data)
+
+
+@pytest.mark.slow
+@DEEP
+@given(data=st.data())
+def test_damaged_mdptoolbox_arrays_deep(data):
+    _mdptoolbox_case(data)
+
+
+def _table_case(data):
+    table, n_s, n_a, death, survival = data.draw(damaged_tables(), label="table")
+    _through_door(lambda: from_transition_table(table, n_s, n_a, death=death, survival=survival))
+
+
+@DOOR
+@given(data=st.data())
+def test_damaged_transition_tables_are_refused_by_name_or_convert(data):
+    _table_case(data)
+
+
+@pytest.mark.slow
+@DEEP
+@given(data=st.data())
+def test_damaged_transition_tables_deep(data):
+    _table_case(data)

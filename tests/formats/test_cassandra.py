@@ -41,7 +41,7 @@ def test_public_files_load(name):
 
 def _independent_optimum(raw, horizon):
     """max E[Σ_{t<T} R] by backward induction on the file's states, R and T (plain loops)."""
-    trans, omat = raw.transitions, raw.observation_probs
+    trans, omat, rewards = raw.dense_transitions(), raw.dense_observations(), raw.rewards.dense()
     trans = trans / trans.sum(axis=2, keepdims=True)   # the same rescaling as renormalize=True
     omat = omat / omat.sum(axis=2, keepdims=True)
     start = raw.start / raw.start.sum()
@@ -49,7 +49,7 @@ def _independent_optimum(raw, horizon):
     r = np.zeros((n_s, n_a))
     for a in range(n_a):
         for s in range(n_s):
-            r[s, a] = sum(trans[a, s, s2] * omat[a, s2, o] * raw.rewards[a, s, s2, o]
+            r[s, a] = sum(trans[a, s, s2] * omat[a, s2, o] * rewards[a, s, s2, o]
                           for s2 in range(n_s) for o in range(n_o))
     v = np.zeros(n_s)
     for _ in range(horizon):
@@ -62,7 +62,8 @@ def test_fully_observed_optimum_plus_offset_is_the_files_total_reward(name):
     horizon = 12
     model = _read(name)
     raw = parse_cassandra((DATA / f"{name}.POMDP").read_text())
-    ours = value_iteration(model, horizon).value + horizon * model.metadata["reward_offset"]
+    ours = (value_iteration(model.fully_observed(), horizon).value
+            + horizon * model.metadata["reward_offset"])
     expected = _independent_optimum(raw, horizon)
     assert ours == pytest.approx(expected, rel=1e-9, abs=1e-12)
 
@@ -84,12 +85,13 @@ def test_tiger_arrays_are_the_files():
     raw = parse_cassandra((DATA / "tiger.95.POMDP").read_text())
     assert raw.states == ("tiger-left", "tiger-right") and raw.discount == 0.95
     listen, left, right = 0, 1, 2
-    np.testing.assert_array_equal(raw.transitions[listen], np.eye(2))
-    np.testing.assert_array_equal(raw.transitions[left], np.full((2, 2), 0.5))
-    np.testing.assert_array_equal(raw.observation_probs[listen], [[0.85, 0.15], [0.15, 0.85]])
-    assert np.all(raw.rewards[listen] == -1)
-    assert np.all(raw.rewards[left, 0] == -100) and np.all(raw.rewards[left, 1] == 10)
-    assert np.all(raw.rewards[right, 0] == 10) and np.all(raw.rewards[right, 1] == -100)
+    trans, omat, rewards = raw.dense_transitions(), raw.dense_observations(), raw.rewards.dense()
+    np.testing.assert_array_equal(trans[listen], np.eye(2))
+    np.testing.assert_array_equal(trans[left], np.full((2, 2), 0.5))
+    np.testing.assert_array_equal(omat[listen], [[0.85, 0.15], [0.15, 0.85]])
+    assert np.all(rewards[listen] == -1)
+    assert np.all(rewards[left, 0] == -100) and np.all(rewards[left, 1] == 10)
+    assert np.all(rewards[right, 0] == 10) and np.all(rewards[right, 1] == -100)
 
 
 def test_observation_follows_the_action_and_none_at_t0():
@@ -125,13 +127,14 @@ R: 1 : b : c
 
 def test_grammar_wildcards_rows_costs_and_start_include():
     raw = parse_cassandra(SMALL)
+    trans, omat, rewards = raw.dense_transitions(), raw.dense_observations(), raw.rewards.dense()
     np.testing.assert_array_equal(raw.start, [0.5, 0, 0.5])
-    np.testing.assert_array_equal(raw.transitions[1, 1], [0, 0.5, 0.5])
-    np.testing.assert_array_equal(raw.transitions[0, 1], [1, 0, 0])
-    np.testing.assert_array_equal(raw.observation_probs[1, 2], [1, 0])
-    np.testing.assert_array_equal(raw.observation_probs[0, 2], [0.5, 0.5])
-    assert raw.rewards[1, 1, 2, 0] == -5 and raw.rewards[1, 1, 2, 1] == -7   # costs negated
-    assert raw.rewards[0, 0, 0, 0] == -2
+    np.testing.assert_array_equal(trans[1, 1], [0, 0.5, 0.5])
+    np.testing.assert_array_equal(trans[0, 1], [1, 0, 0])
+    np.testing.assert_array_equal(omat[1, 2], [1, 0])
+    np.testing.assert_array_equal(omat[0, 2], [0.5, 0.5])
+    assert rewards[1, 1, 2, 0] == -5 and rewards[1, 1, 2, 1] == -7   # costs negated
+    assert rewards[0, 0, 0, 0] == -2
     model = from_cassandra(raw)
     assert model.metadata["values"] == "cost"
 
@@ -145,8 +148,9 @@ def test_start_forms(start, expected):
 
 
 @pytest.mark.parametrize(("edit", "message"), [
-    (("T: 1 : b", "T: 1 : q"), r"line 10: unknown state 'q'"),
-    (("0 0.5 0.5", "0 0.5 zero"), r"line 11: expected a number"),
+    (("T: 1 : b", "T: 1 : q"),
+     r"line 10: unknown state 'q' \(the start state of `T: 1 :`; known: a, b, c\) \(column 8\)"),
+    (("0 0.5 0.5", "0 0.5 zero"), r"line 11: `T: 1 : b`, number 3 of 3: 'zero' is not a number"),
     (("states: a b c", ""), r"`states:` must come before"),
     (("values: cost", "values: pain"), r"`values` is 'pain'"),
     (("O: 1 : c : y 0", "O: 1 : c : y 0\nbogus: 1"), r"unexpected 'bogus'"),
@@ -158,8 +162,9 @@ def test_syntax_errors_name_line_and_token(edit, message):
 
 def test_rows_that_do_not_sum_to_one():
     bad = SMALL.replace("0 0.5 0.5", "0 0.5 0.4")
-    with pytest.raises(FormatError, match=r"T\[1, b\] sums to 0\.9.*too far|T\[1, b\] sums to 0\.9"):
-        from_cassandra(parse_cassandra(bad))
+    with pytest.raises(FormatError, match=r"the row `T: 1 : b` sums to 0\.9, not 1 \(\|error\| 0\.1\)"
+                                          r" > atol 1e-12 \(nothing is renormalised\)$"):
+        from_cassandra(parse_cassandra(bad))     # an error of 0.1 is not rounding: no hint
     with pytest.raises(FormatError, match=r"too far from 1 to be rounding"):
         from_cassandra(parse_cassandra(bad), renormalize=True)
 

@@ -107,11 +107,13 @@ def test_mdptoolbox_forest_finite_horizon_matches_the_toolbox(shape):
     P, R = mdptoolbox.example.forest(S=4, r1=4, r2=2, p=0.1)
     if shape == "ASS":  # the same expected rewards, written per (a, s, s')
         R = np.stack([np.repeat(R[:, a:a + 1], 4, axis=1) for a in range(2)])
-    conversion = from_mdptoolbox(P, R)
+    model = from_mdptoolbox(P, R)
+    assert model.metadata["reward_offset"] == np.max(R)
     horizon = 6
     fh = mdptoolbox.mdp.FiniteHorizon(P, R, 1.0, horizon)
     fh.run()
-    ours = value_iteration(conversion.model, horizon).state_values + horizon * conversion.offset
+    ours = (value_iteration(model, horizon).state_values
+            + horizon * model.metadata["reward_offset"])
     np.testing.assert_allclose(ours, fh.V[:, 0], rtol=1e-12)
 
 

@@ -84,42 +84,43 @@ def _convert(mdp: RewardMDP):
 # -- the conversion --------------------------------------------------------------------------
 @given(reward_mdps())
 def test_survival_is_exp_of_reward_minus_its_max(mdp):
-    conv = _convert(mdp)
-    assert conv.offset == np.max(mdp.rewards)
-    assert conv.model.survival.shape == mdp.rewards.shape
-    assert np.max(conv.model.survival) == 1.0
-    assert_allclose(conv.model.reward, mdp.r_sa - conv.offset, rtol=0, atol=1e-14)
-    assert conv.model.metadata["reward_offset"] == conv.offset
+    model = _convert(mdp)
+    offset = model.metadata["reward_offset"]
+    assert isinstance(model, SurvivalModel)       # the same kind of object as every reader's
+    assert offset == np.max(mdp.rewards)
+    assert model.survival.shape == mdp.rewards.shape
+    assert np.max(model.survival) == 1.0
+    assert_allclose(model.reward, mdp.r_sa - offset, rtol=0, atol=1e-14)
 
 
 @given(reward_mdps(), st.integers(1, 8), st.integers(0, 2**32 - 1))
 def test_expected_log_reward_is_the_return_minus_horizon_times_offset_for_every_policy(
         mdp, horizon, seed):
-    conv = _convert(mdp)
-    policy = random_policy(seed, conv.model, horizon if seed % 2 else None)
-    table = policy_table(conv.model, policy, horizon)
-    assert_allclose(evaluate(conv.model, policy, horizon).expected_log_reward,
-                    _reward_return(mdp, table) - horizon * conv.offset, **TOL)
+    model = _convert(mdp)
+    policy = random_policy(seed, model, horizon if seed % 2 else None)
+    table = policy_table(model, policy, horizon)
+    assert_allclose(evaluate(model, policy, horizon).expected_log_reward,
+                    _reward_return(mdp, table) - horizon * model.metadata["reward_offset"], **TOL)
 
 
 @given(reward_mdps(), st.integers(1, 8))
 def test_value_iteration_on_the_survival_model_is_reward_vi_minus_horizon_times_offset(mdp, horizon):
-    conv = _convert(mdp)
-    vi = value_iteration(conv.model, horizon)
+    model = _convert(mdp)
+    vi = value_iteration(model, horizon)
     best = _reward_vi(mdp, horizon)
-    assert_allclose(vi.value, best - horizon * conv.offset, **TOL)
+    assert_allclose(vi.value, best - horizon * model.metadata["reward_offset"], **TOL)
     # Its policy is optimal for R (ties allowed: compare the policy's exact return under R).
-    table = policy_table(conv.model, vi.policy, horizon)
+    table = policy_table(model, vi.policy, horizon)
     assert_allclose(_reward_return(mdp, table), best, **TOL)
 
 
 @given(reward_mdps(), st.sampled_from([0.5, 0.8, 0.9]))
 def test_discounted_value_iteration_is_the_reward_value_minus_offset_over_one_minus_gamma(
         mdp, gamma):
-    conv = _convert(mdp)
-    vi = value_iteration(conv.model, discount=gamma, tol=1e-12)
+    model = _convert(mdp)
+    vi = value_iteration(model, discount=gamma, tol=1e-12)
     v_star = _discounted_reward_vi(mdp, gamma)
-    shift = conv.offset / (1 - gamma)
+    shift = model.metadata["reward_offset"] / (1 - gamma)
     assert_allclose(vi.state_values, v_star - shift, rtol=0, atol=1e-9)
     assert_allclose(vi.value, float(mdp.initial @ v_star) - shift, rtol=0, atol=1e-9)
     # The greedy policy of the survival model is optimal for R, state by state.
@@ -130,10 +131,10 @@ def test_discounted_value_iteration_is_the_reward_value_minus_offset_over_one_mi
 def test_a_two_state_reward_mdp_by_hand():
     # Stay (a=0) or switch (a=1); R(0) = 2, R(1) = −1: p = (1, e^{−3}), offset 2.
     transitions = np.array([np.eye(2), np.eye(2)[::-1]])
-    conv = from_reward_mdp(transitions, [2.0, -1.0], [0.0, 1.0])
-    assert conv.offset == 2.0
-    assert_allclose(conv.model.survival, [1.0, np.exp(-3.0)], rtol=1e-15)
-    vi = value_iteration(conv.model, 3)
+    model = from_reward_mdp(transitions, [2.0, -1.0], [0.0, 1.0])
+    assert model.metadata["reward_offset"] == 2.0
+    assert_allclose(model.survival, [1.0, np.exp(-3.0)], rtol=1e-15)
+    vi = value_iteration(model, 3)
     # Best: switch at t=0 from state 1, then stay: R = −1 + 2 + 2 = 3; shifted 3 − 3·2 = −3.
     assert_allclose(vi.value, -3.0, rtol=0, atol=1e-14)
     assert vi.policy.table[0, 1] == 1 and vi.policy.table[1, 0] == 0
@@ -142,23 +143,41 @@ def test_a_two_state_reward_mdp_by_hand():
 def test_observations_and_labels_are_passed_on():
     transitions = np.array([np.eye(2), np.eye(2)[::-1]])
     obs = np.array([[0.5, 0.5], [0.0, 1.0]])
-    conv = from_reward_mdp(transitions, [[0.0, 1.0], [3.0, -2.0]], [0.5, 0.5], observations=obs,
-                           state_labels=["x", "y"], action_labels=["stay", "go"],
-                           metadata={"name": "toy"})
-    assert not conv.model.is_fully_observed
-    assert list(conv.model.action_labels) == ["stay", "go"]
-    assert conv.model.metadata == {"name": "toy", "reward_offset": 3.0}
-    assert isinstance(conv.model, SurvivalModel)
+    model = from_reward_mdp(transitions, [[0.0, 1.0], [3.0, -2.0]], [0.5, 0.5], observations=obs,
+                            state_labels=["x", "y"], action_labels=["stay", "go"],
+                            metadata={"name": "toy", "reward_offset": -1.0})
+    assert not model.is_fully_observed
+    assert list(model.action_labels) == ["stay", "go"]
+    # the caller's metadata cannot overwrite the offset the values depend on
+    assert model.metadata == {"name": "toy", "reward_offset": 3.0}
 
 
 # -- error paths -----------------------------------------------------------------------------
 _P = np.array([np.eye(2), np.eye(2)])
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_non_finite_rewards_are_rejected_with_their_index(bad):
-    with pytest.raises(ModelError, match=r"`rewards\[1, 0\]` is .*must be finite"):
+@pytest.mark.parametrize(("bad", "why"), [(np.nan, "not a number"),
+                                         (np.inf, "a reward of \\+inf has no survival probability")])
+def test_nan_and_plus_inf_rewards_are_rejected_with_their_index(bad, why):
+    with pytest.raises(ModelError, match=rf"^`rewards\[1, 0\]` is {bad!r}: {why}"):
         from_reward_mdp(_P, [[0.0, 1.0], [bad, 0.0]], [1.0, 0.0])
+
+
+def test_a_reward_of_minus_inf_is_sure_death_survival_exactly_zero():
+    # Survival 0 is allowed everywhere in the library: R = −inf is p = 0, reward log 0 = −inf.
+    model = from_reward_mdp(_P, [[0.0, 1.0], [-np.inf, 0.0]], [1.0, 0.0])
+    assert model.survival[1, 0] == 0.0 and model.reward[1, 0] == -np.inf
+    assert model.metadata["reward_offset"] == 1.0
+    assert_allclose(model.survival[0], [np.exp(-1.0), 1.0], rtol=1e-15)
+    # every reward −inf: the offset is 0 and every step is sure death
+    doomed = from_reward_mdp(_P, [-np.inf, -np.inf], [1.0, 0.0])
+    assert doomed.metadata["reward_offset"] == 0.0 and np.all(doomed.survival == 0)
+    assert evaluate(doomed, value_iteration(doomed, 2).policy, 2).log_survival == -np.inf
+
+
+def test_plus_inf_is_named_itself_not_as_another_entrys_underflow():
+    with pytest.raises(ModelError, match=r"^`rewards\[0\]` is inf"):
+        from_reward_mdp(_P, [np.inf, 0.0], [1.0, 0.0])
 
 
 def test_a_reward_whose_survival_would_underflow_is_rejected_not_clamped():
@@ -168,8 +187,8 @@ def test_a_reward_whose_survival_would_underflow_is_rejected_not_clamped():
     with pytest.raises(ModelError, match=r"`rewards\[0, 1\]` is -710.0.*subnormal"):
         from_reward_mdp(_P, [[10.0, -710.0], [0.0, 0.0]], [1.0, 0.0])
     # Just above the limit it is exact.
-    conv = from_reward_mdp(_P, [0.0, MIN_LOG_SURVIVAL + 1.0], [1.0, 0.0])
-    assert_allclose(conv.model.reward[1, 0], MIN_LOG_SURVIVAL + 1.0, rtol=1e-15)
+    model = from_reward_mdp(_P, [0.0, MIN_LOG_SURVIVAL + 1.0], [1.0, 0.0])
+    assert_allclose(model.reward[1, 0], MIN_LOG_SURVIVAL + 1.0, rtol=1e-15)
 
 
 @pytest.mark.parametrize(("rewards", "match"), [
@@ -177,6 +196,7 @@ def test_a_reward_whose_survival_would_underflow_is_rejected_not_clamped():
     (np.zeros((2, 3)), r"`rewards` has shape \(2, 3\)"),
     (np.array([1 + 1j, 0]), r"`rewards` has dtype complex128"),
     (np.array(["a", "b"]), r"`rewards` has dtype <U1"),
+    (np.array([True, False]), r"`rewards` has dtype bool"),   # as SurvivalModel refuses it
 ])
 def test_rewards_of_the_wrong_shape_or_type_are_rejected(rewards, match):
     with pytest.raises(ModelError, match=match):
