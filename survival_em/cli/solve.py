@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "stdout")
     parser.add_argument("--quiet", action="store_true",
                         help="print only the optimum's line")
+    parser.add_argument("--fully-observed", action="store_true",
+                        help="plan on the hidden state (the MDP of a POMDP: an upper bound on "
+                             "every observation-based policy); the paper grid is planned so by "
+                             "default, its reachable beliefs being point masses (verify row Q6)")
     parser.add_argument("--max-memory", type=max_memory_arg, metavar="SIZE", help=MAX_MEMORY_HELP)
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     add_model_file_arguments(parser)
@@ -347,7 +351,8 @@ def format_report(report: dict, initial: np.ndarray, quiet: bool = False) -> lis
     spec, room = m["spec"], WIDTH - len(head) - 3
     if spec and spec != m["name"] and room > 8:
         head += f" [{spec if len(spec) <= room else '…' + spec[len(spec) - room + 1:]}]"
-    return [head, f"horizon     T = {t}", *body]
+    note = [f"note        {m['note']}"] if m.get("note") else []
+    return [head, *note, f"horizon     T = {t}", *body]
 
 
 # -- the command line ----------------------------------------------------------------------------
@@ -379,11 +384,20 @@ def main(argv: list[str] | None = None) -> int:
     model = load_checked(parser, kind, opts, args.max_memory, **model_file_options(args))
     check_run_memory(parser, model, args.horizon, args.max_memory,
                      f"`--horizon` {args.horizon} on {model!r}")
+    note = None
+    if not model.is_fully_observed and (args.fully_observed or kind == "paper-grid"):
+        note = ("planned on the hidden state (--fully-observed)" if args.fully_observed else
+                "planned on the state: the paper grid's reachable beliefs are point masses "
+                "(verify row Q6), so its POMDP optimum is the MDP's")
+        model = model.fully_observed()
     try:
         report = solve_model(model, args.horizon, args.objective, spec=_spec_text(kind, opts))
+        if note is not None:
+            report["model"]["note"] = note
     except (HorizonError, BeliefSpaceTooLarge) as exc:
         parser.error(f"`--horizon` {args.horizon} is past the exact belief planner's reach on "
-                     f"{model!r}: {exc}; try a smaller `--horizon`")
+                     f"{model!r}: {exc}; try a smaller `--horizon`, or --fully-observed for the "
+                     "MDP bound")
     except MemoryError:
         parser.error(f"`--horizon` {args.horizon}: the run ran out of memory; try a smaller "
                      "`--horizon`")

@@ -37,7 +37,8 @@ from survival_em.verify.checks import CheckResult, _check
 from survival_em.worlds.random_models import random_model
 
 __all__ = ["MonteCarlo", "monte_carlo_log_reward", "mc_excess", "mc_excess_extended",
-           "star_residual", "check_d1", "check_g1", "deterministic_model", "MC_ALPHA", "D1_SEED", "D1_HORIZON"]
+           "star_residual", "check_d1", "check_g1", "deterministic_model", "MC_ALPHA", "D1_SEED",
+           "D1_HORIZON"]
 
 #: Level of the Monte Carlo intervals: a correct implementation fails with probability ≈ α.
 MC_ALPHA = 1e-6

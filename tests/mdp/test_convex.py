@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from survival_em.core.errors import HorizonError, PolicyError
+from survival_em.core.errors import HorizonError, ObservabilityError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import markov_policy, observation_policy, policy_table
 from survival_em.mdp.convex import ProblemSizeError, convex_e_step, convex_e_step_discounted
@@ -236,7 +236,7 @@ def test_bad_arguments_are_refused():
         with pytest.raises(HorizonError, match="`discount`"):
             convex_e_step_discounted(model, random_policy(1, model), bad)
     pomdp = random_model(0, 3, 2, n_observations=2)
-    with pytest.raises(PolicyError, match="observation-based"):
+    with pytest.raises(ObservabilityError, match="convex_e_step plans on the hidden state"):
         convex_e_step(pomdp, observation_policy(pomdp, np.full((2, 2), 0.5)), 2)
     with pytest.raises(HorizonError, match="`mass_tol`"):
         convex_e_step(model, random_policy(1, model), 2, mass_tol=-1.0)

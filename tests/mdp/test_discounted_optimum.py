@@ -54,7 +54,7 @@ def test_the_value_is_within_its_bound_of_the_brute_force_optimum(seed, gamma, m
 
 
 def test_the_methods_agree_to_their_bounds_on_a_larger_model():
-    model = random_model(3, 60, 4, 5, sparse=True)
+    model = random_model(3, 60, 4, 5, sparse=True).fully_observed()
     results = [discounted_optimum(model, 0.95, tol=1e-10, method=m) for m in METHODS]
     for a, b in itertools.combinations(results, 2):
         gap = np.max(np.abs(a.state_values - b.state_values))

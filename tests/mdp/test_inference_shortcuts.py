@@ -39,8 +39,8 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
     # the live rows and the fused kernel with its shortcut for rows summing to 0 (zero_dead).
     # Each step against the plain fused kernel (every row's exact walk).
     horizon = 12
-    policy = {"vi": lambda: value_iteration(grid, horizon).policy,
-              "dp": lambda: survival_dp(grid, horizon).policy,
+    policy = {"vi": lambda: value_iteration(grid.fully_observed(), horizon).policy,
+              "dp": lambda: survival_dp(grid.fully_observed(), horizon).policy,
               "uniform": lambda: uniform_policy(grid)}[which]()
     monkeypatch.setattr(forward_mod, "_SUPPORT_SHARE", share)
     steps = []
@@ -170,7 +170,7 @@ def test_free_energy_with_given_backward_messages_is_the_same(grid):
 
     horizon = 9
     u = uniform_policy(grid)
-    q = run_em(grid, horizon, 2, progress=False).policy  # time-varying
+    q = run_em(grid.fully_observed(), horizon, 2, progress=False).policy  # time-varying
     beta = backward_messages(grid, u, horizon)
     for q_pol in (u, q):
         assert free_energy(grid, q_pol, u, horizon, log_beta=beta) == free_energy(grid, q_pol, u, horizon)
@@ -203,7 +203,8 @@ def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid
     from survival_em.mdp.inference import forward_messages
 
     horizon = 12
-    policy = survival_dp(grid, horizon).policy if which == "dp" else uniform_policy(grid)
+    policy = (survival_dp(grid.fully_observed(), horizon).policy if which == "dp"
+              else uniform_policy(grid))
     with _kernels.use_backend(backend):
         ours = forward_messages(grid, policy, horizon)
         monkeypatch.setattr(forward_mod, "_SUPPORT_SHARE", 0.0)  # always the full product
@@ -222,7 +223,7 @@ def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid
 def test_deterministic_policy_log_probs_are_the_log_of_its_one_hot_rows(grid):
     from survival_em.core._backups import log_of
 
-    policy = value_iteration(grid, 5).policy
+    policy = value_iteration(grid.fully_observed(), 5).policy
     steps = list(inference._steps(grid, policy, 5))
     assert len(steps) == 5
     for _t, probs, log_probs in steps:

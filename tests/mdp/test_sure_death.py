@@ -4,6 +4,8 @@ Exact in the extended reals (proofs/recursions.md §8): no NaN, no RuntimeWarnin
 warning is an error in this module), −inf where death is sure.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -22,6 +24,7 @@ from survival_em import (
 )
 from survival_em.core.errors import PolicyError
 from survival_em.core.policy import policy_table
+from survival_em.mdp.death import DegenerateObjectiveWarning, rl_objective_reach
 from survival_em.mdp.em import posterior_e_step, run_em, soft_bellman_e_step
 from survival_em.mdp.inference import posterior_marginals
 from survival_em.verify.oracle import best_deterministic, brute_force
@@ -146,7 +149,13 @@ def test_posterior_e_step_with_sure_death(data):
 @settings(max_examples=40)
 @given(dead_mdps, st.integers(1, 3), st.sampled_from(["soft-bellman", "posterior"]))
 def test_em_records_match_separate_evaluations(model, horizon, kind):
-    result = run_em(model, horizon, 3, e_step=kind, progress=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DegenerateObjectiveWarning)
+        result = run_em(model, horizon, 3, e_step=kind, progress=False)
+    # the flag is the support recursion's verdict; the warning only when the soft E-step is stuck
+    assert result.degenerate == rl_objective_reach(model, horizon).degenerate
+    stuck = kind == "soft-bellman" and result.history[0].e_step_value == -np.inf
+    assert [w.category for w in caught] == [DegenerateObjectiveWarning] * stuck
     assert not np.isnan(result.policy.table).any()
     # The last record is of the returned policy: check it against evaluate and brute force.
     last = result.history[-1]
@@ -190,7 +199,10 @@ def test_everything_dead_for_sure():
     assert ev.expected_log_reward == -np.inf and ev.median_lifetime == 0
     assert value_iteration(model, 4).value == -np.inf
     assert survival_dp(model, 4).log_survival == -np.inf
-    hist = run_em(model, 4, 2, progress=False).history
+    with pytest.warns(DegenerateObjectiveWarning, match=r"states \[0, 1\]"):
+        res = run_em(model, 4, 2, progress=False)
+    assert res.degenerate and not res.converged and res.unavoidable_starts == (0, 1)
+    hist = res.history
     assert all(r.log_survival == -np.inf and r.kl_to_posterior == np.inf for r in hist)
     est = posterior_e_step(model, uniform_policy(model), 4)
     assert est.value == -np.inf

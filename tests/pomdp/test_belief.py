@@ -145,9 +145,11 @@ def test_observations_that_identify_the_state_give_the_mdp_optimum():
     model = SurvivalModel(base.transition_matrix, base.survival, base.initial, obs)
     for horizon in (1, 3, 5):
         assert_allclose(belief_value_iteration(model, horizon).value,
-                        value_iteration(model, horizon).value, atol=ATOL, rtol=RTOL)
+                        value_iteration(model.fully_observed(), horizon).value, atol=ATOL,
+                        rtol=RTOL)
         assert_allclose(belief_survival_dp(model, horizon).log_survival,
-                        survival_dp(model, horizon).log_survival, atol=ATOL, rtol=RTOL)
+                        survival_dp(model.fully_observed(), horizon).log_survival, atol=ATOL,
+                        rtol=RTOL)
 
 
 @given(model=models(max_states=3, max_actions=2, max_observations=3, observed=False),
@@ -157,10 +159,10 @@ def test_ordering_memoryless_belief_mdp(model, horizon):
     vi = belief_value_iteration(model, horizon)
     dp = belief_survival_dp(model, horizon)
     assert best.expected_log_reward <= vi.value + ATOL
-    assert vi.value <= value_iteration(model, horizon).value + ATOL
+    assert vi.value <= value_iteration(model.fully_observed(), horizon).value + ATOL
     tol = ATOL + 1e-12 * abs(dp.log_survival)
     assert best.log_survival <= dp.log_survival + tol
-    assert dp.log_survival <= survival_dp(model, horizon).log_survival + tol
+    assert dp.log_survival <= survival_dp(model.fully_observed(), horizon).log_survival + tol
 
 
 def test_extreme_survival_stays_exact_in_log_space():

@@ -132,7 +132,8 @@ def test_stochastic_memoryless_beats_every_deterministic_one_in_the_aliased_room
     # ... and the whole ordering is strict: memory (two steps) does better, the state better still
     belief_j = belief_value_iteration(model, horizon).value
     belief_s = belief_survival_dp(model, horizon).log_survival
-    mdp_j, mdp_s = value_iteration(model, horizon).value, survival_dp(model, horizon).log_survival
+    observed = model.fully_observed()
+    mdp_j, mdp_s = value_iteration(observed, horizon).value, survival_dp(observed, horizon).log_survival
     assert det.expected_log_reward < opt.expected_log_reward < belief_j < mdp_j
     assert det.log_survival < opt.log_survival < belief_s < mdp_s
     # a clock is memory enough here: WEST then EAST, deterministically (any T >= 2)

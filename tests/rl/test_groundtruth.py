@@ -105,8 +105,9 @@ def test_the_files_read_back_with_numpy_and_json_alone(written, small_grid):
 def test_the_exported_policies_and_values_are_the_planners(written, small_grid):
     data = read_ground_truth(written)
     arrays, header = data["arrays"], data["header"]
-    vi, dp = value_iteration(small_grid, 9), survival_dp(small_grid, 9)
-    vd = value_iteration(small_grid, discount=0.9)
+    mdp = small_grid.fully_observed()  # the reference is the fully observed optimum
+    vi, dp = value_iteration(mdp, 9), survival_dp(mdp, 9)
+    vd = value_iteration(mdp, discount=0.9)
     assert np.array_equal(arrays["vi_finite_policy"], vi.policy.table)
     assert np.array_equal(arrays["survival_dp_policy"], dp.policy.table)
     # The discounted policy comes from modified policy iteration, not from value_iteration:

@@ -40,7 +40,7 @@ def test_the_greedy_reference_is_evaluate_of_its_policy(make):
     assert_allclose(ref.survival_curve, ev.survival_curve, rtol=1e-13, atol=0)
     assert ref.expected_log_reward == pytest.approx(ev.expected_log_reward, rel=1e-13)
     assert ref.median_lifetime == ev.median_lifetime
-    vi = value_iteration(model, discount=gamma, tol=1e-10)
+    vi = value_iteration(model.fully_observed(), discount=gamma, tol=1e-10)
     assert gt.max_discounted_error_bound <= 1e-10
     finite = np.isfinite(vi.state_values)
     gap = np.max(np.abs(gt.discounted_state_values[finite] - vi.state_values[finite]), initial=0.0)

@@ -261,8 +261,8 @@ def test_experiment_random_baseline_and_optimum_are_exact(small_grid, experiment
     ev = evaluate(small_grid, uniform_policy(small_grid), 40)
     assert experiment.random.exact.median_lifetime == ev.median_lifetime
     assert_allclose(experiment.random.exact.log_survival, ev.log_survival, rtol=1e-12)
-    assert_allclose(experiment.optimum.log_survival, survival_dp(small_grid, 40).log_survival,
-                    rtol=1e-12)
+    assert_allclose(experiment.optimum.log_survival,
+                    survival_dp(small_grid.fully_observed(), 40).log_survival, rtol=1e-12)
     # The frozen agents are memoryless observation policies: never above the Markov optimum.
     for c in experiment.checkpoints:
         assert c.exact.regret_log_survival >= -1e-9

@@ -458,8 +458,10 @@ def _grid_policies(model, horizon):
     return {
         "deterministic state": (random_policy(3, model, deterministic=True), horizon),
         "greedy Q": (q_table_policy(model, q), horizon),
-        "value iteration (time-varying)": (value_iteration(model, horizon).policy, horizon),
-        "survival DP (time-varying)": (survival_dp(model, horizon).policy, horizon),
+        "value iteration (time-varying)": (value_iteration(model.fully_observed(), horizon).policy,
+                                           horizon),
+        "survival DP (time-varying)": (survival_dp(model.fully_observed(), horizon).policy,
+                                       horizon),
         "eat-heavy deterministic": (
             observation_policy(model, np.eye(model.n_actions)[np.where(
                 np.arange(model.n_observations) % 2 == 0, 4, 0)]), horizon),

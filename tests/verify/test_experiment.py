@@ -115,7 +115,8 @@ def test_the_dp_tail_is_the_shorter_horizons_dp_bitwise(small_grid):
     from survival_em.core.errors import PolicyError
     from survival_em.mdp.planning import survival_dp
 
-    long, short = survival_dp(small_grid, 50).policy, survival_dp(small_grid, ex.X_HORIZON).policy
+    mdp = small_grid.fully_observed()
+    long, short = survival_dp(mdp, 50).policy, survival_dp(mdp, ex.X_HORIZON).policy
     tail = ex.dp_tail(small_grid, long, ex.X_HORIZON)
     assert tail.table.dtype == short.table.dtype
     np.testing.assert_array_equal(tail.table, short.table)

@@ -84,6 +84,7 @@ def test_storm_direct_log_survival_equals_survival_dp(model, horizon):
 
 @given(model=models(max_states=4, max_actions=3, extreme_survival=False), horizon=horizons(5))
 def test_storm_survival_equals_survival_dp_on_drawn_models(model, horizon):
+    model = model.fully_observed()  # Storm checks the MDP: the hidden state is seen
     dp = survival_dp(model, horizon)
     storm = storm_max_survival(model, horizon, method="direct")
     assert_allclose(storm.log_survival, dp.log_survival, rtol=0, atol=ATOL)
@@ -204,7 +205,7 @@ def test_to_drn_with_path_writes_the_returned_text(model, tmp_path):
 def test_storm_agrees_with_survival_dp_and_value_iteration_on_small_paper_grid(tmp_path):
     grid = pytest.importorskip("survival_em.worlds.grid")
     model = grid.paper_grid(width=2, height=2, battery_max=10, battery_start=6, optimum=6,
-                            scale=30)
+                            scale=30).fully_observed()  # its beliefs are point masses (Q6)
     horizon = 20
     dp = survival_dp(model, horizon)
     storm = storm_max_survival(model, horizon)

@@ -111,9 +111,9 @@ def test_noise_free_grid_has_no_gap_between_belief_and_mdp():
     model = noisy_grid_pomdp(0.0)
     for horizon in (2, 5):
         assert_allclose(belief_value_iteration(model, horizon).value,
-                        value_iteration(model, horizon).value, atol=1e-12)
+                        value_iteration(model.fully_observed(), horizon).value, atol=1e-12)
         assert_allclose(belief_survival_dp(model, horizon).log_survival,
-                        survival_dp(model, horizon).log_survival, atol=1e-12)
+                        survival_dp(model.fully_observed(), horizon).log_survival, atol=1e-12)
 
 
 def test_more_noise_never_helps_the_belief_optimum():
