@@ -105,7 +105,12 @@ def parse_claims(text) -> tuple[str, ...]:
 
 def model_runs(model: SurvivalModel, horizon: int, iterations: int, seed: int,
                claims=SUPPORTED_CLAIMS) -> ModelRuns:
-    """Planners, evaluations and the EM variants the ``claims`` need, on one model."""
+    """Planners, evaluations and the EM variants the ``claims`` need, on one model.
+
+    The ledger's claims C4–C11 are about the MDP: a model with observations is checked on its
+    hidden-state MDP (:meth:`~survival_em.core.model.SurvivalModel.fully_observed`), on purpose.
+    """
+    model = model.fully_observed()
     vi = value_iteration(model, horizon)
     soft = (run_em(model, horizon, iterations, progress=False)
             if {"C4", "C5", "C7", "C8", "C11"} & set(claims) else None)

@@ -382,7 +382,9 @@ def _grid_rows(config: dict, params: dict) -> list[dict]:
     try:
         model = paper_grid(**params)
         uniform = evaluate(model, uniform_policy(model), horizon)
-        vi, dp = value_iteration(model, horizon), survival_dp(model, horizon)
+        # the grid's reachable beliefs are point masses (verify row Q6): its MDP optima are its own
+        mdp = model.fully_observed()
+        vi, dp = value_iteration(mdp, horizon), survival_dp(mdp, horizon)
         vi_eval = evaluate(model, vi.policy, horizon)
         at_death_dp = grid_lifetime_stats(model, dp.policy, horizon, max_count=cap).battery_at_death_mean
         at_death_vi = grid_lifetime_stats(model, vi.policy, horizon, max_count=cap).battery_at_death_mean
