@@ -2,15 +2,52 @@
 
 Every result type keeps its fields and numbers; only its ``__repr__`` (and so ``str``) is the
 table built here. The arrays are summarised (shape and range), never printed in full.
+:func:`terminal_width` and :func:`fit` keep the command lines' output within the terminal.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import sys
 
 import numpy as np
 
-__all__ = ["cell", "table", "fields_table"]
+__all__ = ["cell", "table", "fields_table", "terminal_width", "fit", "DEFAULT_WIDTH", "MIN_WIDTH"]
+
+#: Columns of output that goes to a file or a pipe (a log, CI, a test) unless ``COLUMNS`` says.
+DEFAULT_WIDTH = 100
+#: The narrowest width used: below it a table's statement column would say nothing.
+MIN_WIDTH = 60
+
+
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed file
+        return False
+
+
+def terminal_width(stream=None) -> int:
+    """Columns available to the text written on ``stream`` (stdout by default).
+
+    ``COLUMNS`` when it is a positive integer (the shell's variable, also a way to ask for a
+    width in a log); else the terminal's width (:func:`shutil.get_terminal_size`) when
+    ``stream`` is a terminal; else :data:`DEFAULT_WIDTH`. Never below :data:`MIN_WIDTH`.
+    """
+    stream = sys.stdout if stream is None else stream
+    columns = os.environ.get("COLUMNS", "").strip()
+    if columns.isdigit() and int(columns) > 0:
+        return max(MIN_WIDTH, int(columns))
+    if _isatty(stream):
+        return max(MIN_WIDTH, shutil.get_terminal_size((DEFAULT_WIDTH, 24)).columns)
+    return DEFAULT_WIDTH
+
+
+def fit(text: str, width: int) -> str:
+    """``text`` cut to ``width`` characters, ending in … when cut (one line of a log)."""
+    return text if len(text) <= width else text[:max(0, width - 1)] + "…"
 
 
 def _number(x: float) -> str:

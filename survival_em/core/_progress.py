@@ -1,9 +1,15 @@
-"""Progress of long runs: a tqdm bar on a terminal, a plain line every ``interval`` s otherwise.
+"""Progress of long runs: live on a terminal, a plain line every ``interval`` s otherwise.
 
-``progress=None`` (the default everywhere): a bar when stderr is a terminal, else lines on
-stderr at least every :data:`INTERVAL` seconds while the run lasts (a log file or a CI job sees
-that the run is alive, and where it is); ``True`` forces the bar or the lines, ``False`` is
-silent. A run shorter than the interval prints nothing when not on a terminal.
+``progress=None`` (the default everywhere): on a terminal (stderr), a tqdm bar when the run
+has a ``total``, and a status line ``desc (t s)`` rewritten in place every second when it has
+none (a stage of unknown length); elsewhere, lines on stderr at least every :data:`INTERVAL`
+seconds while the run lasts (a log file or a CI job sees that the run is alive, and where it
+is), never wider than :func:`survival_em.core._display.terminal_width`. ``True`` forces the
+live display or the lines, ``False`` is silent. A run shorter than the interval prints
+nothing when not on a terminal.
+
+The line of a counted run reads ``desc: n/total unit (p %), t s, postfix``; of a run without
+a total ``desc (t s)``, or ``desc: n unit, t s`` once something was counted.
 """
 
 from __future__ import annotations
@@ -12,10 +18,14 @@ import sys
 import threading
 import time
 
-__all__ = ["progress", "INTERVAL"]
+from survival_em.core._display import _isatty, fit, terminal_width
+
+__all__ = ["progress", "INTERVAL", "REFRESH"]
 
 #: Seconds between two progress lines when stderr is not a terminal.
 INTERVAL = 10.0
+#: Seconds between two redraws of a terminal's status line (its clock).
+REFRESH = 1.0
 
 
 class _Silent:
@@ -38,8 +48,15 @@ class _Silent:
         self.close()
 
 
+def _count(n: int, total: int | None, unit: str) -> str:
+    """``n/total unit (p %)``, ``n unit``, or "" when nothing has a count."""
+    if total is not None:
+        return (f"{n}/{total} {unit}".rstrip() + (f" ({100 * n / total:.0f} %)" if total else ""))
+    return f"{n} {unit}".rstrip() if n else ""
+
+
 class _Lines(_Silent):
-    """A line ``desc: n/total unit (p %), t s, postfix`` every ``interval`` s, from a thread."""
+    """A line every ``interval`` s, from a thread (module docstring for its form)."""
 
     def __init__(self, total, desc: str, unit: str, interval: float, stream):
         self.total, self.desc, self.unit = total, desc, unit
@@ -52,11 +69,11 @@ class _Lines(_Silent):
 
     def _line(self) -> str:
         with self._lock:
-            count = (f"{self.n}/{self.total} {self.unit}"
-                     + (f" ({100 * self.n / self.total:.0f} %)" if self.total else "")
-                     if self.total is not None else f"{self.n} {self.unit}")
+            count = _count(self.n, self.total, self.unit)
+            seconds = f"{time.perf_counter() - self.start:.0f} s"
+            head = f"{self.desc}: {count}, {seconds}" if count else f"{self.desc} ({seconds})"
             tail = f", {self.postfix}" if self.postfix else ""
-            return f"{self.desc}: {count}, {time.perf_counter() - self.start:.0f} s{tail}"
+            return fit(head + tail, terminal_width(self.stream))
 
     def _tick(self, interval: float) -> None:
         while not self._stop.wait(interval):
@@ -78,21 +95,60 @@ class _Lines(_Silent):
         self._stop.set()
 
 
+class _Status(_Silent):
+    """On a terminal, a run without a total: ``desc (t s)`` redrawn every :data:`REFRESH` s.
+
+    A tqdm instance without a bar, so that bars opened meanwhile (EM's) stack below it rather
+    than overwrite it; the description is cut to the terminal's width.
+    """
+
+    def __init__(self, tqdm, desc: str, unit: str, stream):
+        self.stream = stream
+        self._bar = tqdm(total=None, desc=self._fit(desc), unit=unit, leave=False, file=stream,
+                         bar_format="{desc} ({elapsed_s:.0f} s){postfix}")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._tick, daemon=True)
+        self._thread.start()
+
+    def _fit(self, desc: str) -> str:
+        return fit(desc, terminal_width(self.stream) - 12)  # room for " (9999 s)"
+
+    def _tick(self) -> None:
+        while not self._stop.wait(REFRESH):
+            self._bar.refresh()
+
+    def update(self, n: int = 1) -> None:
+        self._bar.update(n)
+
+    def set_postfix(self, refresh: bool = True, **kwargs) -> None:
+        self._bar.set_postfix(refresh=refresh, **kwargs)
+
+    def set_description(self, desc: str) -> None:
+        self._bar.set_description_str(self._fit(desc))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._bar.close()
+
+
 def progress(total: int | None = None, desc: str = "", unit: str = "it",
              enabled: bool | None = None, *, interval: float = INTERVAL, stream=None):
     """A progress reporter with ``update``, ``set_postfix``, ``set_description``, ``close``.
 
-    ``enabled``: None (default) a tqdm bar on a terminal, else lines every ``interval`` s on
-    ``stream`` (stderr); True the same even when tqdm is missing (lines); False silent.
+    ``enabled``: None (default) live on a terminal (a tqdm bar with a ``total``, a status
+    line without), else lines every ``interval`` s on ``stream`` (stderr); True the same even
+    when tqdm is missing (lines); False silent.
     """
     stream = sys.stderr if stream is None else stream
     if enabled is False:
         return _Silent()
-    if stream.isatty():
+    if _isatty(stream):
         try:
             from tqdm.auto import tqdm
         except ImportError:  # pragma: no cover - tqdm is a dependency
             pass
         else:
-            return tqdm(total=total, desc=desc, unit=unit, leave=False, file=stream)
+            if total is None:
+                return _Status(tqdm, desc, unit, stream)
+            return tqdm(total=total, desc=desc, unit=unit, leave=False, file=stream, dynamic_ncols=True)
     return _Lines(total, desc, unit, interval, stream)

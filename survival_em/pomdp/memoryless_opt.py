@@ -28,8 +28,16 @@ Methods
     (two plain EM steps), so f never decreases. Three or four evaluations per iteration.
 ``"mirror"``
     Mirror ascent (exponentiated gradient) with the natural-gradient row scaling 1/ρ(o):
-    log π'(a|o) = log π(a|o) + η (g(o,a)/ρ(o) − 1), renormalised per row; a step is kept only
-    when f does not fall (then η ← 2η), else η ← η/2 and the step is retried (monotone).
+    log π'(a|o) = log π(a|o) + η (g(o,a)/ρ(o) − 1), renormalised per row; a step is kept
+    when it raises f beyond rounding, or when f stays within rounding of the best value so far
+    and the KKT residual falls (then η ← 2η); else η ← η/2 and the step is retried. A step
+    too short to change log π in floating point is no step: η doubles instead. Near a KKT
+    point the ascent of a good step, about η Σ ρ π (g/ρ − 1)², is far below the rounding of
+    f (a few ulp of log P); comparing the two values there decides by rounding alone, which
+    differs between machines (SIMD sums) and, on a refusal, shrinks η until the step changes
+    nothing — an exact comparison then stalls, a step that moves nothing being "accepted".
+    The KKT residual is a gradient, known to a few ulp of g, so it still decides there.
+    Monotone to rounding: every kept value is within :func:`rounding_band` of the best.
 ``"lbfgs"``
     scipy's L-BFGS-B on the logits φ (π = softmax φ, no bounds; the gradient
     n(o,a) − π(a|o) ρ(o)), from log π⁰ (π⁰ > 0 required). L-BFGS-B only accepts steps
@@ -63,6 +71,7 @@ __all__ = [
     "OptRecord",
     "MemorylessOptResult",
     "kkt_residual",
+    "rounding_band",
     "optimise_memoryless",
 ]
 
@@ -72,6 +81,8 @@ METHODS = ("em", "squarem", "mirror", "lbfgs")
 DEFAULT_GTOL = 1e-6
 #: A step may lower log P by at most this relative amount and still count as monotone.
 MONOTONE_RTOL = 1e-12
+#: Units of the rounding of log P in :func:`rounding_band` (a bound with a margin, not a fit).
+ROUNDING_ULPS = 16
 
 
 class OptRecord(NamedTuple):
@@ -168,9 +179,28 @@ def _extrapolate(t0: np.ndarray, t1: np.ndarray, t2: np.ndarray, step_max: float
     return _normalise(out), alpha
 
 
-def _accepts(candidate: float, reference: float) -> bool:
-    """The safeguard: keep an extrapolated (or mirror) point only if log P did not fall."""
-    return candidate >= reference
+def rounding_band(value: float, horizon: int) -> float:
+    """How far two computed values of log P(Ā_T | π) may differ by rounding alone.
+
+    ``ROUNDING_ULPS · ε · (|log P| + T)``: each of the sweep's T steps renormalises in log
+    space (an absolute error of a few ε in log P each), and the value itself carries a
+    relative error of a few ε. Capped at ``MONOTONE_RTOL · max(1, |log P|) / 4`` (reached only
+    when T ≳ 10³ max(1, |log P|)), so that a step kept within the band of the best value is
+    still monotone in the sense of :class:`MemorylessOptResult`.
+    """
+    scale = max(1.0, abs(value))
+    return min(ROUNDING_ULPS * float(np.finfo(np.float64).eps) * (abs(value) + horizon),
+               MONOTONE_RTOL * scale / 4)
+
+
+def _accepts(candidate: float, reference: float, band: float = 0.0, closer: bool = False) -> bool:
+    """The safeguard: keep a point only if log P did not fall.
+
+    Beyond rounding: ``candidate ≥ reference + band``; within it (``|candidate − reference| ≤
+    band``, where the comparison says nothing) only when the point is ``closer`` to
+    stationarity (a smaller KKT residual). ``band = 0``: the plain test candidate ≥ reference.
+    """
+    return candidate >= reference + band or (closer and candidate >= reference - band)
 
 
 class _State(NamedTuple):
@@ -231,22 +261,32 @@ def _squarem_step(run: _Run, mstep: float = 4.0):
     return step
 
 
-def _mirror_step(run: _Run, eta0: float = 1.0):
+def _mirror_step(run: _Run, eta0: float = 1.0, eta_max: float = 2.0**64):
     eta = [eta0]
+    best = [-np.inf]  # the best value kept so far: every kept value is within the band of it
 
     def step(state: _State):
-        refused = 0
+        refused, shrunk = 0, False
+        best[0] = max(best[0], state.ev.log_survival)
+        band = rounding_band(best[0], run.horizon)
+        gap = kkt_residual(state.ev)
         seen = state.ev.visits > 0
         direction = np.zeros_like(state.log_pi)
         direction[seen] = state.ev.grad[seen] / state.ev.visits[seen, None] - 1.0
         while True:
             cand = _normalise(state.log_pi + eta[0] * direction)
+            if np.array_equal(cand, state.log_pi):  # η·direction below the resolution of log π
+                if shrunk or eta[0] >= eta_max:  # the shortest step that moves was refused
+                    eta[0] = eta0
+                    return None, refused
+                eta[0] *= 2.0
+                continue
             ok = not np.isnan(cand).any()  # η so large that a row's logits overflowed
             ev_c = run.evaluate(cand) if ok else None
-            if ok and _accepts(ev_c.log_survival, state.ev.log_survival):
+            if ok and _accepts(ev_c.log_survival, best[0], band, kkt_residual(ev_c) < gap):
                 eta[0] *= 2.0
                 return _State(cand, ev_c), refused
-            refused += 1
+            refused, shrunk = refused + 1, True
             eta[0] /= 2.0
             if eta[0] < 1e-12:  # no ascent along the mirror direction at any step tried
                 eta[0] = eta0

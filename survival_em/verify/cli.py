@@ -17,9 +17,12 @@ from pathlib import Path
 
 from survival_em._version import __version__
 from survival_em.core._atomic import write_atomic_file
+from survival_em.core._display import terminal_width
 from survival_em.core._progress import progress
 from survival_em.core.model import SurvivalModel
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
+from survival_em.verify.report import format_table as _format_table
+from survival_em.verify.report import print_explain, print_table, verdict, wrap
 from survival_em.verify.timing import Timings, format_timings
 from survival_em.verify.worker import WorldsRows, default_jobs
 from survival_em.worlds.catalog import (
@@ -70,6 +73,17 @@ def _claim_ids(text: str) -> set[str]:
     return ids
 
 
+def _explain_ids(text: str) -> str | set[str]:
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        return _claim_ids(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"`--explain` {text!r}: expected all or comma-separated ids; known: "
+            f"{', '.join(sorted(KNOWN_IDS))}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m survival_em.verify",
@@ -108,7 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="processes: with N >= 2 the built-in worlds' rows (Q1-Q8) run in a "
                              "worker process beside the model's stages (default: 2 on two or "
                              "more cores, else 1)")
-    parser.add_argument("--quiet", action="store_true", help="print only the verdict line")
+    parser.add_argument("--explain", type=_explain_ids, metavar="ID",
+                        help="after the run, print the full record of row ID (or IDS, comma-"
+                             "separated, or all): its whole statement, what it is about, what it "
+                             "compares (method) and its detail values; printed with --quiet too")
+    parser.add_argument("--quiet", action="store_true",
+                        help="print only the verdict line (and what --explain asks for)")
     parser.add_argument("--timings", action="store_true",
                         help="also print the wall and CPU seconds of each stage and the rows it "
                              "produced (the --json report always has them)")
@@ -169,23 +188,12 @@ def storm_checks(seeds, horizon: int = 5) -> list[CheckResult]:
 
 
 def _verdict(r: CheckResult) -> str:
-    if r.detail and r.detail.get("skipped"):
-        return "skipped"
-    return "finding" if r.finding else ("pass" if r.passed else "FAIL")
+    return verdict(r)
 
 
-def format_table(results: list[CheckResult]) -> str:
-    width = max(len(r.statement) for r in results)
-    about = max([len("about")] + [len(r.about) for r in results])
-    lines = [f"{'id':<4} {'about':<{about}}  {'check':<{width}} {'residual':>10} {'tol':>8}  verdict",
-             "-" * (width + about + 38)]
-    for r in results:
-        verdict = _verdict(r)
-        tol = "-" if r.finding or verdict == "skipped" or math.isinf(r.tolerance) else f"{r.tolerance:.0e}"
-        residual = f"{'-':>10}" if verdict == "skipped" else f"{r.residual:>10.2e}"
-        lines.append(f"{r.id:<4} {r.about:<{about}}  {r.statement:<{width}} {residual} {tol:>8}  "
-                     f"{verdict}")
-    return "\n".join(lines)
+def format_table(results: list[CheckResult], width: int | None = None) -> str:
+    """The verify table as plain text (:func:`survival_em.verify.report.format_table`)."""
+    return _format_table(results, width)
 
 
 def _write_json_atomic(path: Path, payload: dict) -> None:
@@ -368,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.timings and not args.quiet:
         print(format_timings(timings, elapsed))
         print()
+    if args.explain is not None:
+        print_explain(results, args.explain, missing_hint=_missing_hint)
+        print()
     skipped = sum(_verdict(r) == "skipped" for r in results)
     print(f"{len(results) - len(failed) - skipped} passed, {len(failed)} failed, {skipped} skipped "
           f"({sum(r.finding for r in results)} findings) in {elapsed:.1f} s")
@@ -396,27 +407,43 @@ def main(argv: list[str] | None = None) -> int:
     return 2 if output_errors else 0
 
 
+def _missing_hint(rid: str) -> str:
+    """Why a row that --explain asks for may be missing from the run."""
+    if rid in SELF_CHECK_IDS:
+        return " (--self-check adds the tiny-model self-checks)"
+    if rid in WORLD_IDS:
+        return " (--worlds adds the built-in worlds' rows)"
+    return " (not computed for this model, or left out by --claims)"
+
+
 def _print_summary(args, model, main_run_, results, figures) -> None:
+    """The run's headline numbers, then the table, each line wrapped to the terminal's width."""
+    width = terminal_width(sys.stdout)
     base = main_run_.base
-    print(f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
-          f"EM iterations = {args.iterations}")
-    print(f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
-          f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
-          f"median lifetime = {base.uniform.median_lifetime}")
-    print(f"value iteration: max T·J_T = {base.vi.value:.10g}, "
-          f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}")
-    print(f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}")
+    lines = [f"survival-em {__version__}: {model!r}, T = {args.horizon}, "
+             f"EM iterations = {args.iterations}",
+             f"uniform π: log P(Ā_T) = {base.uniform.log_survival:.6g}, "
+             f"T·J_T = {base.uniform.expected_log_reward:.6g}, "
+             f"median lifetime = {base.uniform.median_lifetime}",
+             f"value iteration: max T·J_T = {base.vi.value:.10g}, "
+             f"its log P(Ā_T) = {base.vi_eval.log_survival:.10g}",
+             f"survival DP: max log P(Ā_T) = {base.dp.log_survival:.10g}"]
     for name, res in (("soft-bellman EM", main_run_.soft), ("posterior EM", main_run_.posterior)):
         if res is not None:
             last = res.history[-1]
-            print(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
-                  f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
+            lines.append(f"{name}: −F = {last.neg_free_energy:.10g}, T·J_T = "
+                         f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
     self_check, worlds = _scope(args)
     if not (self_check and worlds):
-        print("rows about the model only" + ("" if self_check else "; --self-check adds the "
-              "tiny-model self-checks") + ("" if worlds else "; --worlds adds the built-in worlds"))
+        adds = ([] if self_check else ["--self-check adds the tiny-model self-checks"]) + (
+            [] if worlds else ["--worlds the built-in worlds" if not self_check
+                               else "--worlds adds the built-in worlds"])
+        lines.append(f"rows about the model only ({', '.join(adds)})")
+    lines.append("--explain ID prints a row's full record (statement, method, detail values)")
+    for line in lines:
+        print(wrap(line, width))
     print()
-    print(format_table(results))
+    print_table(results, sys.stdout, width)
     for path in figures:
         print(f"figure: {path}")
     print()

@@ -179,9 +179,57 @@ def test_a_broken_safeguard_breaks_monotonicity(monkeypatch, method):
     """With the safeguard disabled (every candidate accepted) the recorded log P falls on this
     model: the monotonicity checks above would catch a broken safeguard."""
     model, horizon = _model(*SAFEGUARD_MODEL), 10
-    monkeypatch.setattr(memoryless_opt, "_accepts", lambda candidate, reference: True)
+    monkeypatch.setattr(memoryless_opt, "_accepts", lambda *args, **kwargs: True)
     res = optimise_memoryless(model, horizon, method, gtol=1e-10, max_iter=300)
     assert not res.monotone
+
+
+# -- rounding ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + (["numba"] if HAVE_NUMBA else []))
+@pytest.mark.parametrize("noise_seed", [0, 1, 2])
+def test_mirror_ascent_reaches_the_kkt_tolerance_however_the_sweep_rounds(monkeypatch, noise_seed,
+                                                                          backend):
+    """Near the KKT point a good mirror step raises log P by less than its rounding; the sums of
+    another machine (SIMD, the numpy path) round differently. With a few ulp of seeded noise
+    added to log P and to g, the ascent must still reach 1e-10 (a test of exact comparisons
+    of log P would stall at ≈ 5e-10 on MODELS[0] for most noise seeds), and stay monotone to
+    rounding."""
+    rng = np.random.default_rng(noise_seed)
+    real = memoryless_opt.memoryless_log_survival
+
+    def rounded_elsewhere(model, probs, horizon, backend="auto"):
+        ev = real(model, probs, horizon, backend=backend)
+        value = ev.log_survival + rng.integers(-4, 5) * np.spacing(ev.log_survival)
+        ulps = rng.integers(-4, 5, size=ev.grad.shape) * np.finfo(np.float64).eps
+        return ev._replace(log_survival=value, grad=ev.grad * (1.0 + ulps))
+
+    monkeypatch.setattr(memoryless_opt, "memoryless_log_survival", rounded_elsewhere)
+    model, horizon = _model(*MODELS[0]), 10
+    res = optimise_memoryless(model, horizon, "mirror", gtol=1e-10, max_iter=5000, backend=backend)
+    assert res.converged and res.kkt_residual <= 1e-10 and res.monotone, res.message
+
+
+def test_mirror_ascent_with_gtol_zero_ends_at_rounding_without_steps_that_move_nothing():
+    """gtol = 0: the ascent ends at a residual of rounding size (or exactly 0), well before the
+    iteration limit, and every step it counts changed π (a step below the resolution of log π
+    is not counted as one)."""
+    model, horizon = _model(*MODELS[0]), 10
+    for backend in ["numpy"] + (["numba"] if HAVE_NUMBA else []):
+        res = optimise_memoryless(model, horizon, "mirror", gtol=0.0, max_iter=5000, backend=backend)
+        assert res.kkt_residual <= 1e-13 and res.iterations < 5000, res.message
+        assert res.monotone and len(res.history) == res.iterations + 1
+
+
+def test_rounding_band_stays_within_the_monotonicity_tolerance():
+    """A value kept within the band of the best one never counts as a fall (``monotone``)."""
+    eps = np.finfo(np.float64).eps
+    for value, horizon in [(0.0, 1), (-25.0, 50), (-1e4, 10_000), (-0.01, 100_000)]:
+        band = memoryless_opt.rounding_band(value, horizon)
+        assert 0 < band <= memoryless_opt.MONOTONE_RTOL * max(1.0, abs(value)) / 4
+        assert band == min(memoryless_opt.ROUNDING_ULPS * eps * (abs(value) + horizon),
+                           memoryless_opt.MONOTONE_RTOL * max(1.0, abs(value)) / 4)
 
 
 # -- arguments --------------------------------------------------------------------------------
@@ -223,7 +271,7 @@ def test_mirror_ascent_certifies_a_kkt_point_on_the_paper_grid():
     assert res.converged and res.monotone and res.kkt_residual <= memoryless_opt.DEFAULT_GTOL
     ev = evaluate(model, res.policy, horizon)
     assert_allclose(res.log_survival, ev.log_survival, rtol=1e-12, atol=1e-12)
-    assert res.log_survival <= survival_dp(model, horizon).log_survival + 1e-12
+    assert res.log_survival <= survival_dp(model.fully_observed(), horizon).log_survival + 1e-12
 
 
 def test_a_policy_start_is_used_as_given():
