@@ -435,10 +435,10 @@ def _print_summary(args, model, main_run_, results, figures) -> None:
                          f"{last.expected_log_reward:.10g}, log P(Ā_T) = {last.log_survival:.10g}")
     self_check, worlds = _scope(args)
     if not (self_check and worlds):
-        adds = ([] if self_check else ["--self-check adds the tiny-model self-checks"]) + (
+        adds = ([] if self_check else ["--self-check adds tiny-model self-checks"]) + (
             [] if worlds else ["--worlds the built-in worlds" if not self_check
                                else "--worlds adds the built-in worlds"])
-        lines.append(f"rows about the model only ({', '.join(adds)})")
+        lines.append(f"rows about the model only; {', '.join(adds)}")
     lines.append("--explain ID prints a row's full record (statement, method, detail values)")
     for line in lines:
         print(wrap(line, width))
