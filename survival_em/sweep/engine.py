@@ -109,7 +109,8 @@ def _scheduler_address(scheduler: str | None) -> tuple[str, str] | None:
                          f"({', '.join(SCHEMES)})")
     if scheme in _TCP_SCHEMES:
         host, colon, port = rest.rpartition(":")
-        if not colon or not host.strip("[]") or not port.isdigit() or not 0 < int(port) < 65536:
+        if (not colon or not host.strip("[]") or "/" in host or not port.isdigit()
+                or not 0 < int(port) < 65536):
             raise SweepError(f"`{flag}` is {scheduler!r}: expected {scheme}://HOST:PORT (PORT 1..65535)")
     return address, flag
 

@@ -105,6 +105,10 @@ def test_parse_param(text, expected):
     ("recharge=", r"`--param recharge`\[0\] is ''"),
     ("colour=1", r"^`--param` is 'colour=1': expected KEYWORD=V1,V2,… with KEYWORD one of width, "),
     ("recharge", "`--param` is 'recharge': expected KEYWORD"),
+    ("recharge=3=4", r"^`--param recharge`\[0\] is '3=4': expected an integer$"),  # the first '=' parts
+    ("colour=1", r"^`--param` is 'colour=1': expected KEYWORD=V1,V2,… with KEYWORD one of width, height, "
+                 r"battery_max, battery_start, decay, recharge, battery_bins, optimum, scale, poison_factor, "
+                 r"b_drift \(or poison, drift\)$"),
     ("=3", "`--param` is '=3'"),
 ])
 def test_parse_param_refuses(text, message):
@@ -150,7 +154,8 @@ def test_count_arguments_accept_none_and_1():
 
 
 @pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "127.0.0.1:1", "tls://h:65535", "ws://h:80",
-                                     "wss://h:443", "tcp://[::1]:8786", "inproc://10.0.0.1/1/2", "ucx://h:1"])
+                                     "wss://h:443", "tcp://[::1]:8786", "inproc://10.0.0.1/1/2", "ucx://h:1",
+                                     "tcp://X:8786", "tcp://[X]:1"])
 def test_scheduler_addresses_of_each_scheme_are_accepted(address, monkeypatch):
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     assert _scheduler_address(address) == (address, "--scheduler")
@@ -175,6 +180,8 @@ def test_the_scheduler_comes_from_the_flag_then_the_environment(monkeypatch):
     ("tls://h:65536", "expected tls://HOST:PORT"), ("tcp://h:", "expected tcp://HOST:PORT"),
     ("tcp://h", "expected tcp://HOST:PORT"), ("tcp://[]:1", "expected tcp://HOST:PORT"),
     ("tcp://h:x", "expected tcp://HOST:PORT"), ("h:-1", "expected tcp://HOST:PORT"),
+    ("tcp://a://b:1", r"^`--scheduler` is 'tcp://a://b:1': expected tcp://HOST:PORT"),  # the first '://'
+    ("tcp://a/b:1", "expected tcp://HOST:PORT"),
     ("udp://h:1", r"^`--scheduler` is 'udp://h:1': the scheme 'udp' is not one of Dask's "
                   r"\(tcp, tls, ws, wss, inproc, ucx\)$"),
 ])
@@ -263,3 +270,39 @@ def test_the_command_line_hands_every_option_to_the_sweep(tmp_path, monkeypatch)
     assert (seen["progress"], seen["plot"], seen["resume"], seen["batch"]) == (None, True, False, None)
     cli.main(["claims", "--models", "random:0-1:3,2", "--horizon", "3", "--out", "o"])
     assert seen["spec"].config == claims_sweep("random:0-1:3,2", 3, 6, "C9,C11").config
+
+
+def test_warnings_other_than_the_sweeps_keep_their_filters(tmp_path, capsys, monkeypatch):
+    """A SweepWarning is shown each time, on one line; another warning as Python's filters say
+    (the default: once per place)."""
+    import warnings
+
+    from survival_em.sweep.engine import SweepWarning
+
+    def warn(*args, **kwargs):
+        for _ in range(2):
+            warnings.warn("an old option", DeprecationWarning, stacklevel=1)
+            warnings.warn("a torn line", SweepWarning, stacklevel=1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "run_sweep", warn)
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        assert cli.main([*SMALL, "--out", str(tmp_path / "o")]) == 130
+    err = capsys.readouterr().err.splitlines()
+    assert err.count("warning: a torn line") == 2
+    assert err.count("warning: an old option") == 1
+
+
+def test_a_finished_sweep_is_reported_and_exits_0(tmp_path, capsys, monkeypatch):
+    from survival_em.sweep.engine import SweepResult
+
+    summary = {"groups": {"C9": {"frequency": {"pass": {"k": 3, "n": 4, "p": 0.75, "ci95": [0.19, 0.99]}},
+                                 "values": {"value": {"n": 0}}}}}
+    result = SweepResult(tmp_path, [], 3, 1, 4, 2.0, 2, summary)
+    monkeypatch.setattr(cli, "run_sweep", lambda *args, **kwargs: result)
+    assert cli.main([*SMALL, "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out == (
+        "3 tasks computed, 1 found done, of 4, in 2.0 s on 2 worker(s): 1.5 tasks/s\n"
+        "C9: pass 3/4 = 0.75 [0.19, 0.99]\n"
+        f"outputs in {tmp_path}\n")
