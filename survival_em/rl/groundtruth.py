@@ -133,6 +133,11 @@ def _summary(header: dict, path: Path) -> str:
                      f"{v['discounted_value']:>14.6f} {median:>7}")
         if entry.get("method"):
             lines.append(f"  ({entry['method']})")
+    grid = header["model"].get("metadata", {}).get("builder") == "paper_grid"  # Q6: point masses
+    if not header["model"].get("fully_observed", True) and not grid:
+        lines.append("note: a POMDP: vi_*, survival_dp are the fully observed (hidden-state) "
+                     "optima, upper bounds\n      on an agent that sees observations only "
+                     "(best_memoryless: --memoryless-em)")
     return "\n".join(lines)
 
 
