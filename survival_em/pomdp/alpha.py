@@ -17,10 +17,11 @@ prune(… prune(prune(Γ_{a,1}) ⊕ prune(Γ_{a,2})) ⊕ …), with the pruning 
 :mod:`survival_em.pomdp._prune` (pointwise dominance, witness points, Lark's filter with
 HiGHS LPs). Three exact reductions keep the vectors short and few (Q9 §3, §5, §6):
 
-* **Lumping.** States with the same transition rows and survival (for every action) have
-  the same entry in every vector; they are planned as one state. A Cassandra ``.POMDP`` file
-  read by :mod:`survival_em.formats.cassandra` has one model state per (file state, last
-  observation): its pairs lump back to the file's states (hallway: 896 → 60).
+* **Lumping** (:mod:`survival_em.pomdp._planning_form`). States with the same transition
+  rows and survival (for every action) have the same entry in every vector; they are planned
+  as one state. A Cassandra ``.POMDP`` file read by :mod:`survival_em.formats.cassandra` has
+  one model state per (file state, last observation): its pairs lump back to the file's
+  states (hallway: 896 model states → 57 planning states).
 * **Faces.** After observing o the belief lives on F_o = the states that can emit o; Γ_t is
   kept per face (pruned on it, vectors of length |F_o|).
 * **Scaling.** A survival vector's entries shrink like P(Ā) (they underflow past ~745
@@ -42,6 +43,7 @@ import scipy.sparse as sp
 
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.inference import _check_horizon
+from survival_em.pomdp._planning_form import PlanningForm, face_blocks, planning_form
 from survival_em.pomdp._prune import LP_BACKENDS, PRUNE_TOL, prune, values_at
 from survival_em.pomdp.belief_space import BeliefSpaceTooLarge, _segment_logsumexp, belief_space
 
@@ -62,31 +64,6 @@ _POINTS_KEPT = 256
 
 class AlphaVectorsTooLarge(ValueError):
     """A vector set exceeds ``max_vectors``."""
-
-
-class PlanningForm(NamedTuple):
-    """The model as the planner reads it (module docstring; Q9 §5–§6).
-
-    n_states: the planning states (lumped classes of model states).
-    state_of: ``(S,)`` the planning state of each model state.
-    blocks: ``blocks[a][o]`` the CSR ``(n, n)`` matrix G_{a,o}[u, u'] =
-        Σ_{x' ∈ u'} P(x'|x_u, a) P(o|x') (x_u any member of u).
-    reward: ``(n, A)`` log p; survival: ``(n, A)`` p.
-    faces: per face, the planning states it spans (ascending); face_of: ``(O,)`` the face of
-        each observation (−1: o is never emitted after a step).
-    """
-
-    n_states: int
-    state_of: np.ndarray
-    blocks: tuple
-    reward: np.ndarray
-    survival: np.ndarray
-    faces: tuple
-    face_of: np.ndarray
-
-    @property
-    def n_actions(self) -> int:
-        return self.reward.shape[1]
 
 
 class AlphaLayer(NamedTuple):
@@ -146,90 +123,7 @@ class AlphaPlan(NamedTuple):
                 f"vectors per depth {list(self.n_vectors)[:6]}…)")
 
 
-# -- the planning form ---------------------------------------------------------------------
-
-
-def _classes(model: SurvivalModel) -> np.ndarray:
-    """Class of each state: equal transition rows (all actions) and equal survival (Q9 §5)."""
-    p, n_a = model.transition_matrix, model.n_actions
-    surv = np.asarray(model.survival, dtype=np.float64).reshape(model.n_states, -1)
-    table: dict[bytes, int] = {}
-    out = np.empty(model.n_states, dtype=np.int64)
-    for x in range(model.n_states):
-        lo, hi = p.indptr[x * n_a], p.indptr[(x + 1) * n_a]
-        key = (np.diff(p.indptr[x * n_a:(x + 1) * n_a + 1]).tobytes() + p.indices[lo:hi].tobytes()
-               + p.data[lo:hi].tobytes() + surv[x].tobytes())
-        out[x] = table.setdefault(key, len(table))
-    return out
-
-
-def planning_form(model: SurvivalModel, form: str = "lumped") -> PlanningForm:
-    """The :class:`PlanningForm` of ``model``: ``form="lumped"`` (Q9 §5) or ``"model"`` (its own states)."""
-    if form not in ("lumped", "model"):
-        raise ValueError(f"`form` is {form!r}: expected 'lumped' or 'model'")
-    n_s, n_a = model.n_states, model.n_actions
-    obs = sp.identity(n_s, format="csr") if model.observations is None else model.observations
-    n_o = obs.shape[1]
-    state_of = _classes(model) if form == "lumped" else np.arange(n_s, dtype=np.int64)
-    n = int(state_of.max()) + 1
-    rep = np.zeros(n, dtype=np.int64)
-    rep[state_of[::-1]] = np.arange(n_s)[::-1]  # the first member of each class
-    p = model.transition_matrix
-    o_rows = np.repeat(np.arange(n_s), np.diff(obs.indptr))
-    obs_coo = (o_rows, obs.indices.astype(np.int64), obs.data)
-    blocks = []
-    for a in range(n_a):
-        rows = sp.csr_array(p[rep * n_a + a])  # (n, S): P(x'|x_u, a)
-        r_u = np.repeat(np.arange(n), np.diff(rows.indptr))
-        # (u, x') × (x', o) → (u, o, class(x'))
-        pos = obs.indptr[rows.indices].astype(np.int64)
-        cnt = np.diff(obs.indptr)[rows.indices]
-        e = np.repeat(np.arange(rows.indices.size), cnt)
-        k = pos[e] + (np.arange(e.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-        u, col, o = r_u[e], state_of[rows.indices[e]], obs_coo[1][k]
-        val = rows.data[e] * obs_coo[2][k]
-        per_o = []
-        for oo in range(n_o):
-            m = o == oo
-            g = sp.csr_array((val[m], (u[m], col[m])), shape=(n, n))
-            g.sum_duplicates()
-            per_o.append(g)
-        blocks.append(tuple(per_o))
-    support = np.zeros((n_o, n), dtype=bool)
-    for per_o in blocks:
-        for oo, g in enumerate(per_o):
-            support[oo, g.indices] = True
-    faces, face_of, seen = [], np.full(n_o, -1, dtype=np.int64), {}
-    for oo in range(n_o):
-        if support[oo].any():
-            key = support[oo].tobytes()
-            if key not in seen:
-                seen[key] = len(faces)
-                faces.append(np.flatnonzero(support[oo]))
-            face_of[oo] = seen[key]
-    return PlanningForm(n, state_of, tuple(blocks), np.asarray(model.reward)[rep],
-                        np.asarray(model.survival, dtype=np.float64).reshape(n_s, -1)[rep]
-                        * np.ones((1, n_a)), tuple(faces), face_of)
-
-
 # -- one backup ----------------------------------------------------------------------------
-
-
-def _face_blocks(form: PlanningForm) -> list:
-    """``out[f][a]``: the (face of o, dense G_{a,o}[F_f, F_o]) of the o that face f can emit under a."""
-    out = []
-    for face in form.faces:
-        per_a = []
-        for per_o in form.blocks:
-            mats = []
-            for o, g in enumerate(per_o):
-                fo = int(form.face_of[o])
-                m = g[face][:, form.faces[fo]].toarray() if fo >= 0 else None
-                if m is not None and m.any():
-                    mats.append((fo, m))
-            per_a.append(mats)
-        out.append(per_a)
-    return out
 
 
 def _ext_project(vectors: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -385,9 +279,12 @@ def _frontier(form: PlanningForm, layer, first: AlphaLayer | None, objective: Ob
         R(b,a) + Σ_{o'} max_{g} (b G_{a,o'})·g     or     log Σ_{o'} max_{g} (b̃ ∘ p_a) G_{a,o'} e^{c} ĝ,
 
     (the step values alone when the tree reaches T − 1)."""
-    if first is None:
-        return layer.step
     beliefs = _planning_beliefs(form, layer)
+    if first is None and objective == "expected_log_reward":
+        return layer.step
+    if first is None:  # log σ(b̃,a) = log Σ_s b̃(s) p(s,a), exact where p = 0
+        with np.errstate(divide="ignore"):
+            return np.log(beliefs @ form.survival)
     out = np.empty((layer.n_nodes, form.n_actions))
     for a in range(form.n_actions):
         if objective == "expected_log_reward":
@@ -451,6 +348,14 @@ def _tree_dp(space, frontier: np.ndarray, objective: Objective):
 def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_nodes: int):
     """The belief tree of depths 0 … k − 1: k = ``tree_depth``, or for "auto" the largest k ≤ T
     whose tree has at most ``max_nodes`` nodes (a bisection over k)."""
+    if process == "survival" and np.any(model.survival == 0):
+        # belief_space's survival process forms −inf − (−inf) where p = 0 (NaN steps and edges):
+        # only its roots are used, whose beliefs do not involve p (the steps are recomputed)
+        if tree_depth not in ("auto", 1):
+            raise ValueError(f"`tree_depth` is {tree_depth!r}: the survival objective plans only the "
+                             "roots on the belief tree (tree_depth=1) when some survival is 0")
+        with np.errstate(invalid="ignore"):
+            return belief_space(model, 1, process=process)
     if tree_depth != "auto":
         if isinstance(tree_depth, bool) or not isinstance(tree_depth, int | np.integer) or not (
                 1 <= tree_depth <= horizon):
@@ -481,7 +386,7 @@ def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, t
     pool = _Pool([np.zeros((0, face.size)) for face in pf.faces], [0], float(tol), lp)
     layers = []
     if k < horizon:
-        mats = _face_blocks(pf)
+        mats = face_blocks(pf)
         layers.append(_last_layer(pf, objective, pool))
         for t in range(horizon - 2, k - 1, -1):
             parts = [_face_backup(pf, mats[f], f, layers[-1], objective, pool) for f in range(len(pf.faces))]
@@ -495,7 +400,21 @@ def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, t
     return AlphaPlan(value, objective, pf, tuple(layers[::-1]), space, node_values, policy, pool.lps[0])
 
 
-_PARAMETERS = """
+def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lumped",
+                          tree_depth="auto", tree_nodes: int = TREE_NODES, tol: float = PRUNE_TOL,
+                          lp: str = "auto", max_vectors: int = MAX_VECTORS) -> AlphaPlan:
+    """max over history-dependent policies of T·J_T by alpha vectors (incremental pruning).
+
+    The value iteration of :func:`~survival_em.pomdp.belief_planning.belief_value_iteration`
+    on the whole belief simplex at once (module docstring; derivation in
+    proofs/Q9_alpha_vectors.md):
+
+        Γ_{T−1} = {r(·,a)},   Γ_t = prune ∪_a [ r(·,a) + ⊕_{o'} G_{a,o'} Γ_{t+1} ],
+
+    for t ≥ k, then the belief-tree recursion on depths k − 1 … 0 with V_{k−1}(b) = the backup
+    of Γ_k at b, and value = Σ_{o₀} P(o₀) V₀(b₀(o₀)). Exact in the extended reals (r = −inf
+    where survival is 0).
+
     Parameters
     ----------
     model : SurvivalModel
@@ -520,23 +439,6 @@ _PARAMETERS = """
     Returns
     -------
     AlphaPlan
-"""
-
-
-def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lumped",
-                          tree_depth="auto", tree_nodes: int = TREE_NODES, tol: float = PRUNE_TOL,
-                          lp: str = "auto", max_vectors: int = MAX_VECTORS) -> AlphaPlan:
-    """max over history-dependent policies of T·J_T by alpha vectors (incremental pruning).
-
-    The value iteration of :func:`~survival_em.pomdp.belief_planning.belief_value_iteration`
-    on the whole belief simplex at once (module docstring; derivation in
-    proofs/Q9_alpha_vectors.md):
-
-        Γ_{T−1} = {r(·,a)},   Γ_t = prune ∪_a [ r(·,a) + ⊕_{o'} G_{a,o'} Γ_{t+1} ],
-
-    for t ≥ k, then the belief-tree recursion on depths k − 1 … 0 with V_{k−1}(b) = the backup
-    of Γ_k at b, and value = Σ_{o₀} P(o₀) V₀(b₀(o₀)). Exact in the extended reals (r = −inf
-    where survival is 0).
     """
     return _plan(model, horizon, "expected_log_reward", form, tree_depth, tree_nodes, tol, lp, max_vectors)
 
@@ -551,10 +453,8 @@ def alpha_survival_dp(model: SurvivalModel, horizon: int, *, form: str = "lumped
     each Γ_t stored as e^{c(s)} α̂(s) (module docstring), then the survival DP of
     :func:`~survival_em.pomdp.belief_planning.belief_survival_dp` on the tree's depths
     k − 1 … 0 in log space, log W_{k−1}(b̃) = log of the backup of Γ_k at b̃. Sure death
-    (p = 0) is exact: the entry is 0 and the value −inf when every policy dies surely.
+    (p = 0) is exact: the entry is 0 and the value −inf when every policy dies surely. The
+    parameters and the result are those of :func:`alpha_value_iteration`.
     """
     return _plan(model, horizon, "log_survival", form, tree_depth, tree_nodes, tol, lp, max_vectors)
 
-
-alpha_value_iteration.__doc__ += _PARAMETERS
-alpha_survival_dp.__doc__ += _PARAMETERS

@@ -20,11 +20,13 @@ from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.em import EMRecord
 from survival_em.mdp.inference import _check_horizon
+from survival_em.pomdp.alpha import TREE_NODES, AlphaPlan, alpha_survival_dp, alpha_value_iteration
 from survival_em.pomdp.belief_space import (
     MAX_NODES,
     MERGE_RTOL,
     BeliefLayer,
     BeliefSpace,
+    BeliefSpaceTooLarge,
     Process,
     _channel,
     _expand,
@@ -127,6 +129,34 @@ def _space_for(model: SurvivalModel, horizon: int, space: BeliefSpace | None, pr
     return space
 
 
+#: The values of ``method`` of the two planners.
+METHODS = ("enumerate", "alpha", "auto")
+
+
+def _chosen_space(model: SurvivalModel, horizon: int, space: BeliefSpace | None, process: Process,
+                  rtol: float, max_nodes: int, method: str) -> BeliefSpace | None:
+    """The enumerated space, or None where the alpha vectors plan instead.
+
+    "auto" enumerates unless the tree exceeds its limits (:class:`BeliefSpaceTooLarge`), or
+    the objective is log P(Ā_T) on a model with survival 0 (the survival-conditioned
+    enumeration is not defined there: it forms −inf − (−inf)), and then plans by alpha vectors.
+    """
+    if method not in METHODS:
+        raise ValueError(f"`method` is {method!r}: expected one of {METHODS}")
+    if method == "alpha" and space is not None:
+        raise ValueError("`space` is given with method='alpha': the alpha vectors plan on the whole "
+                         "simplex (pass method='enumerate' to reuse a belief space)")
+    if method == "alpha" or (method == "auto" and space is None and process == "survival"
+                             and np.any(model.survival == 0)):
+        return None
+    if method == "auto" and space is None:
+        try:
+            return belief_space(model, horizon, process=process, rtol=rtol, max_nodes=max_nodes)
+        except BeliefSpaceTooLarge:
+            return None
+    return _space_for(model, horizon, space, process, rtol, max_nodes)
+
+
 # -- planning --------------------------------------------------------------------------
 
 
@@ -137,14 +167,21 @@ class BeliefValueIteration(NamedTuple):
     node_values: V_t on the nodes of depth t, t = 0 … T − 1.
     policy: the greedy action of every node, per depth ``(N_t,)`` (lowest index on ties).
     space: the no-death :class:`BeliefSpace`.
+    alpha_vectors: the :class:`~survival_em.pomdp.alpha.AlphaPlan` when the alpha vectors
+        planned (``method="alpha"``, or "auto" past the tree's limits); then ``node_values``,
+        ``policy`` and ``space`` are None (the tree of all T depths was not built; the plan
+        holds the tree of its top depths and the vectors of the rest). None otherwise.
     """
 
     value: float
-    node_values: tuple
-    policy: tuple
-    space: BeliefSpace
+    node_values: tuple | None
+    policy: tuple | None
+    space: BeliefSpace | None
+    alpha_vectors: AlphaPlan | None = None
 
     def __repr__(self) -> str:
+        if self.node_values is None:
+            return f"BeliefValueIteration(value={self.value:.10g}, by {self.alpha_vectors!r})"
         return (f"BeliefValueIteration(value={self.value:.10g}, T = {len(self.node_values)}, "
                 f"nodes per depth {[len(v) for v in self.node_values][:6]}…)")
 
@@ -157,12 +194,14 @@ class BeliefSurvivalDP(NamedTuple):
     node_log_survival: log W_t on the nodes of depth t.
     policy: the maximising action of every node, per depth (lowest index on ties).
     space: the survival :class:`BeliefSpace`.
+    alpha_vectors: as in :class:`BeliefValueIteration` (then the three fields above are None).
     """
 
     log_survival: float
-    node_log_survival: tuple
-    policy: tuple
-    space: BeliefSpace
+    node_log_survival: tuple | None
+    policy: tuple | None
+    space: BeliefSpace | None
+    alpha_vectors: AlphaPlan | None = None
 
     @property
     def survival_probability(self) -> float:
@@ -170,13 +209,16 @@ class BeliefSurvivalDP(NamedTuple):
         return float(np.exp(self.log_survival))
 
     def __repr__(self) -> str:
+        if self.node_log_survival is None:
+            return f"BeliefSurvivalDP(log_survival={self.log_survival:.10g}, by {self.alpha_vectors!r})"
         return (f"BeliefSurvivalDP(log_survival={self.log_survival:.10g}, T = "
                 f"{len(self.node_log_survival)}, nodes per depth "
                 f"{[len(v) for v in self.node_log_survival][:6]}…)")
 
 
 def belief_value_iteration(model: SurvivalModel, horizon: int, *, space: BeliefSpace | None = None,
-                           rtol: float = MERGE_RTOL, max_nodes: int = MAX_NODES) -> BeliefValueIteration:
+                           rtol: float = MERGE_RTOL, max_nodes: int = MAX_NODES,
+                           method: str = "enumerate") -> BeliefValueIteration:
     """max over history-dependent policies of T·J_T: value iteration on the belief MDP.
 
         V_{T−1}(b) = max_a R(b,a),
@@ -184,9 +226,17 @@ def belief_value_iteration(model: SurvivalModel, horizon: int, *, space: BeliefS
 
     vectorised over the nodes of each depth. ``space``: a no-death
     :func:`belief_space` of the same horizon to reuse (else it is enumerated).
+
+    ``method``: "enumerate" (default: the belief tree of all T depths, the recursion above),
+    "alpha" (:func:`~survival_em.pomdp.alpha.alpha_value_iteration`: the same optimum by alpha
+    vectors, exact on the whole simplex; proofs/Q9_alpha_vectors.md), or "auto" (enumerate
+    unless the tree exceeds ``max_nodes`` or another of its limits, then alpha vectors).
     """
     horizon = _check_horizon(horizon)
-    space = _space_for(model, horizon, space, "no-death", rtol, max_nodes)
+    space = _chosen_space(model, horizon, space, "no-death", rtol, max_nodes, method)
+    if space is None:
+        plan = alpha_value_iteration(model, horizon, tree_nodes=min(max_nodes, TREE_NODES))
+        return BeliefValueIteration(plan.value, None, None, None, plan)
     n_a = space.n_actions
     values, actions = [None] * horizon, [None] * horizon
     v_next = None
@@ -200,14 +250,23 @@ def belief_value_iteration(model: SurvivalModel, horizon: int, *, space: BeliefS
 
 
 def belief_survival_dp(model: SurvivalModel, horizon: int, *, space: BeliefSpace | None = None,
-                       rtol: float = MERGE_RTOL, max_nodes: int = MAX_NODES) -> BeliefSurvivalDP:
+                       rtol: float = MERGE_RTOL, max_nodes: int = MAX_NODES,
+                       method: str = "enumerate") -> BeliefSurvivalDP:
     """max over history-dependent policies of log P(Ā_T): the survival DP on beliefs, in log space.
 
         log W_{T−1}(b̃) = max_a log σ(b̃,a),
         log W_t(b̃)     = max_a log Σ_{o'} P(A_{t+1}=1, o'|b̃,a) W_{t+1}(b̃'_{a,o'}).
+
+    ``method``: "enumerate" (default), "alpha" (:func:`~survival_em.pomdp.alpha.alpha_survival_dp`)
+    or "auto" (enumerate unless the tree exceeds its limits, or survival is 0 somewhere: the
+    survival-conditioned tree forms −inf − (−inf) there; then alpha vectors), as in
+    :func:`belief_value_iteration`.
     """
     horizon = _check_horizon(horizon)
-    space = _space_for(model, horizon, space, "survival", rtol, max_nodes)
+    space = _chosen_space(model, horizon, space, "survival", rtol, max_nodes, method)
+    if space is None:
+        plan = alpha_survival_dp(model, horizon, tree_nodes=min(max_nodes, TREE_NODES))
+        return BeliefSurvivalDP(plan.value, None, None, None, plan)
     n_a = space.n_actions
     values, actions = [None] * horizon, [None] * horizon
     w_next = None
