@@ -347,7 +347,8 @@ def _tree_dp(space, frontier: np.ndarray, objective: Objective):
 
 def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_nodes: int):
     """The belief tree of depths 0 … k − 1: k = ``tree_depth``, or for "auto" the largest k ≤ T
-    whose tree has at most ``max_nodes`` nodes (a bisection over k)."""
+    whose tree has at most ``max_nodes`` nodes, found by growing k while the next depth,
+    predicted from the last depths' growth, still fits (a failed try costs a whole depth)."""
     if process == "survival" and np.any(model.survival == 0):
         # belief_space's survival process forms −inf − (−inf) where p = 0 (NaN steps and edges):
         # only its roots are used, whose beliefs do not involve p (the steps are recomputed)
@@ -361,15 +362,17 @@ def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_node
                 1 <= tree_depth <= horizon):
             raise ValueError(f"`tree_depth` is {tree_depth!r}: expected 'auto' or 1 .. {horizon}")
         return belief_space(model, int(tree_depth), process=process)
-    best, lo, hi, k = None, 0, horizon + 1, horizon  # depth lo fits, hi does not
-    while True:
+    best = belief_space(model, 1, process=process)
+    while best.horizon < horizon:
+        sizes = best.n_nodes
+        growth = sizes[-1] / sizes[-2] if len(sizes) > 1 else 1.0
+        if best.total_nodes + sizes[-1] * growth > max_nodes:
+            break
         try:
-            best, lo = belief_space(model, k, process=process, max_nodes=max_nodes), k
+            best = belief_space(model, best.horizon + 1, process=process, max_nodes=max_nodes)
         except BeliefSpaceTooLarge:
-            hi = k
-        if hi - lo <= 1:
-            return best if best is not None else belief_space(model, 1, process=process)
-        k = max(1, (lo + hi) // 2)
+            break
+    return best
 
 
 def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, tree_depth,
