@@ -154,19 +154,21 @@ class _HighsLP:
         h.silent()
         for name in ("primal_feasibility_tolerance", "dual_feasibility_tolerance"):
             h.setOptionValue(name, _LP_FEASIBILITY)
+        h.setOptionValue("presolve", "off")  # tiny, warm-started LPs: presolve only costs
         inf = highspy.kHighsInf
         self.inf, self.d, self.h = inf, d, h
         self.rows = np.arange(d, dtype=np.int32)
         empty_i, empty_f = np.zeros(0, dtype=np.int32), np.zeros(0)
         h.addRows(d + 1, np.r_[np.zeros(d), 1.0], np.r_[np.full(d, inf), 1.0], 0, empty_i, empty_i, empty_f)
         h.addCol(1.0, -inf, inf, d, self.rows, np.ones(d))  # μ
-        self.cols = 0
+        self.all_rows = np.arange(d + 1, dtype=np.int32)
+        self.coef = np.ones(d + 1)
         self.off: np.ndarray = np.zeros(0, dtype=np.int32)
 
     def add(self, beta: np.ndarray) -> None:
-        coef = np.r_[np.where(np.isinf(beta), 0.0, beta), 1.0]
-        self.h.addCol(0.0, 0.0, self.inf, self.d + 1, np.arange(self.d + 1, dtype=np.int32), coef)
-        self.cols += 1
+        self.coef[:self.d] = beta
+        self.coef[:self.d][np.isinf(beta)] = 0.0
+        self.h.addCol(0.0, 0.0, self.inf, self.d + 1, self.all_rows, self.coef)
 
     def solve(self, alpha: np.ndarray, off: np.ndarray, dead_rows: np.ndarray):
         """(δ*, b) with the kept vectors ``off`` (indices into W) held at λ = 0 and the rows of
@@ -178,7 +180,7 @@ class _HighsLP:
         if off.size:
             h.changeColsBounds(off.size, (off + 1).astype(np.int32), np.zeros(off.size), np.zeros(off.size))
         self.off = (off + 1).astype(np.int32)
-        lower = np.where(dead_rows, -self.inf, alpha)
+        lower = np.where(dead_rows, -self.inf, alpha) if dead_rows.any() else alpha
         h.changeRowsBounds(self.d, self.rows, lower, np.full(self.d, self.inf))
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
@@ -188,7 +190,7 @@ class _HighsLP:
         total = b.sum()
         if not total > 0:
             return None
-        return float(h.getInfo().objective_function_value), b / total
+        return float(h.getObjectiveValue()), b / total
 
 
 def _linprog_lp(alpha: np.ndarray, competitors: np.ndarray, face: np.ndarray):
@@ -368,27 +370,28 @@ def prune(vectors: np.ndarray, points: np.ndarray | None = None, *, tol: float =
     for j in winners:
         admit(j)
     witness, lps = [], 0
+    any_dead = bool(dead.any())
+    no_rows = np.zeros(0, dtype=np.int64)
     while rest:
         j = rest.pop()
         face = ~dead[j]
-        w_dead = dead[w_list]
-        ok = ~np.any(w_dead & face, axis=1)  # W(α): finite on all of F_α
-        if not ok.any():
+        ok = ~np.any(dead[w_list] & face, axis=1) if any_dead else None  # W(α): finite on F_α
+        if any_dead and not ok.any():
             result = (np.inf, np.where(face, 1.0 / face.sum(), 0.0))
         else:
             lps += 1
             result = None
             if solver is not None:
-                result = solver.solve(xs[j], np.flatnonzero(~ok), dead[j])
+                result = solver.solve(xs[j], np.flatnonzero(~ok) if any_dead else no_rows, dead[j])
             if result is None:
-                result = _linprog_lp(xs[j], xs[w_list][ok], face)
+                result = _linprog_lp(xs[j], xs[w_list][ok] if any_dead else xs[w_list], face)
             if result is None:  # no certificate either way: keep α (keeping is always safe)
                 admit(j)
                 continue
         delta, b = result
         if delta <= tol:
             continue
-        b = _interior(b, face, min(delta, 1.0)) if dead[j].any() else b
+        b = _interior(b, face, min(delta, 1.0)) if any_dead and dead[j].any() else b
         witness.append(b)
         pool = np.array(rest + [j], dtype=np.int64)
         v = values_at(b[None], xs[pool])[0]
