@@ -1,4 +1,4 @@
-"""The grammar of Cassandra's ``.POMDP`` files (pomdp-solve), parsed into sparse arrays.
+"""The grammar of Cassandra's ``.POMDP`` files (pomdp-solve): the preamble and the entries as written.
 
 Reference: A. R. Cassandra, "POMDP file format", https://pomdp.org/code/pomdp-file-spec.html
 (pomdp-solve 5.4). Supported: the preamble ``discount:``, ``values: reward|cost``,
@@ -17,42 +17,41 @@ refusal is a :class:`FormatError` naming the file, the line, the entry, the toke
 **Sizes are checked before they are trusted.** The file's declared sizes must fit the memory
 budget (``max_bytes``, default the memory available, the ``.npz`` reader's budget) for the
 least a valid file of those sizes needs (every T and O row written, a model of at least
-(S + 1)·A transitions) before anything of their size is allocated; then the entries are read
-as written, each one's extent (the points its wildcards, ``uniform`` and ``identity`` cover)
-counted without expanding it, and the total checked again. Only then is each T/O entry
-expanded, to its non-zeros only. Which entry wins at a point ("later entries overwrite") is
-decided on the points themselves: an entry covers its *footprint* (the points that agree with
-its fixed indices; a row or matrix entry covers its whole row or matrix, zeros included), and a
-point keeps the value of the last entry whose footprint holds it. R entries are never expanded:
-their values are looked up at the points the model reaches (:meth:`CassandraRewards.at`), so
-``R: * : * : * : * -1`` costs nothing on a large sparse file. Time and memory are linear in the
-file's tokens and the model's non-zeros (times a log for the sorts).
+(S + 1)·A transitions) before anything of their size is allocated; then the entries are kept
+as written (columns of 8-byte indices, never expanded), each one's extent (the points its
+wildcards, ``uniform`` and ``identity`` cover) counted, and the total checked again. An entry
+covers its *footprint*, the points that agree with its fixed indices (a row or matrix entry
+covers its whole row or matrix, zeros included); :meth:`_Entries.covering` finds, for any
+points, the last entry whose footprint holds each: that entry's value is the file's there.
+:func:`survival_em.formats.cassandra.parse_cassandra` expands the T and O entries to their
+non-zeros only and looks the R entries up at the points the model reaches, so
+``R: * : * : * : * -1`` costs nothing on a large sparse file.
 """
 
 from __future__ import annotations
 
-import bisect
 import re
 from array import array
 from math import prod
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 
 from survival_em.core.resources import BYTES_PER_NONZERO
-from survival_em.formats._errors import FileTooLargeError, FormatError
+from survival_em.formats._errors import FileTooLargeError
 from survival_em.formats._numbers import (
     INTEGER,
     NumberError,
+    Tokens,
     foreign_hint,
+    label,
     parse_int,
     parse_probability,
     parse_real,
 )
 from survival_em.formats._validate import check_budget, estimate
 
-__all__ = ["CassandraPOMDP", "CassandraRewards", "parse_cassandra"]
+__all__ = ["Parsed", "parse_entries", "VALUES", "UNIFORM", "IDENTITY"]
 
 _TOKEN = re.compile(r"#[^\n]*|:|[^\s:#]+")
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
@@ -64,55 +63,15 @@ BYTES_PER_ENTRY = 128
 #: Bytes per name held (a Python str and its place in a tuple and a dict).
 BYTES_PER_NAME = 128
 #: Entry blocks: numbers as written, ``uniform``, ``identity``.
-_VALUES, _UNIFORM, _IDENTITY = 0, 1, 2
-_WORDS = {"uniform": _UNIFORM, "identity": _IDENTITY}
+VALUES, UNIFORM, IDENTITY = 0, 1, 2
+_WORDS = {"uniform": UNIFORM, "identity": IDENTITY}
 #: The largest A·S²·O this reader indexes (the flat index of an R point is an int64).
 MAX_INDEX_SPACE = 2**62
 
 
-class CassandraRewards:
-    """The ``R:`` entries of a file as written, looked up at points (never expanded).
-
-    An entry fixes some of (a, s, s', o) and leaves the others free (``*``, or given by its
-    row over o or matrix over (s', o)); its value at a point is its scalar, row[o] or
-    matrix[s', o]. The value of R(a, s, s', o) is the last entry's whose footprint holds the
-    point, 0 where none does (pomdp-solve's default). Costs are already negated.
-    """
-
-    def __init__(self, entries: _Entries):
-        self._entries = entries
-
-    @property
-    def shape(self) -> tuple[int, int, int, int]:
-        """(A, S, S, O)."""
-        return tuple(self._entries.dims)
-
-    def at(self, a, s, s2, o) -> np.ndarray:
-        """R(a, s, s', o) at the points given by four integer arrays of one shape."""
-        coords = [np.asarray(x, dtype=np.int64).ravel() for x in (a, s, s2, o)]
-        return self._entries.value_at(coords).reshape(np.shape(a))
-
-    def dense(self) -> np.ndarray:
-        """The (A, S, S, O) array, for small files only."""
-        grid = np.indices(self.shape).reshape(4, -1)
-        return self.at(*grid).reshape(self.shape)
-
-    def __repr__(self) -> str:
-        return f"CassandraRewards(shape={self.shape}, entries={len(self._entries)})"
-
-
-class CassandraPOMDP(NamedTuple):
-    """A ``.POMDP`` file as written, in sparse arrays (file indices and names).
-
-    discount: the file's γ (None when absent).
-    values: ``"reward"`` or ``"cost"`` (as written; ``rewards`` below are rewards either way).
-    states, actions, observations: names (``"0" .. "n−1"`` for a count).
-    start: b₀(s), shape (S,) (uniform when the file has no ``start:``).
-    transitions: T(s' | s, a), one CSR (S, S) per action.
-    observation_probs: O(o | s', a), one CSR (S, O) per action: the observation after action a
-        lands in s'.
-    rewards: R(a, s, s', o) as :class:`CassandraRewards`; a ``values: cost`` file's costs negated.
-    """
+class Parsed(NamedTuple):
+    """A file as written: the preamble, and per kind (``"T"``, ``"O"``, ``"R"``) its entries,
+    counted and checked against the memory budget but not expanded."""
 
     discount: float | None
     values: str
@@ -120,21 +79,7 @@ class CassandraPOMDP(NamedTuple):
     actions: tuple
     observations: tuple
     start: np.ndarray
-    transitions: tuple
-    observation_probs: tuple
-    rewards: CassandraRewards
-
-    def dense_transitions(self) -> np.ndarray:
-        """T as an (A, S, S) array, for small files only."""
-        return np.stack([m.toarray() for m in self.transitions])
-
-    def dense_observations(self) -> np.ndarray:
-        """O as an (A, S, O) array, for small files only."""
-        return np.stack([m.toarray() for m in self.observation_probs])
-
-    def __repr__(self) -> str:
-        return (f"CassandraPOMDP(S={len(self.states)}, A={len(self.actions)}, "
-                f"O={len(self.observations)}, discount={self.discount}, values={self.values!r})")
+    entries: dict
 
 
 class _Entries:
@@ -142,16 +87,16 @@ class _Entries:
 
     Columnar: ``fixed[k]`` holds, per coordinate, the index the entry names or −1 (free: ``*``
     or given by its block); ``given[k]`` how many trailing coordinates its block spans (0 a
-    value, 1 a row, 2 a matrix); ``kind[k]`` its block, :data:`_VALUES` (numbers at
-    ``offset[k]`` in the pooled values), :data:`_UNIFORM` or :data:`_IDENTITY`.
+    value, 1 a row, 2 a matrix); ``kind[k]`` its block, :data:`VALUES` (numbers at
+    ``offset[k]`` in the pooled values), :data:`UNIFORM` or :data:`IDENTITY`.
     """
 
     def __init__(self, dims: tuple[int, ...]):
         self.dims = tuple(int(d) for d in dims)
-        self._fixed: list[int] = []
-        self._given: list[int] = []
-        self._kind: list[int] = []
-        self._offset: list[int] = []
+        self._fixed = array("q")          # 8 bytes an index: a file of many entries stays small
+        self._given = array("q")
+        self._kind = array("q")
+        self._offset = array("q")
         self._pool = array("d")
         self._arrays = None
 
@@ -170,22 +115,23 @@ class _Entries:
             self._pool.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
         self._arrays = None
 
-    def _columns(self):
+    def columns(self):
         """(fixed (n, d), given, kind, offset, pool, free lead coordinates (n, d) bool)."""
         if self._arrays is None:
             d = len(self.dims)
-            fixed = np.asarray(self._fixed, dtype=np.int64).reshape(-1, d)
-            given = np.asarray(self._given, dtype=np.int64)
+            def column(values, dtype=np.int64):
+                return np.frombuffer(values, dtype=dtype).copy() if values else np.zeros(0, dtype)
+
+            fixed = column(self._fixed).reshape(-1, d)
+            given = column(self._given)
             lead = (np.arange(d)[None, :] < (d - given)[:, None])
-            self._arrays = (fixed, given, np.asarray(self._kind, dtype=np.int64),
-                            np.asarray(self._offset, dtype=np.int64),
-                            np.frombuffer(self._pool, dtype=np.float64) if self._pool
-                            else np.zeros(0), lead & (fixed < 0), lead & (fixed >= 0))
+            self._arrays = (fixed, given, column(self._kind), column(self._offset),
+                            column(self._pool, np.float64), lead & (fixed < 0), lead & (fixed >= 0))
         return self._arrays
 
     def _block_sizes(self) -> np.ndarray:
         """How many values each entry's block spans (1 for a single value)."""
-        _, given, *_ = self._columns()
+        _, given, *_ = self.columns()
         d = len(self.dims)
         sizes = np.ones(len(self), dtype=np.int64)
         sizes[given >= 1] = self.dims[d - 1]
@@ -197,22 +143,22 @@ class _Entries:
         (as a float: the product of declared sizes may exceed int64)."""
         if not len(self):
             return 0.0
-        _, given, kind, offset, pool, free, _ = self._columns()
+        _, given, kind, offset, pool, free, _ = self.columns()
         dims = np.asarray(self.dims, dtype=np.float64)
         n_w = np.where(free, dims[None, :], 1.0).prod(axis=1)
         sizes = self._block_sizes()
         csum = np.r_[0, np.cumsum(pool != 0)]
-        nnz = np.where(kind == _VALUES, csum[np.minimum(offset + sizes, csum.size - 1)]
+        nnz = np.where(kind == VALUES, csum[np.minimum(offset + sizes, csum.size - 1)]
                        - csum[np.minimum(offset, csum.size - 1)], 0).astype(np.float64)
-        nnz[kind == _UNIFORM] = sizes[kind == _UNIFORM]
-        nnz[kind == _IDENTITY] = self.dims[-1]
+        nnz[kind == UNIFORM] = sizes[kind == UNIFORM]
+        nnz[kind == IDENTITY] = self.dims[-1]
         return float(n_w @ nnz)
 
     # -- footprints -----------------------------------------------------------------------
     def _footprints(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Per set of fixed coordinates: (the coordinates, sorted footprint keys, the last entry
         of each key)."""
-        fixed, *_, named = self._columns()
+        fixed, *_, named = self.columns()
         bits = named @ (1 << np.arange(len(self.dims)))
         tables = []
         for b in np.unique(bits):
@@ -247,76 +193,6 @@ class _Entries:
             np.maximum(best, np.where(hit, seqs[pos], -1), out=best)
         return best
 
-    # -- T and O: the winning non-zeros ---------------------------------------------------------
-    def _expand(self, k: int) -> tuple[list[np.ndarray], np.ndarray]:
-        """The non-zeros of entry k, its wildcards and block expanded."""
-        fixed, given_all, kind_all, offset, pool, free_all, _ = self._columns()
-        dims, given, kind = self.dims, int(given_all[k]), int(kind_all[k])
-        lead = len(dims) - given
-        gdims = dims[lead:]
-        if kind == _UNIFORM:
-            local = list(np.unravel_index(np.arange(prod(gdims)), gdims))
-            vals = np.full(local[0].size, 1.0 / gdims[-1])
-        elif kind == _IDENTITY:
-            diagonal = np.arange(gdims[0])
-            local, vals = [diagonal, diagonal], np.ones(diagonal.size)
-        else:
-            block = pool[offset[k]: offset[k] + prod(gdims)]
-            nz = np.flatnonzero(block)
-            local = list(np.unravel_index(nz, gdims)) if given else []
-            vals = block[nz]
-        free = np.flatnonzero(free_all[k]).tolist()
-        n_w = prod(dims[c] for c in free)
-        wild = np.unravel_index(np.arange(n_w), [dims[c] for c in free]) if free else ()
-        m = vals.size
-        coords = []
-        for c in range(len(dims)):
-            if c >= lead:
-                coords.append(np.tile(local[c - lead].astype(np.int64), n_w))
-            elif c in free:
-                coords.append(np.repeat(wild[free.index(c)].astype(np.int64), m))
-            else:
-                coords.append(np.full(n_w * m, fixed[k, c], dtype=np.int64))
-        return coords, np.tile(vals, n_w)
-
-    def resolve(self) -> tuple[list[np.ndarray], np.ndarray]:
-        """(coordinates, values) of the non-zeros that the last covering entry wrote."""
-        d = len(self.dims)
-        if not len(self):
-            return [np.zeros(0, dtype=np.int64) for _ in range(d)], np.zeros(0)
-        fixed, given, kind, offset, pool, free, _ = self._columns()
-        # Single values at fixed indices (the bulk of a large file), all at once.
-        point = (given == 0) & (kind == _VALUES) & ~free.any(axis=1)
-        nonzero = np.flatnonzero(point)
-        nonzero = nonzero[pool[offset[nonzero]] != 0]
-        coords = [fixed[nonzero, c] for c in range(d)]
-        keep = self.covering(coords) == nonzero
-        parts = [([c[keep] for c in coords], pool[offset[nonzero[keep]]])]
-        for k in np.flatnonzero(~point):
-            coords, vals = self._expand(int(k))
-            keep = self.covering(coords, after=int(k)) == k
-            parts.append(([c[keep] for c in coords], vals[keep]))
-        if len(parts) == 1:
-            return parts[0]
-        return ([np.concatenate([p[0][c] for p in parts]) for c in range(d)],
-                np.concatenate([p[1] for p in parts]))
-
-    # -- R: values at points ---------------------------------------------------------------------
-    def value_at(self, coords: list[np.ndarray]) -> np.ndarray:
-        """The value of the last covering entry at each point (0 where none covers it)."""
-        best = self.covering(coords)
-        out = np.zeros(best.size)
-        hit = best >= 0
-        if not hit.any():
-            return out
-        _, given, _, offset, pool, *_ = self._columns()
-        k = best[hit]
-        last = coords[-1][hit]
-        local = np.where(given[k] == 2, coords[-2][hit] * self.dims[-1] + last,
-                         np.where(given[k] == 1, last, 0))
-        out[hit] = pool[offset[k] + local]
-        return out
-
 
 class _Names:
     """The names of ``states:``, ``actions:`` or ``observations:``: a count or a list."""
@@ -344,116 +220,6 @@ class _Names:
         return tuple(self.names) if self.names is not None else tuple(map(str, range(self.count)))
 
 
-class _Tokens:
-    """The file's tokens, read a chunk of lines at a time (C-speed ``findall``, no positions
-    kept); the line and column of a token are found again only for a message."""
-
-    #: Characters tokenised at once (the chunk ends at the next newline).
-    CHUNK = 1 << 20
-
-    def __init__(self, text: str, source: str):
-        self.text = text
-        self.source = source
-        self._toks: list[str] = []
-        self._i = 0              # the next token in _toks
-        self._base = 0           # the global index of _toks[0]
-        self._end = 0            # where the next chunk of text starts
-        self._chunks: list[tuple[int, int]] = []   # (global index of its first token, offset)
-
-    @property
-    def k(self) -> int:
-        """The global index of the next token (the one just read is k − 1)."""
-        return self._base + self._i
-
-    def _load(self) -> bool:
-        start = self._end
-        if start >= len(self.text):
-            return False
-        stop = self.text.find("\n", start + self.CHUNK)
-        stop = len(self.text) if stop < 0 else stop + 1
-        new = [tok for tok in _TOKEN.findall(self.text, start, stop) if tok[0] != "#"]
-        self._chunks.append((self._base + len(self._toks), start))
-        self._toks = self._toks[self._i:] + new
-        self._base += self._i
-        self._i = 0
-        self._end = stop
-        return True
-
-    def _offset(self, index: int) -> int:
-        """The text offset of the token of global index ``index`` (0 before the first)."""
-        if index < 0 or not self._chunks:
-            return 0
-        c = bisect.bisect_right([g for g, _ in self._chunks], index) - 1
-        first, offset = self._chunks[max(c, 0)]
-        count = first
-        for m in _TOKEN.finditer(self.text, offset):
-            if m.group()[0] != "#":
-                if count == index:
-                    return m.start()
-                count += 1
-        return len(self.text)
-
-    def error(self, message: str, index: int | None = None, *, at_end: bool = False) -> FormatError:
-        """A FormatError at the token ``index`` (default: the one just read), or the file's end."""
-        pos = len(self.text) if at_end else self._offset(self.k - 1 if index is None else index)
-        line = self.text.count("\n", 0, pos) + 1
-        col = pos - (self.text.rfind("\n", 0, pos) + 1) + 1
-        return FormatError(f"`{self.source}` line {line}: {message} (column {col})")
-
-    def peek(self, offset: int = 0) -> str | None:
-        while self._i + offset >= len(self._toks):
-            if not self._load():
-                return None
-        return self._toks[self._i + offset]
-
-    def next(self, what) -> str:
-        """The next token; ``what`` (a str, or a callable giving one) names it if the file ends."""
-        if self._i >= len(self._toks) and self.peek() is None:
-            raise self.error(f"the file ends where {what if isinstance(what, str) else what()} "
-                             "was expected", at_end=True)
-        tok = self._toks[self._i]
-        self._i += 1
-        return tok
-
-    def expect_colon(self, after: str) -> None:
-        tok = self.next(f"':' after {after!r}")
-        if tok != ":":
-            raise self.error(f"expected ':' after {after!r}, found {tok!r}")
-
-    def at_keyword(self) -> bool:
-        tok = self.peek()
-        if tok in _ENTRY or tok in _PREAMBLE[:-1]:
-            return self.peek(1) == ":"
-        return tok == "start" and self.peek(1) in (":", "include", "exclude")
-
-    def number(self, entry, parse=parse_real) -> float:
-        """One number; ``entry`` (a str or a list of the entry's tokens) names it in messages."""
-        tok = self.next(lambda: f"a number for {_label(entry)}")
-        try:
-            return parse(tok)
-        except NumberError as exc:
-            raise self.error(f"{_label(entry)}: {exc}") from None
-
-    def numbers(self, n: int, entry, parse) -> np.ndarray:
-        out = np.empty(n)
-        for i in range(n):
-            if self._i < len(self._toks):    # the fast path: the token is loaded
-                tok = self._toks[self._i]
-                self._i += 1
-            else:
-                tok = self.next(lambda i=i: f"number {i + 1} of the {n} of {_label(entry)}")
-            try:
-                out[i] = parse(tok)
-            except NumberError as exc:
-                raise self.error(f"{_label(entry)}, number {i + 1} of {n}: {exc}") from None
-        return out
-
-
-def _label(entry) -> str:
-    """An entry as written, in backticks: ``T: listen : tiger-left``."""
-    return entry if isinstance(entry, str) else f"`{' '.join(entry)}`"
-
-
 def _reward_parser(cost: bool):
     sign = -1.0 if cost else 1.0
     word = "a cost of −inf" if cost else "a reward of +inf"
@@ -470,13 +236,25 @@ def _reward_parser(cost: bool):
 
 class _Parser:
     def __init__(self, text: str, source: str, max_bytes: float | None):
-        self.t = _Tokens(text, source)
+        self.t = Tokens(text, source, _TOKEN)
         self.max_bytes = max_bytes
         self.discount = None
         self.values = "reward"
         self.names: dict[str, _Names] = {}
         self.start = None
         self.entries: dict[str, _Entries] | None = None
+
+    def _colon(self, after: str) -> None:
+        tok = self.t.next(f"':' after {after!r}")
+        if tok != ":":
+            raise self.t.error(f"expected ':' after {after!r}, found {tok!r}")
+
+    def _at_keyword(self) -> bool:
+        t = self.t
+        tok = t.peek()
+        if tok in _ENTRY or tok in _PREAMBLE[:-1]:
+            return t.peek(1) == ":"
+        return tok == "start" and t.peek(1) in (":", "include", "exclude")
 
     # -- budget ---------------------------------------------------------------------------------
     def _sizes(self) -> tuple[int, int, int]:
@@ -521,7 +299,7 @@ class _Parser:
     def _names(self, key: str) -> _Names:
         t = self.t
         items = []
-        while t.peek() is not None and not t.at_keyword():
+        while t.peek() is not None and not self._at_keyword():
             items.append((t.next(key), t.k - 1))
         if not items:
             raise t.error(f"`{key}:` lists nothing")
@@ -548,12 +326,12 @@ class _Parser:
     def _preamble(self, key: str) -> None:
         t = self.t
         if key == "discount":
-            t.expect_colon(key)
+            self._colon(key)
             self.discount = t.number("`discount`")
             if not 0 <= self.discount <= 1:
                 raise t.error(f"`discount` is {self.discount!r}: expected 0 <= γ <= 1")
         elif key == "values":
-            t.expect_colon(key)
+            self._colon(key)
             word = t.next("reward or cost")
             if word not in ("reward", "cost"):
                 raise t.error(f"`values` is {word!r}: expected reward or cost")
@@ -561,14 +339,14 @@ class _Parser:
         elif key == "start":
             self._start()
         else:
-            t.expect_colon(key)
+            self._colon(key)
             self.names[key] = self._names(key)
 
     def _index(self, names: _Names, kind: str, entry) -> int:
         """The index of one ``*`` (−1), name or number; its token is appended to ``entry`` (the
         entry's tokens so far, a list) or named with ``entry`` (a str)."""
         t = self.t
-        tok = t.next(lambda: f"{kind} in {_label(entry)}")
+        tok = t.next(lambda: f"{kind} in {label(entry)}")
         if tok == "*":
             i = -1
         else:
@@ -576,7 +354,7 @@ class _Parser:
             if i is None:
                 noun = kind.split()[-1]               # "state" of "start state"
                 role = f"the {kind} of" if kind != noun else "in"
-                raise t.error(f"unknown {noun} {tok!r} ({role} {_label(entry)}; known: "
+                raise t.error(f"unknown {noun} {tok!r} ({role} {label(entry)}; known: "
                               f"{names.known()}){foreign_hint(tok)}")
         if isinstance(entry, list):
             entry.append(tok)
@@ -590,9 +368,9 @@ class _Parser:
         n = len(states)
         mode = t.next("start")
         if mode in ("include", "exclude"):
-            t.expect_colon(f"start {mode}")
+            self._colon(f"start {mode}")
             mask = np.zeros(n, bool)
-            while t.peek() is not None and not t.at_keyword():
+            while t.peek() is not None and not self._at_keyword():
                 i = self._index(states, "state", f"`start {mode}:`")
                 mask[i if i >= 0 else slice(None)] = True
             if mode == "exclude":
@@ -668,7 +446,7 @@ class _Parser:
             value = self._parsers[kind](toks[end - 1])
         except NumberError:
             return False
-        entries.add(tuple(fixed), 0, _VALUES, value)
+        entries.add(tuple(fixed), 0, VALUES, value)
         t._i = end
         return True
 
@@ -681,34 +459,34 @@ class _Parser:
         t = self.t
         entries, parse = self.entries[kind], self._parsers[kind]
         written = [kind + ":"]
-        t.expect_colon(kind)
+        self._colon(kind)
         index = [self._index(self.names["actions"], "action", written)]
         for k, (names, what) in enumerate(self._rest[kind]):
             if not self._more(written):
                 if kind == "R" and k == 0:
-                    raise t.error(f"expected ':' and a start state after {_label(written)}")
+                    raise t.error(f"expected ':' and a start state after {label(written)}")
                 break
             index.append(self._index(names, what, written))
         d = len(entries.dims)
         given = d - len(index)
         fixed = tuple(index) + (-1,) * given
         if given == 0:
-            entries.add(fixed, 0, _VALUES, t.number(written, parse))
+            entries.add(fixed, 0, VALUES, t.number(written, parse))
             return
         word = t.peek()
         if word in self._words[kind]:
             t.next(word)
             gdims = entries.dims[d - given:]
             if word == "identity" and (given != 2 or gdims[0] != gdims[1]):
-                raise t.error(f"{_label(written)}: `identity` is not a square matrix here "
+                raise t.error(f"{label(written)}: `identity` is not a square matrix here "
                               f"({'×'.join(map(str, gdims))})")
             entries.add(fixed, given, _WORDS[word])
             return
-        entries.add(fixed, given, _VALUES,
+        entries.add(fixed, given, VALUES,
                     t.numbers(prod(entries.dims[d - given:]), written, parse))
 
     # -- the file ---------------------------------------------------------------------------------
-    def parse(self) -> CassandraPOMDP:
+    def parse(self) -> Parsed:
         t = self.t
         while t.peek() is not None:
             key = t.next("a keyword")
@@ -726,41 +504,13 @@ class _Parser:
         if self.entries is None:
             raise t.error("no T:, O: or R: entries", at_end=True)
         self._check_entries()
-        n_s, n_a, n_o = self._sizes()
-        trans = _per_action(self.entries["T"].resolve(), n_a, n_s, n_s)
-        omat = _per_action(self.entries["O"].resolve(), n_a, n_s, n_o)
+        n_s = len(self.names["states"])
         start = np.full(n_s, 1.0 / n_s) if self.start is None else self.start
-        return CassandraPOMDP(self.discount, self.values, self.names["states"].all(),
-                              self.names["actions"].all(), self.names["observations"].all(),
-                              start, trans, omat, CassandraRewards(self.entries["R"]))
+        return Parsed(self.discount, self.values, self.names["states"].all(),
+                      self.names["actions"].all(), self.names["observations"].all(), start,
+                      self.entries)
 
 
-def _per_action(resolved, n_a: int, n_rows: int, n_cols: int) -> tuple:
-    """One canonical CSR (rows, cols) per action from the resolved (a, row, col) non-zeros."""
-    (a, r, c), values = resolved
-    stacked = sp.csr_array((values, (a * n_rows + r, c)), shape=(n_a * n_rows, n_cols))
-    stacked.sum_duplicates()
-    return tuple(sp.csr_array(stacked[k * n_rows:(k + 1) * n_rows]) for k in range(n_a))
-
-
-def parse_cassandra(text: str, *, source: str = "<string>",
-                    max_bytes: float | None = None) -> CassandraPOMDP:
-    """Parse the text of a ``.POMDP`` file (no check of the row sums: see ``from_cassandra``).
-
-    Parameters
-    ----------
-    text : str
-    source : str
-        How messages name the file.
-    max_bytes : float, optional
-        The memory budget for the declared sizes and the entries (default: the memory
-        available, :func:`survival_em.core.resources.available_memory`; inf: none).
-
-    Raises
-    ------
-    FormatError
-        Naming ``source``, the line, the entry, the offending token and its column;
-        :class:`~survival_em.formats._errors.FileTooLargeError` (a FormatError and a
-        ``MemoryLimitError``) when the declared sizes or the entries do not fit the budget.
-    """
+def parse_entries(text: str, source: str, max_bytes: float | None) -> Parsed:
+    """The file as written (:class:`Parsed`), its declared sizes and entries within the budget."""
     return _Parser(text, source, max_bytes).parse()

@@ -221,14 +221,14 @@ def from_transition_table(table, n_states: int, n_actions: int, *, death,
     p = np.bincount(rows, weights=prob * q, minlength=n_actions * n_states)
     # P(s'|s,a) q / p(s,a) where p > 0, else Gymnasium's own row (never read: sure death).
     value = np.where(p[rows] > 0, prob * q / np.where(p[rows] > 0, p[rows], 1.0), prob)
-    mats = [sp.csr_array(sp.coo_array((value[a == b], (s[a == b], s2[a == b])),
-                                      shape=(n_states, n_states))) for b in range(n_actions)]
+    # one stacked (S·A, S) CSR, row s·A + a, as SurvivalModel holds it (duplicates summed)
+    stacked = sp.csr_array((value, (s * n_actions + a, s2)), shape=(n_states * n_actions, n_states))
     if initial is None:
         initial = np.full(n_states, 1.0 / n_states)
     meta = {"name": "gymnasium", "format": "gymnasium",
             "death": "transitions named by `death` have survival 0; next states are conditioned "
                      "on survival", **(metadata or {})}
-    return survival_model(where, mats, p.reshape(n_actions, n_states).T, initial,
+    return survival_model(where, stacked, p.reshape(n_actions, n_states).T, initial,
                           state_labels=state_labels, action_labels=action_labels,
                           metadata=meta, atol=atol)
 

@@ -105,7 +105,8 @@ def damaged_cassandra(draw, texts: list[str]) -> bytes:
                     st.integers(-2, 10**6).map(str), st.sampled_from(["-0", "1e-320", "1e308"])))
         elif op == "size":
             key = draw(st.sampled_from(["states", "actions", "observations"]))
-            size = draw(st.one_of(st.integers(0, 12), st.integers(13, 10**15)))
+            size = draw(st.one_of(st.integers(0, 12), st.integers(13, 10**15),
+                                  st.sampled_from([1000, 3000, 10**5, 10**6, 10**7])))
             text = re.sub(rf"^{key}:[^\n]*", f"{key}: {size}", text, count=1, flags=re.M)
             continue
         elif op == "line":

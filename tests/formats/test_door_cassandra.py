@@ -65,6 +65,25 @@ def test_declared_sizes_are_checked_before_start_allocates_them():
     assert time.monotonic() - start < 2.0
 
 
+def test_a_matrix_entry_longer_than_the_file_is_refused_before_it_is_allocated():
+    # 100,000 states: a T matrix of 10¹⁰ numbers (75 GiB) cannot be in a 49-byte file
+    text = "states: 100000\nactions: 1\nobservations: 1\nT: 0\n1 0 0\n"
+    with memory_cap(), pytest.raises(FormatError, match=r"line 4: `T: 0` needs 10000000000 "
+                                                        r"numbers: more than the whole file"):
+        parse_cassandra(text)
+
+
+def test_many_actions_cost_no_python_work_per_action():
+    # 100,000 actions over 13 states: the model is 1.3M rows; nothing loops over the actions
+    text = ("states: 13\nactions: 100000\nobservations: 1\nT: * identity\nO: * uniform\n"
+            "R: 7 : * : * : * -1\n")
+    start = time.monotonic()
+    model = from_cassandra(parse_cassandra(text))
+    assert time.monotonic() - start < 20.0
+    assert model.n_actions == 100_000 and model.transition_matrix.nnz == 26 * 100_000
+    assert model.metadata["reward_offset"] == 0.0 and model.survival[0, 7] == np.exp(-1.0)
+
+
 def test_a_3000_state_uniform_file_is_refused_up_front_not_built_densely():
     # Legitimately dense: 3000 × 3000 × A non-zeros of T, and an augmented model of
     # 9000 states with 6000 non-zeros per row; under a 2 GiB cap the check refuses it at once
@@ -151,10 +170,10 @@ def test_the_numbers_cassandra_files_use_are_read(token):
 # -- 4. messages -----------------------------------------------------------------------------------
 def test_a_nan_row_of_a_hand_built_pomdp_names_the_file_row_not_an_augmented_index():
     raw = parse_cassandra(BASE.format(p="0.5"))
-    bad = raw.transitions[0].copy()
+    bad = raw.transitions.copy()
     bad.data[0] = np.nan
     with pytest.raises(FormatError, match=r"^`x.POMDP`: the row `T: 0 : 0` at column 0 is nan"):
-        from_cassandra(raw._replace(transitions=(bad,)), source="x.POMDP")
+        from_cassandra(raw._replace(transitions=bad), source="x.POMDP")
 
 
 @pytest.mark.parametrize(("p", "hint"), [("0.499999", True), ("0.4", False), ("1e308", False)])

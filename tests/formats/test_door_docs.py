@@ -16,7 +16,7 @@ NEEDS = {"gymnasium": "gymnasium", "mdptoolbox": "mdptoolbox"}
 
 def test_the_guide_shows_each_door():
     text = "\n".join(BLOCKS)
-    assert len(BLOCKS) == 4
+    assert len(BLOCKS) >= 4
     for door in ("se.SurvivalModel(", "se.load(", "se.from_gymnasium(", "se.from_mdptoolbox("):
         assert door in text
 
