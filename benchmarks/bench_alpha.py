@@ -68,12 +68,17 @@ def _model(name: str):
     return se.load(DATA / f"{name}.POMDP", **({"renormalize": True} if name == "1d.noisy" else {}))
 
 
-def _run(name: str, route: str, objective: str, horizon: int, queue) -> None:
+def _run(name: str, route: str, objective: str, horizon: int, conn) -> None:
     from survival_em.pomdp.alpha import AlphaVectorsTooLarge, alpha_survival_dp, alpha_value_iteration
     from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
     from survival_em.pomdp.belief_space import BeliefSpaceTooLarge
+    from survival_em.worlds.pomdps import tiger_pomdp
 
+    for warm in (alpha_value_iteration, alpha_survival_dp):  # numba's cache and highspy, loaded
+        warm(_model("4x3.95"), 3, tree_depth=1)
+        warm(tiger_pomdp(), 3, tree_depth=1)
     model = _model(name)
+    conn.send("ready")
     survival = objective == "log_survival"
     t0 = time.perf_counter()
     try:
@@ -90,21 +95,27 @@ def _run(name: str, route: str, objective: str, horizon: int, queue) -> None:
             most = max(plan.n_vectors, default=0)
             size = f"{most} vec, {plan.lps} LPs" + (f", k={plan.tree_depth}" if route == "tree+alpha" else "")
     except (BeliefSpaceTooLarge, AlphaVectorsTooLarge):
-        queue.put(("too large", "", None))
+        conn.send(("too large", "", None))
         return
-    queue.put((f"{time.perf_counter() - t0:.3f}", size, value))
+    conn.send((f"{time.perf_counter() - t0:.3f}", size, value))
 
 
 def _cell(name: str, route: str, objective: str, horizon: int, timeout: float):
-    queue = mp.get_context("spawn").Queue()
-    proc = mp.get_context("spawn").Process(target=_run, args=(name, route, objective, horizon, queue))
+    """One call in a fresh process (its warm-up excluded), stopped after ``timeout`` seconds."""
+    ctx = mp.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_run, args=(name, route, objective, horizon, send))
     proc.start()
-    proc.join(timeout)
-    if proc.is_alive():
-        proc.terminate()
+    try:
+        if not receive.poll(120.0) or receive.recv() != "ready" or not receive.poll(timeout):
+            return "timeout", "", None
+        return receive.recv()
+    except EOFError:  # the process died
+        return "failed", "", None
+    finally:
+        if proc.is_alive():
+            proc.terminate()
         proc.join()
-        return "timeout", "", None
-    return queue.get() if not queue.empty() else ("failed", "", None)
 
 
 def main(argv=None) -> int:

@@ -347,8 +347,9 @@ def _tree_dp(space, frontier: np.ndarray, objective: Objective):
 
 def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_nodes: int):
     """The belief tree of depths 0 … k − 1: k = ``tree_depth``, or for "auto" the largest k ≤ T
-    whose tree has at most ``max_nodes`` nodes, found by growing k while the next depth,
-    predicted from the last depths' growth, still fits (a failed try costs a whole depth)."""
+    whose tree has at most ``max_nodes`` nodes: k doubles its steps while the tree, predicted
+    from the last depths' growth, still fits, and halves them past it (a failed try costs
+    a whole depth, a try from scratch the tree so far)."""
     if process == "survival" and np.any(model.survival == 0):
         # belief_space's survival process forms −inf − (−inf) where p = 0 (NaN steps and edges):
         # only its roots are used, whose beliefs do not involve p (the steps are recomputed)
@@ -362,16 +363,20 @@ def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_node
                 1 <= tree_depth <= horizon):
             raise ValueError(f"`tree_depth` is {tree_depth!r}: expected 'auto' or 1 .. {horizon}")
         return belief_space(model, int(tree_depth), process=process)
-    best = belief_space(model, 1, process=process)
+    best, step = belief_space(model, 1, process=process), 1
     while best.horizon < horizon:
+        k = min(horizon, best.horizon + step)
         sizes = best.n_nodes
         growth = sizes[-1] / sizes[-2] if len(sizes) > 1 else 1.0
-        if best.total_nodes + sizes[-1] * growth > max_nodes:
-            break
+        predicted = best.total_nodes + sizes[-1] * sum(growth ** i for i in range(1, k - best.horizon + 1))
         try:
-            best = belief_space(model, best.horizon + 1, process=process, max_nodes=max_nodes)
+            if predicted > max_nodes:
+                raise BeliefSpaceTooLarge("predicted")
+            best, step = belief_space(model, k, process=process, max_nodes=max_nodes), 2 * step
         except BeliefSpaceTooLarge:
-            break
+            if step == 1:
+                break
+            step //= 2
     return best
 
 
