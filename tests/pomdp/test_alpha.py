@@ -1,4 +1,4 @@
-"""Alpha-vector planning against the belief enumeration and a brute force over history policies.
+"""Alpha-vector planning and the certified bounds against the belief enumeration and a brute force.
 
 The alpha vectors (survival_em.pomdp.alpha) and the belief tree (belief_planning's
 method="enumerate") are independent routes to the same two optima (proofs/Q9_alpha_vectors.md);
@@ -18,6 +18,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.formats import load
+from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.pomdp import _prune
 from survival_em.pomdp.alpha import (
     AlphaPlan,
@@ -27,6 +28,7 @@ from survival_em.pomdp.alpha import (
     planning_form,
 )
 from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
+from survival_em.pomdp.bounds import evaluate_plan, pomdp_bounds
 from survival_em.worlds.pomdps import tiger_pomdp
 from survival_em.worlds.random_models import random_model
 
@@ -341,3 +343,75 @@ def test_arguments_are_checked():
     dead = _sure_death_model(0)
     with pytest.raises(ValueError, match="`tree_depth` is 2: the survival objective"):
         alpha_survival_dp(dead, 3, tree_depth=2)
+
+
+# -- certified bounds -------------------------------------------------------------------------
+
+
+PLANNERS = (("log_survival", alpha_survival_dp), ("expected_log_reward", alpha_value_iteration))
+
+
+def _mdp_optimum(model: SurvivalModel, horizon: int, objective: str) -> float:
+    if objective == "log_survival":
+        return survival_dp(model.fully_observed(), horizon).log_survival
+    return value_iteration(model.fully_observed(), horizon=horizon).value
+
+
+@pytest.mark.parametrize("objective", ["log_survival", "expected_log_reward"])
+@pytest.mark.parametrize("name, horizons", [("tiger.95", (1, 3, 6)), ("4x3.95", (2, 6)), ("1d.noisy", (3, 8)),
+                                            ("parr95.95", (4, 8)), ("hallway", (2, 4))])
+def test_bounds_bracket_the_exact_optimum(name, horizons, objective):
+    model = _file(name)
+    planner = alpha_survival_dp if objective == "log_survival" else alpha_value_iteration
+    for horizon in horizons:
+        res = pomdp_bounds(model, horizon, objective)
+        exact = planner(model, horizon).value
+        assert res.lower <= exact + 1e-10 * abs(exact)
+        assert exact <= res.upper + 1e-10 * abs(exact)
+        assert res.upper <= _mdp_optimum(model, horizon, objective) + 1e-10 * abs(exact)
+        assert_allclose(res.lower, res.backup_value, rtol=RTOL, atol=ATOL)  # the plan's own value
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_bounds_bracket_the_optimum_of_random_pomdps_and_the_tiger_world(seed):
+    model = tiger_pomdp() if seed == 0 else random_model(seed, 4, 2, 3, survival_per_action=seed % 2 == 0)
+    for objective, planner in PLANNERS:
+        for horizon in (1, 2, 5, 8):
+            res = pomdp_bounds(model, horizon, objective, n_beliefs=16, seed=seed)
+            exact = planner(model, horizon).value
+            assert res.lower <= exact + 1e-10 * abs(exact) and exact <= res.upper + 1e-10 * abs(exact)
+            assert_allclose(res.lower, res.backup_value, rtol=RTOL, atol=ATOL)
+
+
+def test_the_lower_bound_is_exact_where_the_beliefs_cover_the_tree():
+    """With every reachable belief backed up, the point-based plan is an optimal one."""
+    model = _file("tiger.95")
+    for objective, planner in PLANNERS:
+        res = pomdp_bounds(model, 5, objective, n_beliefs=10_000)
+        assert_allclose(res.lower, planner(model, 5).value, rtol=RTOL)
+        plan = res.policy
+        assert len(plan.actions) == 5 and len(plan.successors) == 4
+        ev = evaluate_plan(model, plan)
+        assert_allclose(getattr(ev, objective), res.lower, rtol=RTOL)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bounds_with_sure_death_bracket_the_history_brute_force(seed):
+    model = _sure_death_model(seed)
+    for horizon in (1, 2, 3):
+        j_best, s_best = history_optima_extended(model, horizon)
+        for objective, best in (("expected_log_reward", j_best), ("log_survival", s_best)):
+            res = pomdp_bounds(model, horizon, objective)
+            assert res.lower <= best + 1e-10 or res.lower == best
+            assert best <= res.upper + 1e-10 or best == res.upper
+            _assert_same(res.lower, res.backup_value)
+
+
+def test_bounds_arguments_are_checked():
+    model = _file("tiger.95")
+    with pytest.raises(ValueError, match="`objective` is 'reward'"):
+        pomdp_bounds(model, 3, "reward")
+    with pytest.raises(ValueError, match="`n_beliefs` is 0"):
+        pomdp_bounds(model, 3, n_beliefs=0)
+    with pytest.raises(HorizonError, match="`horizon`"):
+        pomdp_bounds(model, 0)

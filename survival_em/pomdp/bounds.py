@@ -1,0 +1,376 @@
+"""Certified bounds on both history-dependent optima where exact planning does not reach.
+
+:func:`pomdp_bounds` returns lower ≤ optimum ≤ upper for max T·J_T or max log P(Ā_T)
+(proofs/Q9_alpha_vectors.md §8):
+
+* **lower** — the exact value of an explicit policy: a layered plan (a time-indexed
+  finite-state controller: at depth t, node k takes ``actions[t][k]`` and moves to
+  ``successors[t][k, o']`` on observing o') built by point-based backups (Pineau, Gordon &
+  Thrun 2003) at beliefs reached from the roots, then evaluated by :func:`evaluate_plan`, a
+  forward pass over (node, state) on the model's own arrays. Any plan is a history-dependent
+  policy, so its value is ≤ the optimum.
+* **upper** — the fast informed bound (Hauskrecht 2000): one vector per action,
+
+      T·J_T:      α_a^t(s) = r(s,a) + Σ_{o'} max_{a'} Σ_{s'} G_{a,o'}[s,s'] α_{a'}^{t+1}(s'),
+      log P(Ā_T): α_a^t(s) = p(s,a) Σ_{o'} max_{a'} Σ_{s'} G_{a,o'}[s,s'] α_{a'}^{t+1}(s')   (logs),
+
+  with the tighter step Σ_{o'} max_{a'} (w G_{a,o'})·α_{a'}^1 at each root weight w. It is ≤
+  the fully observed MDP's optimum and ≥ the POMDP's (the max over a' moves inside the sum over
+  states).
+
+Both live on the lumped planning states of :mod:`survival_em.pomdp._planning_form`; the
+survival vectors are kept in logs (the plan's backups with a per-state log scale).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from survival_em.core.model import SurvivalModel
+from survival_em.mdp.inference import _check_horizon
+from survival_em.pomdp._planning_form import PlanningForm, planning_form
+from survival_em.pomdp._prune import values_at
+from survival_em.pomdp.belief_space import _segment_logsumexp
+
+__all__ = ["LayeredPlan", "PomdpBounds", "PlanEvaluation", "pomdp_bounds", "evaluate_plan"]
+
+OBJECTIVES = ("log_survival", "expected_log_reward")
+
+
+class LayeredPlan(NamedTuple):
+    """A time-indexed finite-state controller (a history-dependent policy).
+
+    root_observation, root_node: ``(R,)`` the node of depth 0 entered on each o₀.
+    actions: per depth t, ``(K_t,)`` the action of each node.
+    successors: per depth t < T − 1, ``(K_t, O)`` the node of depth t + 1 entered on o'
+        (−1 where o' cannot follow).
+    """
+
+    root_observation: np.ndarray
+    root_node: np.ndarray
+    actions: tuple
+    successors: tuple
+
+
+class PlanEvaluation(NamedTuple):
+    """expected_log_reward: T·J_T of the plan; log_survival: log P(Ā_T) of the plan."""
+
+    expected_log_reward: float
+    log_survival: float
+
+
+class PomdpBounds(NamedTuple):
+    """lower ≤ max over history-dependent policies ≤ upper, for ``objective``.
+
+    lower: the plan's exact value (:func:`evaluate_plan`); policy: the plan.
+    upper: the fast informed bound.
+    backup_value: the plan's value by its own backups (= lower up to rounding).
+    n_beliefs: the beliefs backed up at each depth.
+    """
+
+    lower: float
+    upper: float
+    policy: LayeredPlan
+    objective: str
+    backup_value: float
+    n_beliefs: tuple
+
+
+def _logsumexp(x: np.ndarray, axis: int = 0):
+    top = np.max(x, axis=axis, keepdims=True)
+    shift = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.squeeze(np.log(np.exp(x - shift).sum(axis=axis, keepdims=True)) + shift, axis=axis)
+
+
+def _roots(model: SurvivalModel, form: PlanningForm) -> tuple[np.ndarray, np.ndarray]:
+    """(o₀ with P(o₀) > 0, ``(R, n)`` w_{o₀}(u) = Σ_{x∈u} P(s₀ = x) P(o₀|x))."""
+    obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
+    rows = np.repeat(np.arange(model.n_states), np.diff(obs.indptr))
+    w = np.zeros((form.n_states, obs.shape[1]))
+    np.add.at(w, (form.state_of[rows], obs.indices), model.initial[rows] * obs.data)
+    keep = np.flatnonzero(w.sum(axis=0) > 0)
+    return keep, w[:, keep].T.copy()
+
+
+def _row_log_dot(g: sp.csr_array, log_v: np.ndarray) -> np.ndarray:
+    """log Σ_{s'} G[s,s'] e^{v(s')} per row s, exact in logs (−inf for an empty sum)."""
+    rows = np.repeat(np.arange(g.shape[0]), np.diff(g.indptr))
+    with np.errstate(divide="ignore"):
+        x = np.log(g.data) + log_v[g.indices]
+    live = np.isfinite(x)  # a run of −inf alone would form −inf − (−inf)
+    return _segment_logsumexp(rows[live], x[live], g.shape[0])
+
+
+def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
+    """G v with 0·(−inf) = 0 (G ≥ 0)."""
+    dead = np.isneginf(v)
+    out = g @ np.where(dead, 0.0, v)
+    if dead.any():
+        out[g @ dead.astype(np.float64) > 0] = -np.inf
+    return out
+
+
+# -- the upper bound -----------------------------------------------------------------------
+
+
+def _informed_bound(form: PlanningForm, roots: np.ndarray, horizon: int, objective: str) -> float:
+    survival = objective == "log_survival"
+    with np.errstate(divide="ignore"):
+        log_p = np.log(form.survival)
+    q = (log_p if survival else form.reward).T.copy()  # (A, n) at depth T − 1
+    for _ in range(horizon - 2):
+        nxt = np.empty_like(q)
+        for a, per_o in enumerate(form.blocks):
+            terms = []
+            for g in per_o:
+                if g.nnz == 0:
+                    continue
+                inner = np.stack([_row_log_dot(g, q[b]) if survival else _ext_matvec(g, q[b])
+                                  for b in range(len(q))])
+                terms.append(inner.max(axis=0))
+            total = _logsumexp(np.stack(terms)) + log_p[:, a] if survival else np.sum(terms, axis=0)
+            nxt[a] = total if survival else total + form.reward[:, a]
+        q = nxt
+    values = []
+    for w in roots:
+        per_a = []
+        for a, per_o in enumerate(form.blocks):
+            if horizon == 1:
+                with np.errstate(divide="ignore"):
+                    per_a.append(np.log(w @ form.survival[:, a]) if survival
+                                 else values_at(w[None], form.reward[:, a][None])[0, 0])
+                continue
+            u_base = w * form.survival[:, a] if survival else w
+            terms = []
+            for g in per_o:
+                u = g.T @ u_base
+                if not u.any():
+                    continue
+                if survival:
+                    with np.errstate(divide="ignore"):
+                        terms.append(max(_logsumexp(np.log(u) + q[b]) for b in range(len(q))))
+                else:
+                    terms.append(values_at(u[None], q)[0].max())
+            if survival:
+                per_a.append(_logsumexp(np.asarray(terms)) if terms else -np.inf)
+            else:
+                per_a.append(values_at(w[None], form.reward[:, a][None])[0, 0] + sum(terms))
+        values.append(max(per_a))
+    return float(_logsumexp(np.asarray(values)) if survival else np.sum(values))
+
+
+# -- the lower bound: point-based backups at sampled beliefs ------------------------------------
+
+
+def _children(form: PlanningForm, beliefs: np.ndarray, survival: bool):
+    """Every (belief, a, o') successor: (weights P(o'|b,a) or P(A=1,o'|b̃,a), normalised beliefs)."""
+    mass, kids = [], []
+    for a, per_o in enumerate(form.blocks):
+        base = beliefs * form.survival[:, a][None, :] if survival else beliefs
+        for g in per_o:
+            u = np.asarray((g.T @ base.T).T)
+            m = u.sum(axis=1)
+            ok = m > 0
+            mass.append(m[ok])
+            kids.append(u[ok] / m[ok, None])
+    return np.concatenate(mass), np.concatenate(kids)
+
+
+def _sample_beliefs(form, roots, horizon, survival, n_beliefs, rng) -> list:
+    """Beliefs per depth: the roots, then at most ``n_beliefs`` children of the last depth's,
+    drawn without replacement with probability ∝ their weight (all of them when fewer)."""
+    depth = [roots / roots.sum(axis=1, keepdims=True)]
+    for _ in range(horizon - 1):
+        mass, kids = _children(form, depth[-1], survival)
+        if len(kids) > n_beliefs:
+            pick = rng.choice(len(kids), size=n_beliefs, replace=False, p=mass / mass.sum())
+            kids = kids[pick]
+        depth.append(np.unique(kids, axis=0) if len(kids) else depth[-1][:1])
+    return depth
+
+
+class _Layer(NamedTuple):
+    vectors: np.ndarray  # (K, n): T·J_T values, or α̂ with α = e^{log_scale} α̂
+    log_scale: np.ndarray | None
+    actions: np.ndarray
+    successors: np.ndarray | None
+
+
+def _backup(form: PlanningForm, beliefs: np.ndarray, nxt: _Layer, survival: bool) -> _Layer:
+    """The best backed-up vector at each belief: per action, each o' takes the successor vector
+    that is best at b G_{a,o'}; then the best action."""
+    n_b, n_o = len(beliefs), len(form.blocks[0])
+    scores, vecs, succ, scales = [], [], [], []
+    for a, per_o in enumerate(form.blocks):
+        if survival:
+            with np.errstate(divide="ignore"):
+                top = np.full(form.n_states, -np.inf)
+                for g in per_o:  # the row's largest log scale, per state
+                    rows = np.repeat(np.arange(form.n_states), np.diff(g.indptr))
+                    np.maximum.at(top, rows, nxt.log_scale[g.indices])
+                m_a = np.where(np.isfinite(top), top, 0.0)
+                scale = np.where(np.isfinite(top), top + np.log(form.survival[:, a]), -np.inf)
+        total = np.zeros((n_b, form.n_states))
+        choice = np.full((n_b, n_o), -1, dtype=np.int64)
+        weight = beliefs  # the beliefs on the action's scale (survival: times e^{m_a − max m_a})
+        if survival:
+            weight = beliefs * np.exp(scale - np.max(scale[np.isfinite(scale)], initial=0.0))
+        for o, g in enumerate(per_o):
+            if g.nnz == 0:
+                continue
+            if survival:
+                h = sp.csr_array(g.multiply(np.exp(np.minimum(nxt.log_scale[None, :] - m_a[:, None], 0.0))))
+                proj = (h @ nxt.vectors.T).T  # (K, n), on the scale m_a
+            else:
+                proj = np.stack([_ext_matvec(g, v) for v in nxt.vectors])
+            k = np.argmax(values_at(weight, proj), axis=1)
+            choice[:, o] = k
+            total = total + proj[k]
+        if not survival:
+            total = total + form.reward[:, a][None, :]
+            scores.append(values_at(beliefs, total)[np.arange(n_b), np.arange(n_b)])
+        else:
+            with np.errstate(divide="ignore"):
+                x = np.log(beliefs) + scale[None, :] + np.log(total)
+            scores.append(_logsumexp(x, axis=1))
+            scales.append(scale)
+        vecs.append(total)
+        succ.append(choice)
+    best = np.argmax(np.stack(scores), axis=0)
+    rows = np.arange(n_b)
+    v = np.stack(vecs)[best, rows]
+    s = np.stack(succ)[best, rows]
+    keys = np.c_[best, s]
+    _, first = np.unique(keys, axis=0, return_index=True)
+    first = np.sort(first)
+    if not survival:
+        return _Layer(v[first], None, best[first], s[first])
+    with np.errstate(divide="ignore"):
+        log_v = np.log(v[first]) + np.stack(scales)[best[first]]
+    c = log_v.max(axis=0)
+    c_fin = np.where(np.isfinite(c), c, 0.0)
+    return _Layer(np.exp(log_v - c_fin), np.where(np.isfinite(c), c, -np.inf), best[first], s[first])
+
+
+def _root_choice(layer: _Layer, roots: np.ndarray, survival: bool) -> tuple[np.ndarray, np.ndarray]:
+    if not survival:
+        vals = values_at(roots, layer.vectors)
+    else:
+        with np.errstate(divide="ignore"):
+            x = np.log(roots)[:, None, :] + layer.log_scale[None, None, :] + np.log(layer.vectors)[None]
+        vals = _logsumexp(x, axis=2)
+    node = np.argmax(vals, axis=1)
+    return node, vals[np.arange(len(roots)), node]
+
+
+def _point_based_plan(model, form, roots, root_obs, horizon, objective, n_beliefs, seed):
+    survival = objective == "log_survival"
+    beliefs = _sample_beliefs(form, roots, horizon, survival, n_beliefs, np.random.default_rng(seed))
+    table = (form.survival if survival else form.reward).T
+    if survival:
+        with np.errstate(divide="ignore"):
+            top = np.log(table.max(axis=0))
+        layer = _Layer(np.where(table > 0, table / np.exp(np.where(np.isfinite(top), top, 0.0)), 0.0),
+                       top, np.arange(form.n_actions), None)
+    else:
+        layer = _Layer(table.copy(), None, np.arange(form.n_actions), None)
+    actions, successors = [layer.actions], []
+    for t in range(horizon - 2, -1, -1):
+        layer = _backup(form, beliefs[t], layer, survival)
+        actions.append(layer.actions)
+        successors.append(layer.successors)
+    node, vals = _root_choice(layer, roots, survival)
+    value = float(_logsumexp(vals) if survival else np.sum(vals))
+    plan = LayeredPlan(root_obs, node, tuple(actions[::-1]), tuple(successors[::-1]))
+    return plan, value, tuple(len(b) for b in beliefs)
+
+
+# -- the plan's exact value ---------------------------------------------------------------------
+
+
+def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
+    """T·J_T and log P(Ā_T) of a :class:`LayeredPlan`, by a forward pass over (node, state).
+
+    μ₀(k, s) = Σ_{o₀: root_node = k} P(s₀ = s) P(o₀|s) and
+    μ_{t+1}(k', s') = Σ_{k, s, o': successors[t][k, o'] = k'} μ_t(k, s) P(s'|s, a_k) P(o'|s');
+    T·J_T = Σ_t Σ_{k,s} μ_t(k, s) r(s, a_k) (0·(−inf) = 0); the survival-weighted μ̃ carries
+    p(s, a_k) and is renormalised each step with its log mass summed (no underflow).
+    On the model's own arrays: nothing of the planning form is read.
+    """
+    obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
+    obs_dense = obs.toarray()
+    r = np.asarray(model.reward)
+    p = np.exp(r)
+    k0 = len(plan.actions[0])
+    mu = np.zeros((k0, model.n_states))
+    for o, k in zip(plan.root_observation, plan.root_node, strict=True):
+        mu[k] += model.initial * obs_dense[:, o]
+    mu_t, log_scale, reward = mu.copy(), 0.0, 0.0
+    trans = [model.transitions(a) for a in range(model.n_actions)]
+    horizon = len(plan.actions)
+    for t in range(horizon):
+        act = plan.actions[t]
+        step = np.where(mu > 0, mu * np.where(mu > 0, r[:, act].T, 0.0), 0.0)
+        reward += -np.inf if np.any((mu > 0) & np.isneginf(r[:, act].T)) else float(step.sum())
+        survived = mu_t * p[:, act].T
+        if t + 1 == horizon:
+            total = survived.sum()
+            with np.errstate(divide="ignore"):
+                return PlanEvaluation(reward, float(np.log(total)) + log_scale if total > 0 else -np.inf)
+        succ = plan.successors[t]
+        nxt = np.zeros((len(plan.actions[t + 1]), model.n_states))
+        nxt_t = np.zeros_like(nxt)
+        for k, a in enumerate(act):
+            moved, moved_t = trans[a].T @ mu[k], trans[a].T @ survived[k]
+            for o in range(obs_dense.shape[1]):
+                if succ[k, o] >= 0:
+                    nxt[succ[k, o]] += moved * obs_dense[:, o]
+                    nxt_t[succ[k, o]] += moved_t * obs_dense[:, o]
+        total = nxt_t.sum()
+        if total == 0:
+            log_scale = -np.inf
+        else:
+            nxt_t /= total
+            log_scale += float(np.log(total))
+        mu, mu_t = nxt, nxt_t
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survival", *,
+                 n_beliefs: int = 64, seed: int = 0) -> PomdpBounds:
+    """Certified lower and upper bounds on max log P(Ā_T) or max T·J_T (module docstring).
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        A POMDP (or an MDP, read as o = s).
+    horizon : int
+        T ≥ 1.
+    objective : {"log_survival", "expected_log_reward"}
+        Which optimum is bounded (the plan is built for it).
+    n_beliefs : int
+        Beliefs backed up per depth (children of the previous depth's, drawn by weight).
+    seed : int
+        The draw of the beliefs.
+
+    Returns
+    -------
+    PomdpBounds
+    """
+    horizon = _check_horizon(horizon)
+    if objective not in OBJECTIVES:
+        raise ValueError(f"`objective` is {objective!r}: expected one of {OBJECTIVES}")
+    if isinstance(n_beliefs, bool) or not isinstance(n_beliefs, int | np.integer) or n_beliefs < 1:
+        raise ValueError(f"`n_beliefs` is {n_beliefs!r}: expected an integer >= 1")
+    form = planning_form(model)
+    root_obs, roots = _roots(model, form)
+    plan, backup_value, sizes = _point_based_plan(model, form, roots, root_obs, horizon, objective,
+                                                  int(n_beliefs), seed)
+    exact = evaluate_plan(model, plan)
+    lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
+    upper = _informed_bound(form, roots, horizon, objective)
+    return PomdpBounds(lower, upper, plan, objective, backup_value, sizes)
