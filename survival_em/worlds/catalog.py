@@ -29,7 +29,6 @@ import numpy as np
 from survival_em.core.model import SurvivalModel
 from survival_em.core.resources import check_memory, estimate_dense_build, estimate_run_memory
 from survival_em.formats import FORMATS, FormatError, load
-from survival_em.formats.load import detect_format
 
 __all__ = ["ModelSpecError", "parse_model_spec", "load_model_spec", "add_model_file_arguments",
            "model_file_options", "parse_death_rule", "death_rule_arg", "DEATH_RULES"]
@@ -220,8 +219,8 @@ def load_model_spec(kind: str, opts: dict, *, max_memory: float | None = None,
         return random_model(opts["seed"], sizes[0], sizes[1],
                             sizes[2] if len(sizes) == 3 else None)
     try:
-        if (file_options.get("format") or detect_format(Path(opts["path"]))) == "npz":
-            file_options["max_bytes"] = max_memory
+        # every reader checks the memory a file asks for before it allocates (same budget)
+        file_options["max_bytes"] = max_memory
         return load(opts["path"], **file_options)
     except ImportError as err:  # stormpy or another optional reader is missing
         raise FormatError(f"`--model` {opts['path']!r}: {err}") from None
