@@ -13,5 +13,6 @@ survival), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing else of t
 Reproducibility: the same inputs with the same numpy/scipy/BLAS build, CPU and BLAS thread count
 give bit-identical results. Across BLAS thread counts the reductions that go through BLAS (e.g.
 the final ``initial @ v``) may differ in the last bits, within the reduction's rounding
-(|Δ| ≤ S·ε·max(1, |x|)); README "Input validation and reproducibility" says exactly what holds.
+(|Δ| ≤ S·ε·max(1, |x|)); docs/architecture.md, "Input validation and reproducibility", says exactly
+what holds.
 """

@@ -1,4 +1,5 @@
-"""What README "Input validation and reproducibility" promises about bits, tested as stated:
+"""What docs/architecture.md ("Input validation and reproducibility") promises about bits, tested
+as stated:
 the same inputs with the same BLAS thread count give bit-identical results (run to run, process
 to process); across thread counts they agree to the documented relative bound, not bit for bit.
 """
