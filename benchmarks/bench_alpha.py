@@ -5,7 +5,7 @@ Run from the repository root::
     python benchmarks/bench_alpha.py [--timeout 120] [--models tiger.95,4x3.95] [--out table.md]
 
 For each model and horizon T, both objectives (max T·J_T: ``expected_log_reward``; max
-log P(Ā_T): ``log_survival``) by four routes, each in its own process, stopped after
+log P(Ā_T): ``log_survival``) by five routes, each in its own process, stopped after
 ``--timeout`` seconds (a stopped route is not tried at larger T):
 
 * enumerate: ``belief_value_iteration`` / ``belief_survival_dp`` with ``method="enumerate"``
@@ -14,7 +14,10 @@ log P(Ā_T): ``log_survival``) by four routes, each in its own process, stopped 
   every depth, the roots alone on the tree (vectors = the most on one depth, all faces; LPs =
   linear programmes solved);
 * alpha own states: the same with ``form="model"`` (the model's own states: for a Cassandra
-  file its (state, last observation) pairs, hallway's 896 instead of 57);
+  file its (state, last observation) pairs, hallway's 896 instead of 57, still one vector set
+  per observation's face);
+* alpha flat: ``form="flat"``, the model's own states on one face (every vector of length S:
+  a planner without lumping and faces);
 * tree+alpha: ``tree_depth="auto"``: the first k depths on the belief tree (at most 20 000
   nodes), vectors below (the default of the alpha planners and of ``method="alpha"``).
 
@@ -53,7 +56,7 @@ MODELS = {
     "tiger_pomdp()": (8, 30, 100),
     "random_model(0, 5, 2, 3)": (3, 5, 7),
 }
-ROUTES = ("enumerate", "alpha", "alpha own states", "tree+alpha")
+ROUTES = ("enumerate", "alpha", "alpha own states", "alpha flat", "tree+alpha")
 
 
 def _model(name: str):
@@ -88,8 +91,8 @@ def _run(name: str, route: str, objective: str, horizon: int, conn) -> None:
             size = f"{res.space.total_nodes} nodes"
         else:
             kw = {"tree_depth": 1} if route != "tree+alpha" else {}
-            if route == "alpha own states":
-                kw["form"] = "model"
+            if route in ("alpha own states", "alpha flat"):
+                kw["form"] = "model" if route == "alpha own states" else "flat"
             plan = (alpha_survival_dp if survival else alpha_value_iteration)(model, horizon, **kw)
             value = plan.value
             most = max(plan.n_vectors, default=0)
@@ -123,24 +126,30 @@ def main(argv=None) -> int:
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per call (default 120)")
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated names of MODELS")
     parser.add_argument("--objectives", default="expected_log_reward,log_survival")
+    parser.add_argument("--horizons", help="comma-separated T (default: each model's list)")
+    parser.add_argument("--routes", default=",".join(ROUTES), help="comma-separated, of " + ", ".join(ROUTES))
     parser.add_argument("--out", type=Path, help="also write the table (Markdown) here")
     args = parser.parse_args(argv)
     names = [m for m in args.models.split(",") if m]
+    routes = [r for r in args.routes.split(",") if r]
+    if set(routes) - set(ROUTES):
+        parser.error(f"--routes: unknown {sorted(set(routes) - set(ROUTES))}; expected some of {ROUTES}")
     unknown = [m for m in names if m not in MODELS]
     if unknown:
         parser.error(f"--models: unknown {unknown}; expected some of {list(MODELS)}")
     lines = [f"bench_alpha.py, {datetime.date.today()}, {platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, python {platform.python_version()}; "
              f"command: python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
-             "| model | objective | T | " + " | ".join(f"{r} s" for r in ROUTES) + " | value |",
-             "|" + " --- |" * (4 + len(ROUTES))]
+             "| model | objective | T | " + " | ".join(f"{r} s" for r in routes) + " | value |",
+             "|" + " --- |" * (4 + len(routes))]
     print("\n".join(lines), flush=True)
     for name in names:
         for objective in args.objectives.split(","):
             stopped = set()
-            for horizon in MODELS[name]:
+            horizons = [int(h) for h in args.horizons.split(",")] if args.horizons else MODELS[name]
+            for horizon in horizons:
                 cells, value = [], None
-                for route in ROUTES:
+                for route in routes:
                     if route in stopped:
                         cells.append("—")
                         continue

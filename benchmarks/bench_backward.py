@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30)
     args = parser.parse_args()
     cores = len(os.sched_getaffinity(0))
-    model = paper_grid()
+    model = paper_grid().fully_observed()  # the MDP planners: its beliefs are point masses
     tm = model.transition_matrix
     matrix_bytes = tm.data.nbytes + tm.indices.nbytes + tm.indptr.nbytes
     bw1 = read_bandwidth(1, 10)

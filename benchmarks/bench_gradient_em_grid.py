@@ -41,8 +41,8 @@ def main() -> None:
 
     model = paper_grid()
     t0 = time.perf_counter()
-    vi = value_iteration(model, horizon).value
-    dp = survival_dp(model, horizon).log_survival
+    vi = value_iteration(model.fully_observed(), horizon).value
+    dp = survival_dp(model.fully_observed(), horizon).log_survival
     print(f"paper grid, T = {horizon}: MDP optima T·J_T = {vi:.6f} (value_iteration), "
           f"log P = {dp:.6f} (survival_dp), {time.perf_counter() - t0:.1f} s\n")
 

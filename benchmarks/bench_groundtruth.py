@@ -64,6 +64,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     horizon = args.horizon
     model, build, _ = timed(paper_grid)
+    model = model.fully_observed()  # the MDP planners: its beliefs are point masses (Q6)
     print(f"paper grid S = {model.n_states:,}, A = {model.n_actions}, nnz = "
           f"{model.transition_matrix.nnz:,} (built in {build:.1f} s); T = {horizon}, γ = {GAMMA}, "
           f"tol = {TOL:g}; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the start")

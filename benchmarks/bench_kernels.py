@@ -59,7 +59,7 @@ sys.path.insert(0, sys.argv[2])
 from survival_em.mdp.em import run_em
 from survival_em.worlds.grid import paper_grid
 horizon = int(sys.argv[1])
-model = paper_grid()
+model = paper_grid().fully_observed()
 model._backward_op, model._forward_op, model.reward, model.log_initial
 run_em(model, 2, 1, progress=False)  # compile and cache the kernels, build the row excess
 def status(key):
@@ -89,7 +89,7 @@ def main() -> None:
     huge = args.huge_pages or not huge_pages_off()  # on unless turned off here
     horizon = args.horizon
     cores = len(os.sched_getaffinity(0))
-    model = paper_grid()
+    model = paper_grid().fully_observed()
     n_s, n_a = model.n_states, model.n_actions
     tm = model.transition_matrix
     _ = model._backward_op, model._forward_op  # build the cached operators

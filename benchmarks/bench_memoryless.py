@@ -57,7 +57,7 @@ def main() -> None:
           f"T = {args.horizon}, budget {args.budget:g} s per method, gtol {args.gtol:g}; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     t0 = time.perf_counter()
-    full = survival_dp(model, args.horizon)
+    full = survival_dp(model.fully_observed(), args.horizon)
     full_value = float(full.log_survival)
     print(f"fully observed optimum (survival_dp): log P = {full_value:.6f} "
           f"({time.perf_counter() - t0:.1f} s)")

@@ -155,7 +155,7 @@ def child(name: str, horizon: int, repeats: int, out: Path) -> None:
 
     from survival_em.worlds.grid import paper_grid
 
-    model = paper_grid()
+    model = paper_grid().fully_observed()
     run = _runner(name, model, horizon)
     exact_peak = _reset_peak()
     base = _status_kib("VmRSS") if exact_peak else _maxrss_kib()
@@ -232,7 +232,7 @@ def main(argv=None) -> None:
                      for name in METHODS if METHODS[name][1] == "se_dp"}
         policies = {name: np.load(out / f"{name}_pi.npy")
                     for name in METHODS if res[name]["has_policy"]}
-    model = paper_grid()  # after the children, so that they do not start from a big parent
+    model = paper_grid().fully_observed()  # after the children, so that they do not start from a big parent
     print(f"model: {model}")
 
     header = (f"{'method':<32} {'first (s)':>9} {'best (s)':>9} {'solve (s)':>9} "

@@ -302,7 +302,8 @@ def check_c7(main: MainRun, tiny: list[TinyRun]) -> CheckResult:
             from survival_em.worlds.grid import paper_grid
 
             params = dict(model.metadata["params"], width=3, height=1)
-            model, star_on = paper_grid(**params), "paper grid 3 × 1"
+            # planned on its state, as the MDP rows are (its beliefs are point masses: Q6)
+            model, star_on = paper_grid(**params).fully_observed(), "paper grid 3 × 1"
         else:
             model = star_on = None
     if model is not None:
