@@ -53,8 +53,8 @@ MODELS = {
     "4x3.95": (4, 6, 9, 12, 15),
     "mini-hall2": (4, 8, 12),
     "hallway": (2, 3, 4, 5),
-    "tiger_pomdp()": (8, 30, 100),
-    "random_model(0, 5, 2, 3)": (3, 5, 7),
+    "tiger_pomdp": (8, 30, 100),
+    "random S5 A2 O3": (3, 5, 7),
 }
 ROUTES = ("enumerate", "alpha", "alpha own states", "alpha flat", "tree+alpha")
 
@@ -64,9 +64,9 @@ def _model(name: str):
     from survival_em.worlds.pomdps import tiger_pomdp
     from survival_em.worlds.random_models import random_model
 
-    if name == "tiger_pomdp()":
+    if name == "tiger_pomdp":
         return tiger_pomdp()
-    if name.startswith("random_model"):
+    if name == "random S5 A2 O3":  # random_model(0, 5, 2, 3)
         return random_model(0, 5, 2, 3)
     return se.load(DATA / f"{name}.POMDP", **({"renormalize": True} if name == "1d.noisy" else {}))
 

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from survival_em.core.model import SurvivalModel
 
-__all__ = ["PlanningForm", "planning_form", "face_blocks"]
+__all__ = ["FORMS", "PlanningForm", "planning_form", "face_blocks"]
 
 
 class PlanningForm(NamedTuple):
@@ -68,10 +68,15 @@ def _classes(model: SurvivalModel) -> np.ndarray:
     return out
 
 
+#: The values of ``form``: lumped classes with faces, the model's own states with faces, or the
+#: model's own states on one face spanning them all (vectors of length S: for measuring §5–§6).
+FORMS = ("lumped", "model", "flat")
+
+
 def planning_form(model: SurvivalModel, form: str = "lumped") -> PlanningForm:
-    """The :class:`PlanningForm` of ``model``: ``form="lumped"`` (Q9 §5) or ``"model"`` (its own states)."""
-    if form not in ("lumped", "model"):
-        raise ValueError(f"`form` is {form!r}: expected 'lumped' or 'model'")
+    """The :class:`PlanningForm` of ``model`` in one of :data:`FORMS` (module docstring)."""
+    if form not in FORMS:
+        raise ValueError(f"`form` is {form!r}: expected one of {FORMS}")
     n_s, n_a = model.n_states, model.n_actions
     obs = sp.identity(n_s, format="csr") if model.observations is None else model.observations
     n_o = obs.shape[1]
@@ -105,6 +110,8 @@ def planning_form(model: SurvivalModel, form: str = "lumped") -> PlanningForm:
         for oo, g in enumerate(per_o):
             support[oo, g.indices] = True
     faces, face_of, seen = [], np.full(n_o, -1, dtype=np.int64), {}
+    if form == "flat":
+        support[support.any(axis=1)] = True
     for oo in range(n_o):
         if support[oo].any():
             key = support[oo].tobytes()

@@ -4,7 +4,8 @@ The kernels of :mod:`survival_em.pomdp.alpha`. A finite set Γ of vectors in [�
 represents the convex piecewise-linear function V_Γ(b) = max_{α∈Γ} b·α on the simplex Δ_d,
 read in the extended reals with 0·(−∞) = 0 (proofs/Q9_alpha_vectors.md §4).
 :func:`prune` returns a subset Γ' ⊆ Γ with V_Γ' ≥ V_Γ − tol·scale on all of Δ_d, where
-scale is the spread of the entries (below), in three passes:
+scale is the spread of the entries (below), in three passes (a face of at most two states
+needs no LP: :func:`_prune_small`, the upper envelope of lines):
 
 1. **Pointwise dominance** (exact): α is dropped when an earlier vector in descending
    lexicographic order is ≥ α entrywise (−∞ ≤ everything); exact duplicates go with it.
@@ -26,10 +27,11 @@ scale the largest |X|, which changes no comparison of b·α − b·β (Σ_s b(s)
 LP's coefficients in [−1, 0]. ``tol`` is in these units.
 
 LP backends: ``"highs"`` (highspy, the HiGHS library that scipy also wraps, called directly:
-one model per prune, the kept vectors' rows added as W grows, only the objective changed
-between LPs, warm-started; about 20× less overhead per LP than a fresh linprog call) and
-``"linprog"`` (:func:`scipy.optimize.linprog` with ``method="highs"``, one call per LP: the
-reference the tests compare with). Pointwise dominance: a numba kernel when numba imports,
+the LP's dual, min_{λ∈Δ(W)} max_s (α − Σ λ_β β)(s), one model per prune with d + 1 rows, a
+column added per kept vector, only the rows' bounds changed between LPs, warm-started, no
+presolve; an order of magnitude less overhead per LP than a fresh linprog call) and
+``"linprog"`` (:func:`scipy.optimize.linprog` with ``method="highs"``, the primal above, one
+call per LP: the reference the tests compare with). Pointwise dominance: a numba kernel when numba imports,
 else the numpy loop it is tested against.
 """
 

@@ -429,8 +429,9 @@ def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lu
         A POMDP (or an MDP, read as o = s).
     horizon : int
         T ≥ 1.
-    form : {"lumped", "model"}
-        Plan on the lumped states (default; Q9 §5) or on the model's own.
+    form : {"lumped", "model", "flat"}
+        Plan on the lumped states (default; Q9 §5), on the model's own states, or on the
+        model's own states with one face spanning them all (no §5–§6: for measuring them).
     tree_depth : int or "auto"
         Depths 0 … k − 1 on the belief tree (:func:`~survival_em.pomdp.belief_space.belief_space`),
         depths k … T − 1 by vectors: 1 = only the roots on the tree; "auto" (default) the
