@@ -106,7 +106,8 @@ def test_q8_and_q6_fail_on_a_lost_gap_and_a_wrong_grid_check(monkeypatch):
     # the grid's belief check 1e-8 off (Q6). Q5's inequalities still hold (belief = MDP).
     real_vi, real_grid = ordering_mod.belief_value_iteration, pomdps_mod.grid_beliefs_are_point_masses
     monkeypatch.setattr(ordering_mod, "belief_value_iteration", lambda model, horizon, *a, **k: real_vi(
-        model, horizon, *a, **k)._replace(value=ordering_mod.value_iteration(model, horizon).value))
+        model, horizon, *a, **k)._replace(
+            value=ordering_mod.value_iteration(model.fully_observed(), horizon).value))
     monkeypatch.setattr(pomdps_mod, "grid_beliefs_are_point_masses", lambda *a, **k: real_grid(
         *a, **k)._replace(value_residual=1e-8))
     rows = pc._ordering_rows(6)
