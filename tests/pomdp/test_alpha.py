@@ -120,8 +120,11 @@ def test_lumped_and_model_forms_agree():
         model = _file(name)
         for planner in (alpha_value_iteration, alpha_survival_dp):
             lumped = planner(model, horizon, tree_depth=1).value
-            own = planner(model, horizon, tree_depth=1, form="model").value
-            assert_allclose(lumped, own, rtol=RTOL, atol=ATOL)
+            for form in ("model", "flat"):
+                own = planner(model, horizon, tree_depth=1, form=form).value
+                assert_allclose(lumped, own, rtol=RTOL, atol=ATOL)
+    flat = planning_form(_file("4x3.95"), "flat")
+    assert flat.n_states == 20 and len(flat.faces) == 1 and flat.faces[0].size == 20
 
 
 def test_the_tree_depth_does_not_change_the_optimum():
@@ -415,3 +418,12 @@ def test_bounds_arguments_are_checked():
         pomdp_bounds(model, 3, n_beliefs=0)
     with pytest.raises(HorizonError, match="`horizon`"):
         pomdp_bounds(model, 0)
+
+
+def test_a_fully_observed_model_gives_the_mdp_optima():
+    model = random_model(5, 5, 3, survival_per_action=True)
+    for horizon in (1, 4, 10):
+        assert_allclose(alpha_value_iteration(model, horizon, tree_depth=1).value,
+                        value_iteration(model, horizon=horizon).value, rtol=RTOL, atol=ATOL)
+        assert_allclose(alpha_survival_dp(model, horizon, tree_depth=1).value,
+                        survival_dp(model, horizon).log_survival, rtol=RTOL, atol=ATOL)
