@@ -427,3 +427,13 @@ def test_a_fully_observed_model_gives_the_mdp_optima():
                         value_iteration(model, horizon=horizon).value, rtol=RTOL, atol=ATOL)
         assert_allclose(alpha_survival_dp(model, horizon, tree_depth=1).value,
                         survival_dp(model, horizon).log_survival, rtol=RTOL, atol=ATOL)
+
+
+def test_cross_sums_pruned_in_chunks_give_the_same_optimum(monkeypatch):
+    import survival_em.pomdp.alpha as alpha
+
+    model = _file("1d.noisy")
+    whole = [planner(model, 8, tree_depth=1).value for _, planner in PLANNERS]
+    monkeypatch.setattr(alpha, "MAX_CANDIDATES", 7)
+    chunked = [planner(model, 8, tree_depth=1).value for _, planner in PLANNERS]
+    assert_allclose(chunked, whole, rtol=RTOL, atol=ATOL)
