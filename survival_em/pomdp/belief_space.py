@@ -172,8 +172,10 @@ def _run_logsumexp(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """log Σ exp over each run [starts[i], starts[i+1]) of finite values (runs non-empty)."""
     top = np.maximum.reduceat(values, starts)
     lengths = np.diff(np.append(starts, values.size))
-    total = np.add.reduceat(np.exp(values - np.repeat(top, lengths)), starts)
-    return np.log(total) + top
+    shift = np.where(np.isfinite(top), top, 0.0)  # a run of −inf only (sure death) stays −inf
+    total = np.add.reduceat(np.exp(values - np.repeat(shift, lengths)), starts)
+    with np.errstate(divide="ignore"):
+        return np.log(total) + shift
 
 
 def _segment_logsumexp(seg: np.ndarray, values: np.ndarray, n_seg: int) -> np.ndarray:

@@ -334,3 +334,18 @@ def test_fingerprint_collisions_fall_back_to_exact_grouping(monkeypatch):
         assert np.array_equal(a.log_belief, b.log_belief)
     assert belief_value_iteration(model, 4, space=collided).value == \
         belief_value_iteration(model, 4, space=normal).value
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sure_death_beliefs_stay_exact_no_nan(seed):
+    """A state with survival 0: the survival-conditioned enumeration equals the alpha vectors
+    (an independent planner) and never gives NaN (a run of −inf terms sums to −inf)."""
+    base = random_model(seed, 4, 2, 3)
+    survival = np.array(base.survival, dtype=float)
+    survival[seed % 4] = 0.0
+    model = SurvivalModel(base.transition_matrix, survival, base.initial, base.observations)
+    for horizon in (1, 2, 4):
+        enum = belief_survival_dp(model, horizon).log_survival
+        alpha = belief_survival_dp(model, horizon, method="alpha").log_survival
+        assert not np.isnan(enum)
+        assert enum == alpha or abs(enum - alpha) <= 1e-10
