@@ -54,8 +54,10 @@ def memory_cap(extra: int = MEMORY_CAP_BYTES):
 
 
 # -- the doors of survival_em.formats: strategies that damage valid inputs ------------------------
-#: Per fuzzed call: the seconds it may take (the machine is shared; a valid tiny model takes ms).
-TIME_BUDGET_S = 10.0
+#: Per fuzzed call: the CPU seconds of this process it may take. CPU time, not wall time, so that
+#: the machine's load cannot fail a test; a hang or a quadratic blow-up still exceeds it (a
+#: valid tiny model takes milliseconds, the largest declared sizes the fuzz writes about 3 s).
+TIME_BUDGET_S = 30.0
 
 #: The default run's examples per door (a few seconds each); the deep run behind ``slow``.
 DOOR_EXAMPLES = 100

@@ -45,10 +45,10 @@ FIVE_LINES = "states: 200000\nactions: 50\nobservations: 50\nT: * identity\nO: *
 def test_a_declared_200000_state_file_is_refused_instantly_without_allocating(tmp_path):
     path = tmp_path / "huge.POMDP"
     path.write_text(FIVE_LINES)
-    start = time.monotonic()
+    start = time.process_time()
     with memory_cap(), pytest.raises(FileTooLargeError) as info:
         load(path)
-    assert time.monotonic() - start < 2.0
+    assert time.process_time() - start < 2.0
     message = str(info.value)
     assert message.startswith(f"`{path}`: ") and "S = 200000, A = 50, O = 50" in message
     assert "needed" in message and "more than the" in message
@@ -58,11 +58,11 @@ def test_a_declared_200000_state_file_is_refused_instantly_without_allocating(tm
 
 def test_declared_sizes_are_checked_before_start_allocates_them():
     text = "states: 1000000000000\nactions: 1\nobservations: 1\nstart: uniform\n"
-    start = time.monotonic()
+    start = time.process_time()
     with memory_cap(), pytest.raises(FileTooLargeError, match=r"^`big` line|^`big`: its declared "
                                                                 r"sizes \(S = 1000000000000"):
         parse_cassandra(text, source="big")
-    assert time.monotonic() - start < 2.0
+    assert time.process_time() - start < 2.0
 
 
 def test_a_matrix_entry_longer_than_the_file_is_refused_before_it_is_allocated():
@@ -77,9 +77,9 @@ def test_many_actions_cost_no_python_work_per_action():
     # 100,000 actions over 13 states: the model is 1.3M rows; nothing loops over the actions
     text = ("states: 13\nactions: 100000\nobservations: 1\nT: * identity\nO: * uniform\n"
             "R: 7 : * : * : * -1\n")
-    start = time.monotonic()
+    start = time.process_time()
     model = from_cassandra(parse_cassandra(text))
-    assert time.monotonic() - start < 20.0
+    assert time.process_time() - start < 20.0
     assert model.n_actions == 100_000 and model.transition_matrix.nnz == 26 * 100_000
     assert model.metadata["reward_offset"] == 0.0 and model.survival[0, 7] == np.exp(-1.0)
 
@@ -89,10 +89,10 @@ def test_a_3000_state_uniform_file_is_refused_up_front_not_built_densely():
     # 9000 states with 6000 non-zeros per row; under a 2 GiB cap the check refuses it at once
     # (the dense reader took 35 s and 5.6 GB, or raised numpy's MemoryError).
     text = "states: 3000\nactions: 2\nobservations: 2\nT: * uniform\nO: * uniform\n"
-    start = time.monotonic()
+    start = time.process_time()
     with memory_cap(), pytest.raises(FileTooLargeError, match=r"T entries .*more than the"):
         from_cassandra(parse_cassandra(text))
-    assert time.monotonic() - start < 2.0
+    assert time.process_time() - start < 2.0
 
 
 def test_a_dense_uniform_file_within_the_budget_is_built_sparse():
