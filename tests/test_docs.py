@@ -1,15 +1,21 @@
 """Every ```python block of docs/*.md runs on its own, from a temporary directory, and the pages
 hang together: every relative link of README.md, CHANGELOG.md, benchmarks/RESULTS.md and
-docs/*.md names an existing file (and heading), and mkdocs.yml's nav lists exactly docs/*.md.
+docs/*.md names an existing file (and heading), mkdocs.yml's nav lists exactly docs/*.md, and
+the site builds with ``mkdocs build --strict`` (a warning is an error) into a temporary
+directory, its API reference (docs/reference.md) generated from the docstrings of exactly
+``survival_em.__all__`` (issue 21, item 5).
 
 A block may not rely on the repository root as its working directory (a reader runs it from
-anywhere); a block that needs an optional package is skipped when it is missing. The site itself
-is not built here (mkdocs is not a test dependency).
+anywhere); a block that needs an optional package is skipped when it is missing, and so is the
+build when mkdocs, mkdocs-material or mkdocstrings (the test extras) are.
 """
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -72,3 +78,28 @@ def test_the_mkdocs_nav_lists_exactly_the_pages_of_docs():
     listed = re.findall(r"^  - [^:\n]+: (\S+\.md)$", nav, flags=re.M)
     assert len(listed) == len(set(listed))
     assert sorted(listed) == sorted(p.name for p in DOCS)
+
+
+def test_the_api_reference_documents_exactly_the_public_names():
+    import survival_em
+
+    text = (ROOT / "docs" / "reference.md").read_text(encoding="utf-8")
+    documented = re.findall(r"^::: survival_em\.(\w+)$", text, flags=re.M)
+    assert len(documented) == len(set(documented))
+    public = set(survival_em.__all__) - {"__version__"}
+    assert not public - set(documented), "add a `::: survival_em.NAME` line to docs/reference.md"
+    assert not set(documented) - public, "docs/reference.md documents names outside __all__"
+
+
+def test_the_site_builds_with_warnings_as_errors(tmp_path):
+    for module in ("mkdocs", "material", "mkdocstrings", "mkdocstrings_handlers.python"):
+        pytest.importorskip(module)
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1", "NO_COLOR": "1"}
+    done = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(ROOT / "mkdocs.yml"),
+         "--site-dir", str(tmp_path / "site")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    log = done.stdout + done.stderr
+    assert done.returncode == 0, log
+    assert not re.search(r"^(WARNING|ERROR)\b", log, flags=re.M), log
+    assert (tmp_path / "site" / "reference" / "index.html").is_file()

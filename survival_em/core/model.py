@@ -204,16 +204,18 @@ class SurvivalModel:
     atol : float
         Tolerance on every row sum (default :data:`ROW_SUM_ATOL` = 1e-12): finite and >= 0.
 
+    Raises
+    ------
+    ModelError
+        Naming the argument, the index and the value of the first defect.
+
+    Notes
+    -----
     Every numeric argument must hold real numbers: integer or float dtypes (converted to
     float64). Booleans, complex numbers, strings, objects and ragged nesting raise
     :class:`ModelError`. A sparse argument's raw arrays are checked before scipy touches them:
     integer ``indices``/``indptr``, ``indptr`` of length rows + 1, from 0, non-decreasing,
     ending at ``nnz``, and every index inside the shape.
-
-    Raises
-    ------
-    ModelError
-        Naming the argument, the index and the value of the first defect.
     """
 
     def __init__(
