@@ -1,0 +1,187 @@
+"""The environments at their edges, found by mutation testing (issue 24, item 6): sure death
+(p = 0, reward −inf) in the single and the vector environment, the first and last valid
+action, state and copy count, a one-step time limit, and the vector environment's copies
+against the single environment's rules. All seeded and small (well under a second)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+import survival_em as se
+from survival_em.rl.env import InvalidActionError, SurvivalEnv
+from survival_em.rl.vector_env import SurvivalVectorEnv
+
+
+def sure_death_model(observed: bool):
+    """3 states, 2 actions: action 0 in state 0 is sure death (p = 0), action 1 there is sure
+    survival (p = 1); every other (s, a) survives with 1/2. Partially observed: 2 observations."""
+    transitions = np.full((2, 3, 3), 1 / 3)
+    survival = np.array([[0.0, 1.0], [0.5, 0.5], [0.5, 0.5]])
+    observations = None if observed else np.array([[1.0, 0.0], [0.25, 0.75], [0.5, 0.5]])
+    return se.SurvivalModel(transitions, survival, np.array([0.5, 0.25, 0.25]), observations)
+
+
+@pytest.mark.parametrize("observed", [True, False])
+def test_sure_death_ends_every_copy_with_reward_minus_inf_then_autoresets(observed):
+    model = sure_death_model(observed)
+    n = 50
+    env = SurvivalVectorEnv(model, n)
+    obs0, info = env.reset(seed=0, options={"state": 0})
+    assert_array_equal(info["state"], np.zeros(n))
+    obs, rew, term, trunc, info = env.step(np.zeros(n, dtype=np.int64))
+    assert np.isneginf(rew).all() and term.all() and not trunc.any()
+    assert not info["alive"].any()
+    assert_array_equal(info["state"], np.zeros(n))      # death keeps s and o
+    assert_array_equal(obs, obs0)
+    # the next step resets every copy: reward 0, nothing ended, s₀ ~ initial (not all state 0)
+    obs, rew, term, trunc, info = env.step(np.zeros(n, dtype=np.int64))
+    assert_array_equal(rew, np.zeros(n))
+    assert not term.any() and not trunc.any() and info["alive"].all()
+    assert set(info["state"].tolist()) == {0, 1, 2}
+    if observed:
+        assert_array_equal(obs, info["state"])
+
+
+@pytest.mark.parametrize("observed", [True, False])
+def test_sure_survival_and_sure_death_side_by_side(observed):
+    # copies in state 0: action 1 never dies (p = 1, reward 0), action 0 always dies
+    model = sure_death_model(observed)
+    env = SurvivalVectorEnv(model, 40)
+    env.reset(seed=1, options={"state": 0})
+    acts = np.tile([0, 1], 20)
+    obs, rew, term, _, info = env.step(acts)
+    assert_array_equal(term, acts == 0)
+    assert_array_equal(info["alive"], acts == 1)
+    assert_array_equal(rew, np.where(acts == 0, -np.inf, 0.0))
+    # the survivors moved by the uniform row: all three states are reached
+    assert set(info["state"][acts == 1].tolist()) == {0, 1, 2}
+    assert_array_equal(info["state"][acts == 0], 0)
+
+
+def test_sure_death_of_a_state_in_the_single_and_the_vector_environment():
+    # state-only survival: state 2 is sure death whatever the action; state 0, 1 immortal
+    model = se.SurvivalModel(np.full((2, 3, 3), 1 / 3), np.array([1.0, 1.0, 0.0]),
+                             np.array([0.0, 0.0, 1.0]))
+    single = SurvivalEnv(model)
+    obs, info = single.reset(seed=3)
+    assert info["state"] == 2
+    for a in (0, 1):
+        single.reset(seed=3)
+        obs2, reward, terminated, truncated, info = single.step(a)
+        assert reward == -np.inf == info["log_survival_probability"]
+        assert terminated and not truncated and info["alive"] is False
+        assert obs2 == obs == info["state"] == 2
+    vector = SurvivalVectorEnv(model, 4)
+    obs, info = vector.reset(seed=3)
+    assert_array_equal(info["state"], [2, 2, 2, 2])
+    _, rew, term, _, info = vector.step(np.array([0, 1, 0, 1]))
+    assert np.isneginf(rew).all() and term.all() and not info["alive"].any()
+
+
+def test_the_single_environment_survives_p_1_forever_and_dies_at_p_0_at_once():
+    model = sure_death_model(observed=False)
+    env = SurvivalEnv(model)
+    env.reset(seed=2, options={"state": 0})
+    _, reward, terminated, _, info = env.step(1)
+    assert reward == 0.0 and not terminated and info["alive"] is True
+    env.reset(seed=2, options={"state": 0})
+    obs, reward, terminated, _, info = env.step(0)
+    assert reward == -np.inf and terminated and info["state"] == 0
+    with pytest.raises(gymnasium.error.ResetNeeded):
+        env.step(1)
+
+
+def test_first_and_last_valid_action_and_state_and_one_copy():
+    model = sure_death_model(observed=True)
+    env = SurvivalEnv(model)
+    for s in (0, 2):                                   # 0 and S − 1 are valid starts
+        assert env.reset(seed=0, options={"state": s})[1]["state"] == s
+        env.step(1)                                    # A − 1 is a valid action
+        env.reset(seed=0, options={"state": s})
+        env.step(np.int64(0))
+    bad_state = r"`options\['state'\]` is (np.int64\()?3\)?: expected an integer in 0 .. 2$"
+    for bad in (3, np.int64(3)):
+        with pytest.raises(ValueError, match=bad_state):
+            env.reset(seed=0, options={"state": bad})
+    env.reset(seed=0, options={"state": 1})
+    for bad in (2, -1, np.int8(2), np.array(2), np.array(-1)):
+        with pytest.raises(InvalidActionError, match=r"expected an integer in 0 .. 1$"):
+            env.step(bad)
+    env.step(np.array(1))                              # a 0-d array of A − 1
+    vector = SurvivalVectorEnv(model, 1)               # N = 1 is valid
+    obs, info = vector.reset(seed=0, options={"state": 2})
+    assert obs.shape == (1,) and info["state"].tolist() == [2]
+    vector.step(np.array([1]))
+    for bad, i in (([2], 0), ([-1], 0)):
+        with pytest.raises(InvalidActionError, match=rf"`actions\[{i}\]` is {bad[0]}: expected an "
+                                                     r"integer in 0 .. 1$"):
+            vector.step(np.array(bad))
+    with pytest.raises(ValueError, match=r"`options\['state'\]\[0\]` is -1: expected an integer in 0 .. 2$"):
+        vector.reset(options={"state": np.array([-1])})
+    with pytest.raises(ValueError, match=r"`options\['state'\]\[0\]` is 3"):
+        vector.reset(options={"state": 3})
+
+
+@pytest.mark.parametrize("bad", [np.array([True, False]), np.array([0.0, 1.0]), np.array([[0, 1]]),
+                                 [0, 1, 0]])
+def test_the_vector_environment_refuses_actions_of_another_dtype_or_shape(bad):
+    vector = SurvivalVectorEnv(sure_death_model(observed=True), 2)
+    vector.reset(seed=0)
+    with pytest.raises(InvalidActionError,
+                       match=r"`actions` has shape .* expected integers of shape \(2,\)$"):
+        vector.step(bad)
+
+
+@pytest.mark.parametrize("bad", [np.array([True, False]), np.array([0.0, 1.0]), np.array([0, 1, 2]), True])
+def test_the_vector_environment_refuses_start_states_of_another_dtype_or_shape(bad):
+    vector = SurvivalVectorEnv(sure_death_model(observed=True), 2)
+    with pytest.raises(ValueError, match=r"`options\['state'\]` is .*expected an integer or integers of "
+                                         r"shape \(2,\)$"):
+        vector.reset(seed=0, options={"state": bad})
+
+
+@pytest.mark.parametrize("value", [1, np.int64(1), 2])
+def test_counts_of_one_are_valid_and_a_one_step_limit_truncates_every_step(value):
+    model = se.SurvivalModel(np.array([[[1.0]]]), np.array([1.0]), np.array([1.0]))  # immortal
+    env = SurvivalVectorEnv(model, value, max_episode_steps=1)
+    assert env.num_envs == int(value) and env.max_episode_steps == 1
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(int(value), dtype=np.int64))[3].all() for _ in range(4)]
+    assert flags == [True, False, True, False]          # step, autoreset, step, autoreset
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"num_envs": True}, "`num_envs` is True"), ({"num_envs": 2.0}, "`num_envs` is 2.0"),
+    ({"num_envs": -1}, "`num_envs` is -1"),
+    ({"num_envs": 2, "max_episode_steps": True}, "`max_episode_steps` is True"),
+    ({"num_envs": 2, "max_episode_steps": 1.5}, "`max_episode_steps` is 1.5"),
+    ({"num_envs": 2, "max_episode_steps": -3}, "`max_episode_steps` is -3"),
+])
+def test_the_vector_environment_refuses_bad_counts(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SurvivalVectorEnv(sure_death_model(observed=True), **kwargs)
+    with pytest.raises(TypeError, match="`model` is a ndarray"):
+        SurvivalVectorEnv(np.eye(2), 2)
+
+
+def test_many_autoresets_draw_initial_states_by_the_initial_distribution():
+    # more resets than one block of 256 s₀: every restart's state follows `initial` (state 1
+    # has mass 0, so a block read out of range or a stale state would show)
+    model = se.SurvivalModel(np.full((1, 3, 3), 1 / 3), np.array([0.0, 0.0, 0.0]),
+                             np.array([0.75, 0.0, 0.25]))
+    n = 100
+    env = SurvivalVectorEnv(model, n)
+    _, info = env.reset(seed=5)
+    starts = [info["state"]]
+    for _ in range(20):                      # die, reset, die, reset, ...: 10 resets of 100
+        _, rew, term, _, info = env.step(np.zeros(n, dtype=np.int64))
+        if not term.any():
+            starts.append(info["state"])
+    starts = np.concatenate(starts)
+    assert starts.size == 1100
+    counts = np.bincount(starts, minlength=3)
+    assert counts[1] == 0
+    assert abs(counts[0] / starts.size - 0.75) < 5 * np.sqrt(0.75 * 0.25 / starts.size)
