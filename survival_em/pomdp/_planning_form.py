@@ -125,7 +125,8 @@ def planning_form(model: SurvivalModel, form: str = "lumped") -> PlanningForm:
 
 
 def face_blocks(form: PlanningForm) -> list:
-    """``out[f][a]``: the (face of o, dense G_{a,o}[F_f, F_o]) of the o that face f can emit under a."""
+    """``out[f][a]``: the (face of o, dense G_{a,o}[F_f, F_o], o) of the o that face f can emit
+    under a, in ascending o."""
     out = []
     for face in form.faces:
         per_a = []
@@ -135,7 +136,7 @@ def face_blocks(form: PlanningForm) -> list:
                 fo = int(form.face_of[o])
                 m = g[face][:, form.faces[fo]].toarray() if fo >= 0 else None
                 if m is not None and m.any():
-                    mats.append((fo, m))
+                    mats.append((fo, m, o))
             per_a.append(mats)
         out.append(per_a)
     return out

@@ -36,6 +36,8 @@ support class (Q9 §4), so the value is exact in the extended reals, −inf incl
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -47,7 +49,8 @@ from survival_em.pomdp._planning_form import PlanningForm, face_blocks, planning
 from survival_em.pomdp._prune import LP_BACKENDS, PRUNE_TOL, prune, values_at
 from survival_em.pomdp.belief_space import BeliefSpaceTooLarge, _segment_logsumexp, belief_space
 
-__all__ = ["MAX_VECTORS", "MAX_CANDIDATES", "TREE_NODES", "AlphaVectorsTooLarge", "PlanningForm",
+__all__ = ["MAX_VECTORS", "MAX_CANDIDATES", "TREE_NODES", "AlphaVectorsTooLarge", "AlphaTimeLimit",
+           "PlanningForm",
            "AlphaLayer", "AlphaPlan", "planning_form", "alpha_value_iteration", "alpha_survival_dp"]
 
 Objective = Literal["expected_log_reward", "log_survival"]
@@ -66,6 +69,10 @@ class AlphaVectorsTooLarge(ValueError):
     """A vector set exceeds ``max_vectors``."""
 
 
+class AlphaTimeLimit(AlphaVectorsTooLarge):
+    """The planning ran past ``time_limit`` (checked before each pruning)."""
+
+
 class AlphaLayer(NamedTuple):
     """Γ_t, one vector set per face of :class:`PlanningForm`.
 
@@ -73,11 +80,17 @@ class AlphaLayer(NamedTuple):
         log P(Ā_T): W_t(b̃) = max_k Σ_i b̃(F_f[i]) e^{log_scale[f][i]} α_k[i].
     log_scale[f]: ``(|F_f|,)`` (survival objective; None for T·J_T).
     actions[f]: ``(K_f,)`` the action at depth t of each vector's policy tree.
+    successors[f]: ``(K_f, O)`` the rest of each vector's policy tree: on observing o after its
+        action, the vector ``successors[f][k, o]`` of the next depth's face ``face_of[o]``
+        (−1 where o cannot follow); None at depth T − 1. So α_k = r(·,a_k) + Σ_o G_{a_k,o} g_o
+        (p(·,a_k) ∘ Σ_o … for log P) with g_o that vector: the policy graph of
+        :mod:`survival_em.pomdp.policy_graph`.
     """
 
     vectors: tuple
     log_scale: tuple | None
     actions: tuple
+    successors: tuple | None = None
 
     @property
     def n_vectors(self) -> int:
@@ -140,9 +153,13 @@ class _Pool(NamedTuple):
     lps: list     # one counter
     tol: float
     lp: str
+    deadline: float  # time.monotonic() past which a pruning raises AlphaTimeLimit (inf: none)
 
 
 def _pruned(vectors: np.ndarray, pool: _Pool, f: int) -> np.ndarray:
+    if time.monotonic() > pool.deadline:
+        raise AlphaTimeLimit(f"face {f}: the planning ran past `time_limit` ({pool.lps[0]} LPs "
+                             "solved); raise `time_limit` or use the bounds (pomdp_bounds)")
     res = prune(vectors, pool.points[f], tol=pool.tol, lp=pool.lp)
     pool.lps[0] += res.lps
     if len(res.points):
@@ -150,8 +167,9 @@ def _pruned(vectors: np.ndarray, pool: _Pool, f: int) -> np.ndarray:
     return res.keep
 
 
-def _cross_sum(s_vec: np.ndarray, b_vec: np.ndarray, pool: _Pool, f: int) -> np.ndarray:
-    """prune(S ⊕ B), in chunks of S beyond MAX_CANDIDATES (prune(X ∪ Y) = prune(prune X ∪ prune Y))."""
+def _cross_sum(s_vec: np.ndarray, b_vec: np.ndarray, pool: _Pool, f: int):
+    """prune(S ⊕ B) as the index pairs (i, j) of s_vec[i] + b_vec[j] kept, in chunks of S beyond
+    MAX_CANDIDATES (prune(X ∪ Y) = prune(prune X ∪ prune Y))."""
     k1, k2 = len(s_vec), len(b_vec)
     step = max(1, MAX_CANDIDATES // k2)
     parts = []
@@ -164,7 +182,7 @@ def _cross_sum(s_vec: np.ndarray, b_vec: np.ndarray, pool: _Pool, f: int) -> np.
     if len(parts) > 1:
         keep = _pruned(s_vec[i] + b_vec[j], pool, f)
         i, j = i[keep], j[keep]
-    return s_vec[i] + b_vec[j]
+    return i, j
 
 
 def _check_size(count: int, t: int, f: int, max_vectors: int) -> None:
@@ -204,52 +222,63 @@ def _action_sets(form: PlanningForm, mats: list, a: int, f: int, nxt: AlphaLayer
     """The sets G_{a,o} Γ_{t+1} on face f (one per o emitted), and the log scale m_a of the
     survival vectors: α = e^{m_a(s)} α̂ with m_a(s) = log p(s,a) + the row's largest log scale."""
     if objective == "expected_log_reward":
-        return [_ext_project(nxt.vectors[fo], m) for fo, m in mats], None
+        return [_ext_project(nxt.vectors[fo], m) for fo, m, _ in mats], None
     face = form.faces[f]
     row_top = np.full(face.size, -np.inf)
-    for fo, m in mats:
+    for fo, m, _ in mats:
         row_top = np.maximum(row_top, np.where(m > 0, nxt.log_scale[fo][None, :], -np.inf).max(axis=1))
     with np.errstate(divide="ignore"):
         log_p = np.log(form.survival[face, a])
     live = np.isfinite(row_top) & np.isfinite(log_p)
     shift = np.where(live, row_top, 0.0)
     sets = []
-    for fo, m in mats:
+    for fo, m, _ in mats:
         h = m * np.exp(np.minimum(nxt.log_scale[fo][None, :] - shift[:, None], 0.0))
         h[~live] = 0.0
         sets.append(nxt.vectors[fo] @ h.T)
     return sets, np.where(live, row_top + log_p, -np.inf)
 
 
-def _incremental(sets: list, pool: _Pool, f: int) -> np.ndarray:
-    """prune(… prune(prune(Γ₁) ⊕ prune(Γ₂)) ⊕ …), a one-vector set added as a translation."""
-    pruned = [b[_pruned(b, pool, f)] for b in sets]
+def _incremental(sets: list, pool: _Pool, f: int):
+    """prune(… prune(prune(Γ₁) ⊕ prune(Γ₂)) ⊕ …), a one-vector set added as a translation:
+    (vectors ``(K, |F|)``, choice ``(K, len(sets))``: the row of each set summed into each)."""
+    keeps = [_pruned(b, pool, f) for b in sets]
+    pruned = [b[k] for b, k in zip(sets, keeps, strict=True)]
     shift = sum((b[0] for b in pruned if len(b) == 1), np.zeros(pruned[0].shape[1]))
-    many = [b for b in pruned if len(b) > 1]
+    many = [i for i, b in enumerate(pruned) if len(b) > 1]
+    choice_one = np.array([k[0] if len(k) == 1 else -1 for k in keeps], dtype=np.int64)
     if not many:
-        return shift[None, :]
-    acc = many[0]
-    for b in many[1:]:
-        acc = _cross_sum(acc, b, pool, f)
-    return acc + shift
+        return shift[None, :], choice_one[None, :]
+    acc, idx = pruned[many[0]], keeps[many[0]][:, None]
+    for m in many[1:]:
+        i, j = _cross_sum(acc, pruned[m], pool, f)
+        acc, idx = acc[i] + pruned[m][j], np.c_[idx[i], keeps[m][j]]
+    choice = np.repeat(choice_one[None, :], len(acc), axis=0)
+    choice[:, many] = idx
+    return acc + shift, choice
 
 
 def _face_backup(form: PlanningForm, mats: list, f: int, nxt: AlphaLayer, objective: Objective,
                  pool: _Pool):
-    """Γ_t on face f: (vectors, log scale or None, actions)."""
-    per_action, scales = [], []
+    """Γ_t on face f: (vectors, log scale or None, actions, successors ``(K, O)``)."""
+    per_action, scales, succ = [], [], []
+    n_o = len(form.face_of)
     for a in range(form.n_actions):
         sets, m_a = _action_sets(form, mats[a], a, f, nxt, objective)
-        acc = _incremental(sets, pool, f)
+        acc, choice = _incremental(sets, pool, f)
         if objective == "expected_log_reward":
             acc = acc + form.reward[form.faces[f], a][None, :]
         per_action.append(acc)
         scales.append(m_a)
+        s_a = np.full((len(acc), n_o), -1, dtype=np.int64)
+        s_a[:, [o for _, _, o in mats[a]]] = choice
+        succ.append(s_a)
     actions = np.concatenate([np.full(len(v), a, dtype=np.int64) for a, v in enumerate(per_action)])
+    succ = np.concatenate(succ)
     if objective == "expected_log_reward":
         union = np.concatenate(per_action)
         keep = _pruned(union, pool, f)
-        return union[keep], None, actions[keep]
+        return union[keep], None, actions[keep], succ[keep]
     with np.errstate(divide="ignore"):
         tops = np.stack([np.log(v.max(axis=0)) + m for v, m in zip(per_action, scales, strict=True)])
     c = tops.max(axis=0)
@@ -259,7 +288,7 @@ def _face_backup(form: PlanningForm, mats: list, f: int, nxt: AlphaLayer, object
                             for v, m in zip(per_action, scales, strict=True)])
     keep = _pruned(union, pool, f)
     v, c = _normalise_scale(union[keep], c0)
-    return v, c, actions[keep]
+    return v, c, actions[keep], succ[keep]
 
 
 # -- the tree above the vectors ------------------------------------------------------------
@@ -381,8 +410,12 @@ def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_node
 
 
 def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, tree_depth,
-          tree_nodes: int, tol: float, lp: str, max_vectors: int) -> AlphaPlan:
+          tree_nodes: int, tol: float, lp: str, max_vectors: int, time_limit) -> AlphaPlan:
     horizon = _check_horizon(horizon)
+    if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, int | float)
+                                   or not time_limit > 0):
+        raise ValueError(f"`time_limit` is {time_limit!r}: expected None or seconds > 0")
+    deadline = math.inf if time_limit is None else time.monotonic() + float(time_limit)
     if lp not in LP_BACKENDS:
         raise ValueError(f"`lp` is {lp!r}: expected one of {LP_BACKENDS}")
     if isinstance(tol, bool) or not (isinstance(tol, float | int) and 0 <= tol < 1):
@@ -391,18 +424,18 @@ def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, t
                   tree_depth, tree_nodes)
     k = space.horizon
     pf = planning_form(model, form)
-    pool = _Pool([np.zeros((0, face.size)) for face in pf.faces], [0], float(tol), lp)
+    pool = _Pool([np.zeros((0, face.size)) for face in pf.faces], [0], float(tol), lp, deadline)
     layers = []
     if k < horizon:
         mats = face_blocks(pf)
         layers.append(_last_layer(pf, objective, pool))
         for t in range(horizon - 2, k - 1, -1):
             parts = [_face_backup(pf, mats[f], f, layers[-1], objective, pool) for f in range(len(pf.faces))]
-            for f, (v, _, _) in enumerate(parts):
-                _check_size(len(v), t, f, max_vectors)
+            for f, part in enumerate(parts):
+                _check_size(len(part[0]), t, f, max_vectors)
             layers.append(AlphaLayer(tuple(p[0] for p in parts),
                                      tuple(p[1] for p in parts) if objective == "log_survival" else None,
-                                     tuple(p[2] for p in parts)))
+                                     tuple(p[2] for p in parts), tuple(p[3] for p in parts)))
     frontier = _frontier(pf, space.layers[-1], layers[-1] if layers else None, objective)
     value, node_values, policy = _tree_dp(space, frontier, objective)
     return AlphaPlan(value, objective, pf, tuple(layers[::-1]), space, node_values, policy, pool.lps[0])
@@ -410,7 +443,8 @@ def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, t
 
 def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lumped",
                           tree_depth="auto", tree_nodes: int = TREE_NODES, tol: float = PRUNE_TOL,
-                          lp: str = "auto", max_vectors: int = MAX_VECTORS) -> AlphaPlan:
+                          lp: str = "auto", max_vectors: int = MAX_VECTORS,
+                          time_limit: float | None = None) -> AlphaPlan:
     """max over history-dependent policies of T·J_T by alpha vectors (incremental pruning).
 
     The value iteration of :func:`~survival_em.pomdp.belief_planning.belief_value_iteration`
@@ -444,17 +478,22 @@ def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lu
         The LP backend of :mod:`survival_em.pomdp._prune` ("auto": highspy when it imports).
     max_vectors : int
         Raise :class:`AlphaVectorsTooLarge` when one face's set exceeds this.
+    time_limit : float, optional
+        Seconds; raise :class:`AlphaTimeLimit` (an :class:`AlphaVectorsTooLarge`) at the first
+        pruning past it (default None: no limit).
 
     Returns
     -------
     AlphaPlan
     """
-    return _plan(model, horizon, "expected_log_reward", form, tree_depth, tree_nodes, tol, lp, max_vectors)
+    return _plan(model, horizon, "expected_log_reward", form, tree_depth, tree_nodes, tol, lp, max_vectors,
+                 time_limit)
 
 
 def alpha_survival_dp(model: SurvivalModel, horizon: int, *, form: str = "lumped",
                       tree_depth="auto", tree_nodes: int = TREE_NODES, tol: float = PRUNE_TOL,
-                      lp: str = "auto", max_vectors: int = MAX_VECTORS) -> AlphaPlan:
+                      lp: str = "auto", max_vectors: int = MAX_VECTORS,
+                      time_limit: float | None = None) -> AlphaPlan:
     """max over history-dependent policies of log P(Ā_T) by alpha vectors, rescaled per state.
 
         Γ_{T−1} = {p(·,a)},   Γ_t = prune ∪_a [ p(·,a) ∘ ⊕_{o'} G_{a,o'} Γ_{t+1} ],
@@ -465,5 +504,6 @@ def alpha_survival_dp(model: SurvivalModel, horizon: int, *, form: str = "lumped
     (p = 0) is exact: the entry is 0 and the value −inf when every policy dies surely. The
     parameters and the result are those of :func:`alpha_value_iteration`.
     """
-    return _plan(model, horizon, "log_survival", form, tree_depth, tree_nodes, tol, lp, max_vectors)
+    return _plan(model, horizon, "log_survival", form, tree_depth, tree_nodes, tol, lp, max_vectors,
+                 time_limit)
 
