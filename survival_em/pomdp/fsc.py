@@ -226,13 +226,17 @@ def fsc_evaluate(model: SurvivalModel, ctrl: Controller, horizon: int) -> FSCEva
     probs = _state_joint(model, obs, ctrl.table)  # π(a, n'|s, n), (S, N, A, N)
     # log π(a, n'|s, n) laid out as [n, n', s, a], so each (n, n') slice is a contiguous (S, A)
     log_probs = np.ascontiguousarray(np.transpose(bk.log_of(probs), (1, 3, 0, 2)))
-    step_reward = np.einsum("snam,sa->sn", probs, model.reward)  # Σ_{a,n'} π r, per (s, n)
+    # Σ_{a,n'} π r per (s, n), in the extended reals: 0·(−inf) = 0 (sure death, r = −inf)
+    pi_a = probs.sum(axis=3)
+    with np.errstate(invalid="ignore"):  # the 0·(−inf) that np.where discards
+        step_reward = np.where(pi_a > 0, pi_a * model.reward[:, None, :], 0.0).sum(axis=2)
     n_nodes = ctrl.n_nodes
     d = model.initial[:, None] * ctrl.initial_node[None, :]
     log_f = bk.log_of(d)
     reward_total, log_s = _Sum(), _Sum()
     for t in range(horizon):
-        reward_total.add(float(np.sum(d * step_reward)))
+        live = d > 0
+        reward_total.add(float(np.sum(d[live] * step_reward[live])))
         # log Σ_n exp(log fₜ(s,n) + log π(a,n'|s,n)) + r(s,a), as [n', s, a], exactly (logaddexp)
         lw = log_f[:, 0][None, :, None] + log_probs[0]
         for n in range(1, n_nodes):
