@@ -34,32 +34,11 @@ from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
 from survival_em.pomdp.belief_space import _segment_logsumexp
+from survival_em.pomdp.policy_graph import LayeredPlan, PlanEvaluation, evaluate_plan
 
 __all__ = ["LayeredPlan", "PomdpBounds", "PlanEvaluation", "pomdp_bounds", "evaluate_plan"]
 
 OBJECTIVES = ("log_survival", "expected_log_reward")
-
-
-class LayeredPlan(NamedTuple):
-    """A time-indexed finite-state controller (a history-dependent policy).
-
-    root_observation, root_node: ``(R,)`` the node of depth 0 entered on each o₀.
-    actions: per depth t, ``(K_t,)`` the action of each node.
-    successors: per depth t < T − 1, ``(K_t, O)`` the node of depth t + 1 entered on o'
-        (−1 where o' cannot follow).
-    """
-
-    root_observation: np.ndarray
-    root_node: np.ndarray
-    actions: tuple
-    successors: tuple
-
-
-class PlanEvaluation(NamedTuple):
-    """expected_log_reward: T·J_T of the plan; log_survival: log P(Ā_T) of the plan."""
-
-    expected_log_reward: float
-    log_survival: float
 
 
 class PomdpBounds(NamedTuple):
@@ -287,57 +266,6 @@ def _point_based_plan(model, form, roots, root_obs, horizon, objective, n_belief
     value = float(_logsumexp(vals) if survival else np.sum(vals))
     plan = LayeredPlan(root_obs, node, tuple(actions[::-1]), tuple(successors[::-1]))
     return plan, value, tuple(len(b) for b in beliefs)
-
-
-# -- the plan's exact value ---------------------------------------------------------------------
-
-
-def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
-    """T·J_T and log P(Ā_T) of a :class:`LayeredPlan`, by a forward pass over (node, state).
-
-    μ₀(k, s) = Σ_{o₀: root_node = k} P(s₀ = s) P(o₀|s) and
-    μ_{t+1}(k', s') = Σ_{k, s, o': successors[t][k, o'] = k'} μ_t(k, s) P(s'|s, a_k) P(o'|s');
-    T·J_T = Σ_t Σ_{k,s} μ_t(k, s) r(s, a_k) (0·(−inf) = 0); the survival-weighted μ̃ carries
-    p(s, a_k) and is renormalised each step with its log mass summed (no underflow).
-    On the model's own arrays: nothing of the planning form is read.
-    """
-    obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
-    obs_dense = obs.toarray()
-    r = np.asarray(model.reward)
-    p = np.exp(r)
-    k0 = len(plan.actions[0])
-    mu = np.zeros((k0, model.n_states))
-    for o, k in zip(plan.root_observation, plan.root_node, strict=True):
-        mu[k] += model.initial * obs_dense[:, o]
-    mu_t, log_scale, reward = mu.copy(), 0.0, 0.0
-    trans = [model.transitions(a) for a in range(model.n_actions)]
-    horizon = len(plan.actions)
-    for t in range(horizon):
-        act = plan.actions[t]
-        step = np.where(mu > 0, mu * np.where(mu > 0, r[:, act].T, 0.0), 0.0)
-        reward += -np.inf if np.any((mu > 0) & np.isneginf(r[:, act].T)) else float(step.sum())
-        survived = mu_t * p[:, act].T
-        if t + 1 == horizon:
-            total = survived.sum()
-            with np.errstate(divide="ignore"):
-                return PlanEvaluation(reward, float(np.log(total)) + log_scale if total > 0 else -np.inf)
-        succ = plan.successors[t]
-        nxt = np.zeros((len(plan.actions[t + 1]), model.n_states))
-        nxt_t = np.zeros_like(nxt)
-        for k, a in enumerate(act):
-            moved, moved_t = trans[a].T @ mu[k], trans[a].T @ survived[k]
-            for o in range(obs_dense.shape[1]):
-                if succ[k, o] >= 0:
-                    nxt[succ[k, o]] += moved * obs_dense[:, o]
-                    nxt_t[succ[k, o]] += moved_t * obs_dense[:, o]
-        total = nxt_t.sum()
-        if total == 0:
-            log_scale = -np.inf
-        else:
-            nxt_t /= total
-            log_scale += float(np.log(total))
-        mu, mu_t = nxt, nxt_t
-    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survival", *,
