@@ -100,6 +100,12 @@ CLAIMS: dict[str, Claim] = {c.id: c for c in [
           "§II-B Algorithm 1", "proofs/Q7_belief_space_algorithm1.md", 1e-10),
     Claim("Q8", "tiger: det. memoryless < det. 2-node < belief < MDP, both objectives", "(issue)",
           "proofs/Q8_tiger_memory_matters.md", 0.0),
+    Claim("Q9", "the alpha vectors' optimal policy graph attains the optimum (forward pass, FSC)",
+          "not in the paper (§II-B's POMDP case, exact)", "proofs/Q9_alpha_vectors.md", 1e-10),
+    Claim("Q10", "the fraction of the history-dependent optimum gradient EM reaches (≤ 1)", "(issue)",
+          "proofs/Q9_alpha_vectors.md", 1e-10),
+    Claim("Q11", "POMDP objective mismatch: log P of the T·J_T-optimal policy ≤ max log P, and back",
+          "l. 207 (POMDP case)", "proofs/Q9_alpha_vectors.md", 1e-10),
 ]}
 
 

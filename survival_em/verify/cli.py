@@ -48,7 +48,7 @@ E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
 
 KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
               "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 14)}
-             | {f"Q{i}" for i in range(1, 9)} | {f"X{i}" for i in range(1, 6)})
+             | {f"Q{i}" for i in range(1, 12)} | {f"X{i}" for i in range(1, 6)})
 
 
 def _policy_class(text: str) -> str:
@@ -284,11 +284,11 @@ def _run_stages(args, model, say, timings, self_check, world_rows):
         claim_ids = claim_ids - SELF_CHECK_IDS
     results += check_claims(main, tiny, claim_ids, timings)
     if not model.is_fully_observed and not is_paper_grid(model) and (
-            only is None or bool(only & {"Q2", "Q3", "Q5"})):
+            only is None or bool(only & {"Q2", "Q3", "Q5", "Q9", "Q10", "Q11"})):
         # a POMDP file: its own POMDP rows (the MDP rows above are its hidden-state MDP's)
         from survival_em.verify.pomdp_checks import model_pomdp_checks
 
-        say.set_description("verify: POMDP rows on the model (belief optimum, memoryless EM)")
+        say.set_description("verify: POMDP rows on the model (optima, policy graphs, EM)")
         results += model_pomdp_checks(model, args.horizon, about=model_name(model),
                                       timings=timings, policy_class=args.policy_class)
     if world_rows is not None:

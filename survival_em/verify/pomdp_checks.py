@@ -154,76 +154,151 @@ def pomdp_checks(policy_class: str = "memoryless", horizon: int = 6,
     return sorted(rows, key=lambda r: int(r.id[1:]))
 
 
-#: The longest horizon the model's POMDP rows try (halved until the exact belief planner fits).
+#: The horizon of the model's POMDP rows: H = min(T, MODEL_POMDP_HORIZON).
 MODEL_POMDP_HORIZON = 8
+#: The two objectives, in the order of every (T·J_T, log P) pair of the rows.
+_OBJECTIVES = ("expected_log_reward", "log_survival")
 
 
-def _belief_optima(model, horizon: int):
-    """(H, belief VI, belief survival DP) at the largest H ≤ ``horizon`` (halving) that fits."""
-    from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
-    from survival_em.pomdp.belief_space import BeliefSpaceTooLarge
+def _optima(model, horizon: int) -> dict:
+    """Per objective, the history-dependent optimum (exact, or a bracket) and its policy graph."""
+    from survival_em.pomdp.optimum import pomdp_optimum
 
-    h = horizon
-    while True:
-        try:
-            return h, belief_value_iteration(model, h), belief_survival_dp(model, h)
-        except BeliefSpaceTooLarge:
-            if h == 1:
-                raise
-            h = max(1, h // 2)
+    return {obj: pomdp_optimum(model, horizon, obj) for obj in _OBJECTIVES}
 
 
-def model_pomdp_checks(model, horizon: int, iterations: int = 30, about: str = "the model",
-                       timings=None, policy_class: str = "memoryless") -> list[CheckResult]:
-    """The POMDP rows on the model under study (a POMDP file): Q2, Q3 and Q5 about it.
-
-    At H = min(T, :data:`MODEL_POMDP_HORIZON`), halved until the exact belief planner fits:
-    gradient EM of ``policy_class`` (memoryless or fsc:N: Algorithm 1's parametric E-step; or
-    Algorithm 1 on beliefs for "belief") on the model, its C4 (Q2) and C5 (Q3) residuals; and
-    the ordering (Q5) for both objectives: the EM policy's exact level ≤
-    the history-dependent optimum (belief VI / belief survival DP) ≤ the fully observed
-    optimum (VI / survival DP on the hidden state). The detail holds every level and the
-    fraction of the belief optimum's survival that the EM policy reaches.
-    """
+def _em_levels(model, h: int, iterations: int, policy_class: str, timings):
+    """Gradient EM (or belief EM) of ``policy_class``, and the memoryless and controller levels of
+    the ordering: {name: (T·J_T, log P)}, with (result, C4, C5, certified) of ``policy_class``."""
     from survival_em.algorithm1 import run_em
     from survival_em.verify.extended import difference
-    from survival_em.verify.timing import Timings
 
-    timings = Timings() if timings is None else timings
-    h, bvi, bdp = timings.run("POMDP rows on the model: belief optima",
-                              _belief_optima, model, min(horizon, MODEL_POMDP_HORIZON))
+    def gradient(cls):
+        return timings.run(f"POMDP rows on the model: {cls} gradient EM", run_em, model, h, iterations,
+                           e_step="gradient", policy_class=cls, progress=False)
+
     if policy_class == "belief":
         from survival_em.pomdp.belief_planning import belief_em
 
         res = timings.run("POMDP rows on the model: belief EM", belief_em, model, h, iterations)
         c4, c5, certified = res.c4_residual, max(0.0, res.c5_worst_decrease), True
     else:
-        res = timings.run(f"POMDP rows on the model: {policy_class} gradient EM", run_em, model,
-                          h, iterations, e_step="gradient", policy_class=policy_class,
-                          progress=False)
+        res = gradient(policy_class)
         neg_f = np.array([r.neg_free_energy for r in res.history])
         jt = np.array([r.expected_log_reward for r in res.history])
         c4 = float(np.max(np.abs(difference(neg_f, jt))))
         c5 = float(max(0.0, np.max(difference(neg_f[:-1], neg_f[1:])))) if len(neg_f) > 1 else 0.0
         certified = res.c5_certified
+    runs = {policy_class: res}
+    for cls in ("memoryless", policy_class if policy_class.startswith("fsc:") else "fsc:2"):
+        if cls not in runs:
+            runs[cls] = gradient(cls)
+    levels = {f"{cls} EM": (r.history[-1].expected_log_reward, r.history[-1].log_survival)
+              for cls, r in runs.items()}
+    return levels, res, c4, c5, certified
+
+
+def _graph_residual(model, h: int, opt) -> float:
+    """|the policy graph's value − the producer's own|, relative; and by fsc_evaluate when it fits."""
+    from survival_em.core.errors import PolicyError
+    from survival_em.pomdp.fsc import fsc_evaluate
+    from survival_em.pomdp.policy_graph import plan_controller
+    from survival_em.verify.extended import relative
+
+    res = float(relative(opt.lower, opt.planner_value))
+    try:
+        ctrl = plan_controller(model, opt.policy)
+    except PolicyError:  # too large to write densely: the forward pass alone
+        return res
+    return max(res, float(relative(getattr(fsc_evaluate(model, ctrl, h), opt.objective), opt.lower)))
+
+
+def model_pomdp_checks(model, horizon: int, iterations: int = 30, about: str = "the model",
+                       timings=None, policy_class: str = "memoryless") -> list[CheckResult]:
+    """The POMDP rows on the model under study (a POMDP file): Q2, Q3, Q5, Q9, Q10, Q11 about it.
+
+    At H = min(T, :data:`MODEL_POMDP_HORIZON`): gradient EM of ``policy_class`` (memoryless or
+    fsc:N: Algorithm 1's parametric E-step; or Algorithm 1 on beliefs for "belief"), its C4 (Q2)
+    and C5 (Q3) residuals; the history-dependent optimum of each objective by
+    :func:`~survival_em.pomdp.optimum.pomdp_optimum` (exact by alpha vectors where they reach,
+    else the certified bracket [lower, upper]) with its policy graph; and
+
+    * Q5, the ordering for both objectives: memoryless EM, N-node controller EM (each ≤ upper:
+      checked; memoryless ≤ controller reported, not a theorem for the levels EM finds) ≤
+      [lower ≤ upper] ≤ the fully observed optimum (VI / survival DP on the hidden state);
+    * Q9, the optimum's policy graph scored by :func:`~survival_em.pomdp.policy_graph.evaluate_plan`
+      equals its producer's value (the alpha planner's optimum, or the point-based backups), and
+      :func:`~survival_em.pomdp.fsc.fsc_evaluate` on it as a controller agrees (when it fits);
+    * Q10, the fraction of the optimum that ``policy_class`` 's EM reaches: P(Ā_H | π_EM) / P*
+      (survival, in [e^{lo − upper}, e^{lo − lower}]) and T·J_H* − T·J_H(π_EM) (reward);
+      residual: how far EM's level exceeds the upper bound;
+    * Q11, the objective mismatch at the POMDP level: the reward-optimal graph's log P(Ā_H)
+      against the survival optimum (and the survival-optimal graph's T·J_H against the reward
+      optimum); residual: how far either exceeds its optimum's upper bound; the mismatch
+      (lower_S − log P(π_R*)) is reported in the detail.
+    """
+    from survival_em.verify.extended import difference
+    from survival_em.verify.timing import Timings
+
+    timings = Timings() if timings is None else timings
+    h = min(horizon, MODEL_POMDP_HORIZON)
+    opt = timings.run("POMDP rows on the model: the history-dependent optima", _optima, model, h)
+    levels, res, c4, c5, certified = _em_levels(model, h, iterations, policy_class, timings)
     observed = model.fully_observed()
     mdp = (value_iteration(observed, h).value, survival_dp(observed, h).log_survival)
-    last = res.history[-1]
-    levels = {f"{policy_class} EM": (last.expected_log_reward, last.log_survival),
-              "history-dependent": (bvi.value, bdp.log_survival), "fully observed": mdp}
-    chain = list(levels.values())
-    worst = max(max(0.0, float(difference(lo[i], hi[i])))
-                for lo, hi in zip(chain[:-1], chain[1:], strict=True) for i in (0, 1))
+    lower = tuple(opt[o].lower for o in _OBJECTIVES)
+    upper = tuple(opt[o].upper for o in _OBJECTIVES)
+
+    def over(x, y) -> float:  # how far x exceeds y (0 when x ≤ y), in the extended reals
+        return max(0.0, float(difference(x, y)))
+
+    q5 = max([over(v[i], upper[i]) for v in levels.values() for i in (0, 1)]
+             + [over(lower[i], upper[i]) for i in (0, 1)] + [over(upper[i], mdp[i]) for i in (0, 1)])
+    exact = all(opt[o].exact for o in _OBJECTIVES)
+    hist = "exact" if exact else "[lower, upper]"
     detail = {"horizon": h, "policy_class": policy_class,
-              "levels": {k: list(v) for k, v in levels.items()},
-              "survival_fraction_of_belief_optimum": float(np.exp(last.log_survival
-                                                                 - bdp.log_survival))}
+              "levels": {**{k: list(v) for k, v in levels.items()},
+                         "history-dependent lower": list(lower), "history-dependent upper": list(upper),
+                         "fully observed": list(mdp)},
+              "history_methods": {o: opt[o].method for o in _OBJECTIVES}}
+    ctrl_name = [k for k in levels if k.startswith("fsc:")][0]
+    mem, ctrl = levels["memoryless EM"], levels[ctrl_name]
+    detail["memoryless_le_controller"] = [bool(mem[i] <= ctrl[i]) for i in (0, 1)]
+    last = (res.history[-1].expected_log_reward, res.history[-1].log_survival)
+    with np.errstate(over="ignore"):
+        fraction = [float(np.exp(difference(last[1], upper[1]))),
+                    float(np.exp(difference(last[1], lower[1])))]
+    q10 = over(last[0], upper[0]) + over(last[1], upper[1])
+    reward_opt, surv_opt = opt["expected_log_reward"], opt["log_survival"]
+    mismatch = {"log_survival_of_reward_optimum": reward_opt.values.log_survival,
+                "survival_optimum": [surv_opt.lower, surv_opt.upper],
+                "log_survival_lost": float(difference(surv_opt.lower, reward_opt.values.log_survival)),
+                "expected_log_reward_of_survival_optimum": surv_opt.values.expected_log_reward,
+                "reward_optimum": [reward_opt.lower, reward_opt.upper],
+                "expected_log_reward_lost": float(difference(reward_opt.lower,
+                                                             surv_opt.values.expected_log_reward))}
+    q11 = max(over(reward_opt.values.log_survival, surv_opt.upper),
+              over(surv_opt.values.expected_log_reward, reward_opt.upper))
     rows = [
         _check("Q2", f"POMDP {policy_class} EM on the model (H = {h}): −F = T·J_T (C4)", c4, 1e-10),
         CheckResult("Q3", f"POMDP {policy_class} EM on the model (H = {h}): −F non-decreasing (C5"
                           f"{'' if certified else '; an inner ascent ended below its start'})",
                     c5, 1e-10, bool(c5 <= 1e-10 or not certified), not certified),
-        _check("Q5", f"on the model (H = {h}): {policy_class} EM ≤ belief optimum ≤ MDP (both "
-                     "objectives)", worst, 1e-10, detail),
+        _check("Q5", f"on the model (H = {h}): memoryless EM, {ctrl_name} ≤ "
+                     f"history-dependent {hist} ≤ MDP (both objectives)", q5, 1e-10, detail),
+        _check("Q9", f"on the model (H = {h}): the optimum's policy graph scores its planner's value "
+                     f"({', '.join(sorted({opt[o].method for o in _OBJECTIVES}))}; forward pass, FSC)",
+               max(_graph_residual(model, h, opt[o]) for o in _OBJECTIVES), 1e-10,
+               {o: {"lower": opt[o].lower, "upper": opt[o].upper, "planner_value": opt[o].planner_value,
+                    "exact": opt[o].exact, "graph_nodes": list(opt[o].policy.n_nodes)} for o in _OBJECTIVES}),
+        _check("Q10", f"on the model (H = {h}): {policy_class} EM reaches P(Ā_H) × "
+                      f"{fraction[0]:.4g}{'' if exact else f'..{fraction[1]:.4g}'} of the optimum, "
+                      f"T·J_H {difference(lower[0], last[0]):.4g} below", q10, 1e-10,
+               {"survival_fraction": fraction, "expected_log_reward_gap": [
+                   float(difference(lower[0], last[0])), float(difference(upper[0], last[0]))],
+                "em_level": list(last)}),
+        _check("Q11", f"on the model (H = {h}): the reward-optimal policy loses "
+                      f"{mismatch['log_survival_lost']:.4g} nats of log P(Ā_H) to the survival optimum",
+               q11, 1e-10, mismatch),
     ]
     return [r._replace(about=about) for r in rows]

@@ -68,6 +68,11 @@ ROWS: dict[str, tuple[str, str]] = {
     "Q6": ("comparison", "belief-space planners vs MDP planners on a small grid"),
     "Q7": ("comparison", "belief VI and belief survival DP vs MDP VI and survival DP (o = s)"),
     "Q8": ("comparison", "enumerated controllers vs belief planner vs MDP planner (tiger)"),
+    "Q9": ("comparison", "the optimum's policy graph: alpha planner (or point-based backups) vs "
+                         "forward pass over (node, state) vs fsc_evaluate"),
+    "Q10": ("comparison", "gradient EM's exact level vs the alpha optimum / bounds (different solvers)"),
+    "Q11": ("comparison", "the reward-optimal graph's log P (forward pass) vs the survival optimum, "
+                          "and back"),
 }
 for _i in range(1, 6):
     ROWS[f"X{_i}"] = ("comparison", "S(t): forward filter (mdp.inference.evaluate); S(T), battery "
