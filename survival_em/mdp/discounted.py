@@ -132,7 +132,7 @@ class _Selected:
         return (self.model.n_states, self.model.n_states)
 
     def __matmul__(self, v: np.ndarray) -> np.ndarray:
-        if _kernels.backend() == "numpy":
+        if _kernels.backend(self.model) == "numpy":
             return self.csr @ v
         return _kernels.matvec_chosen(self.model, np.ascontiguousarray(v, dtype=np.float64),
                                       self.actions)
@@ -157,7 +157,7 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         if actions is not None:
             a_t = actions[t] if pol.time_varying else actions
             same = t < horizon - 1 and (not pol.time_varying or np.array_equal(a_t, actions[t + 1]))
-            if _kernels.backend() == "numba":  # the kernel reads the chosen rows in place
+            if _kernels.backend(model) == "numba":  # the kernel reads the chosen rows in place
                 selected = selected if same else _Selected(model, a_t)
             elif same and selected is None:  # a second step with these actions: their CSR
                 selected = _Selected(model, a_t)
@@ -219,11 +219,15 @@ def _solve_discounted(m, r_pi: np.ndarray, target: float, method: str,
     else:
         def solve(rhs):
             # BiCGSTAB stops on ‖res‖₂ ≤ atol, and ‖·‖_∞ ≤ ‖·‖₂; the true residual is
-            # recomputed below, since the recursively updated one can drift.
-            x, info = spla.bicgstab(m, rhs, rtol=0.0, atol=0.5 * target, maxiter=20_000)
+            # recomputed below, since the recursively updated one can drift.  A target under
+            # the rounding floor of this right-hand side (a few ulp of its largest entry) is
+            # asked of the refinement below, not of the Krylov solver, which would otherwise
+            # spend all its iterations on digits float64 does not hold.
+            floor = 8.0 * np.finfo(np.float64).eps * float(np.max(np.abs(rhs), initial=0.0))
+            atol = max(0.5 * target, floor)
+            x, info = spla.bicgstab(m, rhs, rtol=0.0, atol=atol, maxiter=20_000)
             if info != 0:
-                x, info = spla.gmres(m, rhs, rtol=0.0, atol=0.5 * target, restart=60,
-                                     maxiter=2_000)
+                x, info = spla.gmres(m, rhs, rtol=0.0, atol=atol, restart=60, maxiter=2_000)
             return x
     v = np.zeros_like(r_pi) if guess is None else np.array(guess, dtype=np.float64)
     residual = r_pi - m @ v
@@ -231,9 +235,13 @@ def _solve_discounted(m, r_pi: np.ndarray, target: float, method: str,
     for _ in range(6):  # iterative refinement: V += solve(r − MV)
         if err <= target:
             break
-        v += solve(residual)
-        residual = r_pi - m @ v
-        err = float(np.max(np.abs(residual)))
+        step = solve(residual)
+        new_residual = r_pi - m @ (v + step)
+        new_err = float(np.max(np.abs(new_residual)))
+        if not new_err < err:  # rounding reached: a step that does not lower the residual
+            break
+        v += step
+        residual, err = new_residual, new_err
     return v, err
 
 
