@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import signal
 import subprocess
 import sys
 
@@ -74,7 +75,8 @@ class WorldsRows:
                 self._proc = subprocess.Popen(
                     [sys.executable, "-m", __name__, policy_class], env=_worker_env(),
                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                    stderr=subprocess.DEVNULL)  # a failure is redone here, with its traceback
+                    stderr=subprocess.DEVNULL,  # a failure is redone here, with its traceback
+                    start_new_session=True)  # its own process group: close() stops it whole
             except OSError:  # no process can be started here
                 self._proc = None
 
@@ -96,7 +98,10 @@ class WorldsRows:
     def close(self) -> None:
         """Stop the worker if it still runs (a no-op when none does)."""
         if self._proc is not None:
-            self._proc.kill()
+            try:  # the whole group: a child left running would hold the pipe open
+                os.killpg(self._proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):  # already gone
+                self._proc.kill()
             self._proc.communicate()
             self._proc = None
 
