@@ -92,8 +92,10 @@ def max_actions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def expected_next(model: SurvivalModel, v_tp1: np.ndarray) -> np.ndarray:
-    """``Σ_{s'} P(s'|s,a) v(s')`` as an ``(S, A)`` array (no reward)."""
-    return _sparse.matvec(model._backward_op, v_tp1).reshape(model.n_states, model.n_actions)
+    """``Σ_{s'} P(s'|s,a) v(s')`` as an ``(S, A)`` array (no reward); for ``v`` of shape
+    ``(S, k)``, the k columns from one read of the matrix, as ``(S, A, k)``."""
+    return _sparse.matvec(model._backward_op, v_tp1).reshape(model.n_states, model.n_actions,
+                                                              *v_tp1.shape[1:])
 
 
 def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
@@ -105,8 +107,9 @@ def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
 
 
 def push_forward(model: SurvivalModel, weights: np.ndarray) -> np.ndarray:
-    """``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` for ``weights`` of shape ``(S, A)``."""
-    return _sparse.matvec(model._forward_op, weights.reshape(-1))
+    """``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` for ``weights`` of shape ``(S, A)``; for
+    ``(S, A, k)``, the k columns from one read of the matrix, as ``(S, k)``."""
+    return _sparse.matvec(model._forward_op, weights.reshape(-1, *weights.shape[2:]))
 
 
 def log_push_forward(model: SurvivalModel, log_weights: np.ndarray, top: float | None = None,

@@ -194,14 +194,13 @@ def _observation_sum(obs: sp.csr_array, x: np.ndarray) -> np.ndarray:
 
 def _push(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray) -> np.ndarray:
     """dₜ₊₁(s', n') = Σ_{s,a} P(s'|s,a) Σ_n π(a, n'|s, n) d(s, n), ``pi_s`` of shape (S, N, A, N)."""
-    summed = np.einsum("sn,snam->msa", d, pi_s)  # (N', S, A), each slice contiguous
-    return np.stack([bk.push_forward(model, summed[m]) for m in range(pi_s.shape[-1])], axis=1)
+    summed = np.einsum("sn,snam->sam", d, pi_s)  # (S, A, N'): the N' columns of one product
+    return bk.push_forward(model, summed)
 
 
 def _next_values(model: SurvivalModel, u: np.ndarray) -> np.ndarray:
     """Σ_{s'} P(s'|s,a) U(s', n') as (S, A, N')."""
-    return np.stack([bk.expected_next(model, np.ascontiguousarray(u[:, m]))
-                     for m in range(u.shape[1])], axis=-1)
+    return bk.expected_next(model, np.ascontiguousarray(u))  # one read of P, N' columns
 
 
 # -- exact evaluation ----------------------------------------------------------------------
