@@ -2,6 +2,15 @@
 
 The command line over :func:`~survival_em.rl.groundtruth_file.write_ground_truth`; its
 options and the file layout are in the docstring of :mod:`survival_em.rl.groundtruth_file`.
+On a POMDP, ``--pomdp`` also writes ``FILE.pomdp.npz``
+(:mod:`survival_em.rl.policy_graph_file`): for both objectives the history-dependent optimum
+over observation-based policies (:func:`~survival_em.pomdp.optimum.pomdp_optimum`, exact by
+alpha vectors where they reach, else a certified bracket; ``--pomdp-method``) as a policy
+graph that :class:`~survival_em.pomdp.policy_graph.GraphAgent` runs from observations; the
+vi_*/survival_dp optima of ``FILE`` plan on the hidden state, so they bound an
+observation-based agent only from above. Progress: one line per stage (a live bar on a
+terminal, a line every 10 s otherwise; none with ``--quiet``), the convention of
+:mod:`survival_em.core._progress`.
 Exit status 0 on success, 2 on bad usage or bad input: a model that cannot be read, an output
 path that cannot be written (``--out`` and ``FILE.json``), a run whose memory estimate exceeds
 ``--max-memory`` (default: the memory available), all checked before any work starts.
@@ -18,11 +27,14 @@ from pathlib import Path
 import numpy as np
 
 from survival_em._version import __version__
+from survival_em.core._progress import progress
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.discounted import DEFAULT_DISCOUNT
 from survival_em.pomdp.memoryless_opt import DEFAULT_GTOL
+from survival_em.pomdp.optimum import AUTO_MAX_VECTORS, AUTO_TIME_LIMIT
 from survival_em.rl.groundtruth_file import read_ground_truth, sidecar_path, write_ground_truth
+from survival_em.rl.policy_graph_file import pomdp_graph_path, read_policy_graphs, write_policy_graphs
 from survival_em.rl.reference import (
     _as_memoryless,
     ground_truth,
@@ -115,9 +127,48 @@ def build_parser() -> argparse.ArgumentParser:
         "--memoryless-gtol", type=_gtol, metavar="GAP",
         help="stop --memoryless-em once the KKT residual (Frank–Wolfe gap of log P) is <= GAP "
              f"(default {DEFAULT_GTOL:g}; not with gradient-em)")
+    parser.add_argument(
+        "--pomdp", action="store_true",
+        help="also write FILE.pomdp.npz: the optimal observation-based policy of a POMDP for both "
+             "objectives as a policy graph, with its exact values (or a certified [lower, upper])")
+    parser.add_argument(
+        "--pomdp-method", choices=POMDP_METHODS, metavar="METHOD",
+        help="with --pomdp: auto (default: alpha vectors, the bounds past "
+             f"{AUTO_MAX_VECTORS} vectors per face or {AUTO_TIME_LIMIT:g} s), alpha (exact or "
+             "fail), bounds (point-based lower bound, fast informed upper bound)")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     add_model_file_arguments(parser)
     return parser
+
+
+#: ``--pomdp-method``'s choices (:func:`survival_em.pomdp.optimum.pomdp_optimum`).
+POMDP_METHODS = ("auto", "alpha", "bounds")
+#: ``--pomdp`` refuses a model whose planning form would hold more index entries than this
+#: (one (S, S) CSR block per action and observation: A·O·(S + 1) row pointers).
+POMDP_MAX_BLOCK_ENTRIES = 200_000_000
+
+
+def _pomdp_optima(parser, model: SurvivalModel, horizon: int, method: str) -> dict:
+    """:func:`~survival_em.pomdp.optimum.pomdp_optimum` for both objectives; bad usage exits 2."""
+    from survival_em.pomdp.alpha import AlphaVectorsTooLarge
+    from survival_em.pomdp.belief_space import BeliefSpaceTooLarge
+    from survival_em.pomdp.optimum import pomdp_optimum
+
+    try:
+        return {obj: pomdp_optimum(model, horizon, obj, method=method,
+                                   time_limit=None if method == "alpha" else AUTO_TIME_LIMIT)
+                for obj in ("expected_log_reward", "log_survival")}
+    except (AlphaVectorsTooLarge, BeliefSpaceTooLarge) as exc:
+        parser.error(f"`--pomdp-method alpha` at `--horizon` {horizon}: {exc}")
+
+
+def _pomdp_summary(header: dict, path: Path) -> str:
+    lines = [f"{path}: the optimum over observation-based policies (T = {header['horizon']})",
+             f"{'objective':<20} {'lower':>14} {'upper':>14} {'exact':>6} {'nodes':>8}"]
+    for obj, e in header["objectives"].items():
+        lines.append(f"{obj:<20} {e['lower']:>14.6f} {e['upper']:>14.6f} {str(e['exact']):>6} "
+                     f"{e['nodes']:>8}")
+    return "\n".join(lines)
 
 
 def _summary(header: dict, path: Path) -> str:
@@ -137,7 +188,7 @@ def _summary(header: dict, path: Path) -> str:
     if not header["model"].get("fully_observed", True) and not grid:
         lines.append("note: a POMDP: vi_*, survival_dp are the fully observed (hidden-state) "
                      "optima, upper bounds\n      on an agent that sees observations only "
-                     "(best_memoryless: --memoryless-em)")
+                     "(best_memoryless: --memoryless-em; its optimum: --pomdp)")
     return "\n".join(lines)
 
 
@@ -219,7 +270,12 @@ def main(argv: list[str] | None = None) -> int:
                      f"not {method!r}")
     if args.memoryless_em is not None and args.memoryless_gtol is not None and method == "gradient-em":
         parser.error("`--memoryless-gtol` does not apply to `--memoryless-method gradient-em`")
-    preflight(parser, files=[("--out", out), ("--out", sidecar_path(out))])
+    if args.pomdp_method is not None and not args.pomdp:
+        parser.error("`--pomdp-method` only applies with `--pomdp`")
+    files = [("--out", out), ("--out", sidecar_path(out))]
+    if args.pomdp:
+        files.append(("--out", pomdp_graph_path(out)))
+    preflight(parser, files=files)
     kind, opts = args.model
     model = load_checked(parser, kind, opts, args.max_memory,  # exits 2 on bad input
                          **model_file_options(args))
@@ -232,22 +288,47 @@ def main(argv: list[str] | None = None) -> int:
     source = {"paper-grid": "paper-grid", "file": opts.get("path")}.get(kind)
     if kind == "random":
         source = "random:" + str(opts["seed"]) + ":" + ",".join(map(str, opts["sizes"]))
-    truth = ground_truth(model, args.horizon, args.discount)
-    if args.memoryless_em is not None:
-        maxiter = args.memoryless_maxiter or DEFAULT_MEMORYLESS_MAXITER
-        memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet,
-                                    method, args.memoryless_gtol)
-    if memoryless is not None:
-        truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1],
-                                     certificate=memoryless[2])
-    try:
-        write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
-    except OSError as exc:
-        print(f"{parser.prog}: error: `--out` {str(out)!r}: {type(exc).__name__}: {exc}",
-              file=sys.stderr)
-        return 2
+    if args.pomdp:
+        blocks = model.n_actions * model.n_observations * (model.n_states + 1)
+        if model.is_fully_observed or blocks > POMDP_MAX_BLOCK_ENTRIES:
+            parser.error(f"`--pomdp` needs a POMDP whose planning form fits: {model!r} is "
+                         + ("fully observed (its optima are vi_finite and survival_dp)"
+                            if model.is_fully_observed else
+                            f"{blocks:,} block entries, more than {POMDP_MAX_BLOCK_ENTRIES:,}"))
+    stages = 2 + (args.memoryless_em is not None) + bool(args.pomdp)
+    with progress(stages, desc="groundtruth", unit="stage", enabled=False if args.quiet else None) as bar:
+        bar.set_postfix(stage="optima and baselines")
+        truth = ground_truth(model, args.horizon, args.discount)
+        bar.update()
+        if args.memoryless_em is not None:
+            bar.set_postfix(stage=f"best memoryless ({method})")
+            maxiter = args.memoryless_maxiter or DEFAULT_MEMORYLESS_MAXITER
+            memoryless = _memoryless_em(model, args.horizon, args.memoryless_em, maxiter, args.quiet,
+                                        method, args.memoryless_gtol)
+            bar.update()
+        if memoryless is not None:
+            truth = with_best_memoryless(truth, model, memoryless[0], found_by=memoryless[1],
+                                         certificate=memoryless[2])
+        optima = None
+        if args.pomdp:
+            bar.set_postfix(stage="POMDP optimum (policy graphs)")
+            optima = _pomdp_optima(parser, model, args.horizon, args.pomdp_method or "auto")
+            bar.update()
+        bar.set_postfix(stage="writing")
+        try:
+            write_ground_truth(model, args.horizon, out, args.discount, source=source, truth=truth)
+            if optima is not None:
+                write_policy_graphs(model, args.horizon, optima, pomdp_graph_path(out), source=source)
+        except OSError as exc:
+            print(f"{parser.prog}: error: `--out` {str(out)!r}: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            return 2
+        bar.update()
     if not args.quiet:
         print(_summary(read_ground_truth(out)["header"], out))
+        if optima is not None:
+            print(_pomdp_summary(read_policy_graphs(pomdp_graph_path(out))["header"],
+                                 pomdp_graph_path(out)))
     return 0
 
 
