@@ -62,7 +62,7 @@ def _transitions(where: str, P, atol: float = ROW_SUM_ATOL) -> list:
     return mats
 
 
-def _check_reward_values(where: str, name: str, values: np.ndarray, entry) -> None:
+def _check_reward_values(where: str, values: np.ndarray, entry) -> None:
     for bad, why in ((np.isnan(values), "not a number"),
                      (np.isposinf(values), "a reward of +inf has no survival probability "
                                            "exp(R − max R); −inf is sure death (survival 0)")):
@@ -96,17 +96,22 @@ def mdptoolbox_rewards(P, R, *, where: str = _WHERE) -> np.ndarray:
     Raises
     ------
     FormatError
-        For a shape that fits none of these, a non-real dtype, a NaN or +inf entry (naming it),
-        and an expected reward that overflows float64.
+        For a ``P`` that :func:`from_mdptoolbox` refuses (whatever its type: a list is checked
+        as an array is), for an ``R`` of a shape that fits none of these, a non-real dtype, a
+        NaN or +inf entry (naming it), and an expected reward that overflows float64.
     """
-    mats = P if isinstance(P, list) else _transitions(where, P)
+    return _rewards(where, _transitions(where, P), R)
+
+
+def _rewards(where: str, mats: list, R) -> np.ndarray:
+    """:func:`mdptoolbox_rewards` of transitions ``mats`` that :func:`_transitions` checked."""
     n_a, n_s = len(mats), mats[0].shape[0]
     if isinstance(R, np.ndarray) and R.dtype != object and R.ndim <= 2:
         r = real_array(where, "R", R)
         if r.shape not in ((n_s,), (n_s, n_a)):
             raise FormatError(f"{where}: `R` has shape {r.shape}: expected ({n_s},), ({n_s}, {n_a}) "
                               f"or ({n_a}, {n_s}, {n_s})")
-        _check_reward_values(where, "R", r.ravel(), lambda k: (
+        _check_reward_values(where, r.ravel(), lambda k: (
             f"`R[{k}]`" if r.ndim == 1 else f"`R[{k // n_a}, {k % n_a}]`"))
         return r
     rs = matrices(where, "R", R)
@@ -117,10 +122,10 @@ def mdptoolbox_rewards(P, R, *, where: str = _WHERE) -> np.ndarray:
     for a, (p_a, r_a) in enumerate(zip(mats, rs, strict=True)):
         if sp.issparse(r_a):
             r_rows = np.repeat(np.arange(n_s), np.diff(r_a.indptr))
-            _check_reward_values(where, "R", r_a.data, lambda k, a=a, rr=r_rows, ra=r_a: (
+            _check_reward_values(where, r_a.data, lambda k, a=a, rr=r_rows, ra=r_a: (
                 f"`R[{a}][{rr[k]}, {ra.indices[k]}]`"))
         else:
-            _check_reward_values(where, "R", r_a.ravel(), lambda k, a=a: (
+            _check_reward_values(where, r_a.ravel(), lambda k, a=a: (
                 f"`R[{a}][{k // n_s}, {k % n_s}]`"))
         rows, cols, probs = _nonzeros(p_a)
         out[:, a] = expected_reward(where, rows, probs, _lookup(r_a, rows, cols), n_s,
@@ -146,7 +151,7 @@ def from_mdptoolbox(P, R, initial=None, *, atol: float = ROW_SUM_ATOL) -> Surviv
         :data:`~survival_em.mdp.reward_mdp.MIN_LOG_SURVIVAL` (exp would underflow).
     """
     mats = _transitions(_WHERE, P, atol)
-    rewards = mdptoolbox_rewards(mats, R)
+    rewards = _rewards(_WHERE, mats, R)
 
     def entry(idx):
         if len(idx) == 1:
