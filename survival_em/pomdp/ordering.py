@@ -178,9 +178,21 @@ def _node_choices(model: SurvivalModel, n_nodes: int, rng: np.random.Generator) 
     return rng.dirichlet(np.ones(n_nodes), size=(n_nodes, model.n_observations, model.n_actions))
 
 
+def _progress(stages: int, progress: bool | None):
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
+
+    return _reporter(stages, "policy_class_ordering", "stages", progress)
+
+
+def _stage(bar, name: str) -> None:
+    bar.set_description(f"policy_class_ordering: {name}")
+
+
 def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 2,
                           em_iterations: int = 30, seeds=(0, 1), max_policies: int = 1 << 16,
-                          max_nodes: int = MAX_NODES, max_sweeps: int = 20) -> Ordering:
+                          max_nodes: int = MAX_NODES, max_sweeps: int = 20,
+                          progress: bool | None = None) -> Ordering:
     """The six levels of :data:`CLASSES` for both objectives (module docstring).
 
     Parameters
@@ -201,9 +213,24 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
         The belief-space size limit (:func:`~survival_em.pomdp.belief_space.belief_space`).
     max_sweeps : int
         Sweeps of each local search.
+    progress : bool, optional
+        None (default): a bar when stderr is a terminal, else a line on stderr every 10 s
+        while the run lasts, ``policy_class_ordering: <stage>: n/N stages (p %), s s``; a
+        stage is one EM run (each EM run is silent) or one of the exact levels, N = 7 + 4 ×
+        len(seeds).  False: silent.  The levels do not depend on it.
     """
     horizon = _check_horizon(horizon)
+    seeds = tuple(seeds)
+    with _progress(7 + 4 * len(seeds), progress) as bar:
+        return _ordering(model, horizon, n_nodes, em_iterations, seeds, max_policies, max_nodes,
+                         max_sweeps, bar)
+
+
+def _ordering(model, horizon, n_nodes, em_iterations, seeds, max_policies, max_nodes, max_sweeps,
+              bar) -> Ordering:
+    """:func:`policy_class_ordering`'s levels, one ``bar`` step per stage."""
     n_a = model.n_actions
+    _stage(bar, "belief space and MDP optima")
     nd = belief_space(model, horizon, process="no-death", max_nodes=max_nodes)
     sv = belief_space(model, horizon, process="survival", max_nodes=max_nodes)
     belief = (belief_value_iteration(model, horizon, space=nd).value,
@@ -211,10 +238,13 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
     observed = model.fully_observed()  # the top level: the agent that sees the state
     mdp = (value_iteration(observed, horizon).value, survival_dp(observed, horizon).log_survival)
     reach = _reachable_observations(nd)
+    bar.update(1)
 
     # deterministic memoryless
+    _stage(bar, "deterministic memoryless")
     starts = (_qmdp_actions(model, horizon, False), _qmdp_actions(model, horizon, True))
     det_v, det_a, det_exact = _deterministic(model, horizon, max_policies, starts, reach, max_sweeps)
+    bar.update(1)
 
     # memoryless: gradient EM (T·J_T) and posterior EM (log P) from two starts each
     em: dict[str, tuple] = {}
@@ -223,8 +253,13 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
                               ("softened deterministic", None)):
         p_j = probs if probs is not None else _softened(det_a[0], n_a)
         p_s = probs if probs is not None else _softened(det_a[1], n_a)
+        start = start_name.split()[0]  # "uniform" or "softened"
+        _stage(bar, f"memoryless gradient EM, {start} start")
         g = gradient_em(model, horizon, em_iterations, initial=np.log(p_j), inner=_INNER, progress=False)
+        bar.update(1)
+        _stage(bar, f"memoryless posterior EM, {start} start")
         p = observation_posterior_em(model, horizon, em_iterations, initial=p_s)
+        bar.update(1)
         em[f"memoryless gradient EM from {start_name}"] = (g.history[-1].expected_log_reward,
                                                            g.history[-1].log_survival)
         p_value = evaluate(model, observation_policy(model, p.probs), horizon).expected_log_reward
@@ -239,10 +274,12 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
                 mem_starts[i_s][1] if s_runs[i_s] >= det_v[1] else _softened(det_a[1], n_a))
 
     # deterministic controllers: deterministic memoryless policies of the product chain
+    _stage(bar, f"deterministic {n_nodes}-node controllers")
     chain = product_chain(model, n_nodes)
     chain_reach = (reach[:, None] * n_nodes + np.arange(n_nodes)).ravel()
     embed = tuple(np.repeat(a * n_nodes, n_nodes) for a in det_a)  # j = a·N + 0 at every node
     dfsc_v, _, dfsc_exact = _deterministic(chain, horizon, max_policies, embed, chain_reach, max_sweeps)
+    bar.update(1)
 
     # controllers: gradient EM (T·J_T) and controller posterior EM (log P)
     fsc_j, fsc_s = [], []
@@ -252,9 +289,14 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
         embedded = (best_mem[0][None, :, :, None] + np.log(w[0]),  # logits of π(a|o) w(n'|n,o,a)
                     best_mem[1][None, :, :, None] * w[1])          # its probabilities
         for start_name, (theta, table) in (("embedded memoryless", embedded), ("random", (None, None))):
+            run = f"{start_name.split()[0]} start, seed {seed}"  # "embedded" or "random"
+            _stage(bar, f"{n_nodes}-node gradient EM, {run}")
             g = gradient_em(model, horizon, em_iterations, policy_class=f"fsc:{n_nodes}",
                             initial=theta, seed=seed, inner=_INNER, progress=False)
+            bar.update(1)
+            _stage(bar, f"{n_nodes}-node posterior EM, {run}")
             c = controller_posterior_em(model, horizon, n_nodes, em_iterations, initial=table, seed=seed)
+            bar.update(1)
             fsc_j.append(g.history[-1].expected_log_reward)
             fsc_s.append(c.history[-1].log_survival)
             em[f"{n_nodes}-node gradient EM from {start_name} (seed {seed})"] = (

@@ -151,85 +151,15 @@ def _count_distribution(pmf: np.ndarray, expected: float) -> CountDistribution:
     return CountDistribution(pmf, float(expected), _median(pmf), float(pmf[-1]))
 
 
-def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
-                        max_count: int = DEFAULT_MAX_COUNT) -> GridLifetimeStats:
-    """The battery at death and the numbers of A and B eaten, exactly, for the paper grid.
+def _lifetime_pass(model: SurvivalModel, pol, horizon: int, max_count: int, bar):
+    """The scaled pass of :func:`grid_lifetime_stats` over t = 0 .. T, one ``bar`` step per t < T.
 
-    From the absorbing chain, not by simulation.  With α_t = S(t) f_t, q_t and δ_t
-    as in the module docstring, E(s) and c(s) read from ``model.state_labels``:
-
-        P(E(s_L) = e, L < T) = Σ_{t=0}^{T−1} Σ_{s : E(s) = e} α_t(s) δ_t(s)
-        E[N_A]               = Σ_{t=1}^{T} Σ_s α_t(s) 1[c(s) = 2]     (N_B: c(s) = 3)
-
-    The distributions of N_A and N_B: carry a counter in the state.  With
-    β_t(s, n) = P(s_t = s, A₁ = … = A_t = 1, N_t = n), N_t = #{1 ≤ u ≤ t : c(s_u) = 2},
-
-        β₀(s, n) = P(s₀ = s) 1[n = 0],
-        β_{t+1}(s', n') = Σ_n 1[n' = n + 1[c(s') = 2]] Σ_{s,a} β_t(s, n) π_t(a|s) p(s,a) P(s'|s,a),
-        P(N_A = n) = Σ_{t<T} Σ_s β_t(s, n) δ_t(s) + Σ_s β_T(s, n),
-
-    (death at draw t+1 with N_t eaten, or alive at T with N_T), the counter capped at
-    ``max_count``: n' = min(max_count, ·), so the top bin is "≥ max_count" and every
-    bin below it is exact.  The counters of A and of B and the filter are the
-    2·(max_count + 1) + 1 columns of one dense (S, ·) array, pushed at once by one
-    sparse (S, S) × dense product per step, the counters of successors with c = 2
-    (resp. 3) then shifted by one.
-
-    Exactness.  The pass runs on scaled probabilities, β_t / S(t) (so the columns
-    stay O(1) however small S(t) becomes), dividing by c_t = S(t+1)/S(t) =
-    Σ_s f_t(s) q_t(s) each step; the unscaled masses added to the results are
-    S(t)·(·), with log S(t) = Σ_{u<t} log c_u.  Every term is a product or sum of
-    non-negative numbers, so there is no cancellation: the relative error is a few
-    ulp per step (~1e-13 after 500 steps), and a term is lost only where S(t)·(·)
-    underflows below 1e-308, far under any reported digit.  Logs are not needed.
-
-    Parameters
-    ----------
-    model : SurvivalModel
-        Built by :func:`~survival_em.worlds.grid.paper_grid` (any parameters).
-    policy : Policy or array
-        Any policy of the package (observation policies act through P(o|s)).
-    horizon : int
-        T ≥ 1.
-    max_count : int
-        The counters' cap, ≥ 1 (default :data:`DEFAULT_MAX_COUNT` = 50).  On the grid an
-        object is eaten at most every second step, so ``max_count > T // 2 + 1`` is never
-        hit; a good agent eats A about every fifth step.
-
-    Returns
-    -------
-    GridLifetimeStats
-
-    Notes
-    -----
-    Cost.  The states are reordered (c, E, x, a, b) so that a state's predecessors lie in
-    a few nearby blocks, which makes the product about 3 times faster on the grid.
-    Set-up: a sort of the nnz(P) = 8.9·10⁶ transition non-zeros (~2 s on the default
-    grid) and, per policy (per step for a time-varying one), one ``bincount`` into the
-    nnz(P_π) = 7.1·10⁶ entries of the pushed matrix.  Per step: one sparse × dense
-    product, nnz(P_π)·(2K + 1) multiply-adds with K = max_count + 1, and O(S·K)
-    element-wise work.  Memory: two (S, 2K + 1) float64 arrays (162 MB each on the
-    default grid with K = 51) and the matrix; peak resident memory 0.78 GiB, model
-    included.  The product is memory-bound: 0.13 s (K = 31) to 0.25 s (K = 51) on an idle
-    core; measured on a shared 2-CPU machine with K = 51 (``benchmarks/bench_scoring.py``):
-    about 45 CPU s at T = 100 and 300 CPU s at T = 500 (0.45–0.6 CPU s per step,
-    set-up included).  The cost is linear in T and in max_count.
-
-    Raises
-    ------
-    ModelError
-        ``model`` was not built by ``paper_grid``.
-    HorizonError, PolicyError
-        A bad horizon, ``max_count`` or policy.
+    Returns the last scaled columns x = β_T / S(T) (counters of A, of B, the filter), log S(T),
+    the unscaled death masses per (permuted) state and per counter bin, E[N_A] and E[N_B] by
+    object code {2, 3}, and E(s) in the permuted order.
     """
-    layout = GridLayout.of(model)  # raises ModelError unless paper_grid built the model
-    horizon = _check_horizon(horizon)
-    if isinstance(max_count, bool) or not isinstance(max_count, int | np.integer) or max_count < 1:
-        raise HorizonError(f"`max_count` is {max_count!r}: expected an integer >= 1")
-    pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
     labels = model.state_labels
-    n_s, k = model.n_states, int(max_count) + 1
+    n_s, k = model.n_states, max_count + 1
     order = np.lexsort((labels["b"], labels["a"], labels["x"], labels["E"], labels["c"]))
     inverse = np.empty(n_s, dtype=np.int64)
     inverse[order] = np.arange(n_s)
@@ -274,6 +204,103 @@ def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
         y *= 1.0 / c_t
         x = y
         log_s += math.log(c_t)
+        bar.update(1)
+    return x, log_s, death_state, death_counts, expected, e_sorted
+
+
+def _progress(horizon: int, progress: bool | None):
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
+
+    return _reporter(horizon, "grid_lifetime_stats", "steps", progress)
+
+
+def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
+                        max_count: int = DEFAULT_MAX_COUNT,
+                        progress: bool | None = None) -> GridLifetimeStats:
+    """The battery at death and the numbers of A and B eaten, exactly, for the paper grid.
+
+    From the absorbing chain, not by simulation.  With α_t = S(t) f_t, q_t and δ_t
+    as in the module docstring, E(s) and c(s) read from ``model.state_labels``:
+
+        P(E(s_L) = e, L < T) = Σ_{t=0}^{T−1} Σ_{s : E(s) = e} α_t(s) δ_t(s)
+        E[N_A]               = Σ_{t=1}^{T} Σ_s α_t(s) 1[c(s) = 2]     (N_B: c(s) = 3)
+
+    The distributions of N_A and N_B: carry a counter in the state.  With
+    β_t(s, n) = P(s_t = s, A₁ = … = A_t = 1, N_t = n), N_t = #{1 ≤ u ≤ t : c(s_u) = 2},
+
+        β₀(s, n) = P(s₀ = s) 1[n = 0],
+        β_{t+1}(s', n') = Σ_n 1[n' = n + 1[c(s') = 2]] Σ_{s,a} β_t(s, n) π_t(a|s) p(s,a) P(s'|s,a),
+        P(N_A = n) = Σ_{t<T} Σ_s β_t(s, n) δ_t(s) + Σ_s β_T(s, n),
+
+    (death at draw t+1 with N_t eaten, or alive at T with N_T), the counter capped at
+    ``max_count``: n' = min(max_count, ·), so the top bin is "≥ max_count" and every
+    bin below it is exact.  The counters of A and of B and the filter are the
+    2·(max_count + 1) + 1 columns of one dense (S, ·) array, pushed at once by one
+    sparse (S, S) × dense product per step, the counters of successors with c = 2
+    (resp. 3) then shifted by one.
+
+    Exactness.  The pass runs on scaled probabilities, β_t / S(t) (so the columns
+    stay O(1) however small S(t) becomes), dividing by c_t = S(t+1)/S(t) =
+    Σ_s f_t(s) q_t(s) each step; the unscaled masses added to the results are
+    S(t)·(·), with log S(t) = Σ_{u<t} log c_u.  Every term is a product or sum of
+    non-negative numbers, so there is no cancellation: the relative error is a few
+    ulp per step (~1e-13 after 500 steps), and a term is lost only where S(t)·(·)
+    underflows below 1e-308, far under any reported digit.  Logs are not needed.
+
+    Parameters
+    ----------
+    model : SurvivalModel
+        Built by :func:`~survival_em.worlds.grid.paper_grid` (any parameters).
+    policy : Policy or array
+        Any policy of the package (observation policies act through P(o|s)).
+    horizon : int
+        T ≥ 1.
+    max_count : int
+        The counters' cap, ≥ 1 (default :data:`DEFAULT_MAX_COUNT` = 50).  On the grid an
+        object is eaten at most every second step, so ``max_count > T // 2 + 1`` is never
+        hit; a good agent eats A about every fifth step.
+    progress : bool, optional
+        None (default): a bar when stderr is a terminal, else a line on stderr every 10 s
+        while the run lasts, ``grid_lifetime_stats: t/T steps (p %), s s``; False: silent.
+        The result does not depend on it.
+
+    Returns
+    -------
+    GridLifetimeStats
+
+    Notes
+    -----
+    Cost.  The states are reordered (c, E, x, a, b) so that a state's predecessors lie in
+    a few nearby blocks, which makes the product about 3 times faster on the grid.
+    Set-up: a sort of the nnz(P) = 8.9·10⁶ transition non-zeros (~2 s on the default
+    grid) and, per policy (per step for a time-varying one), one ``bincount`` into the
+    nnz(P_π) = 7.1·10⁶ entries of the pushed matrix.  Per step: one sparse × dense
+    product, nnz(P_π)·(2K + 1) multiply-adds with K = max_count + 1, and O(S·K)
+    element-wise work.  Memory: two (S, 2K + 1) float64 arrays (162 MB each on the
+    default grid with K = 51) and the matrix; peak resident memory 0.78 GiB, model
+    included.  The product is memory-bound: 0.13 s (K = 31) to 0.25 s (K = 51) on an idle
+    core; measured on a shared 2-CPU machine with K = 51 (``benchmarks/bench_scoring.py``):
+    about 45 CPU s at T = 100 and 300 CPU s at T = 500 (0.45–0.6 CPU s per step,
+    set-up included).  The cost is linear in T and in max_count.
+
+    Raises
+    ------
+    ModelError
+        ``model`` was not built by ``paper_grid``.
+    HorizonError, PolicyError
+        A bad horizon, ``max_count`` or policy.
+    """
+    layout = GridLayout.of(model)  # raises ModelError unless paper_grid built the model
+    horizon = _check_horizon(horizon)
+    if isinstance(max_count, bool) or not isinstance(max_count, int | np.integer) or max_count < 1:
+        raise HorizonError(f"`max_count` is {max_count!r}: expected an integer >= 1")
+    pol = as_policy(model, policy)
+    check_horizon(pol, horizon)
+    with _progress(horizon, progress) as bar:
+        x, log_s, death_state, death_counts, expected, e_sorted = _lifetime_pass(
+            model, pol, horizon, int(max_count), bar)
+    k = int(max_count) + 1
     s_T = math.exp(log_s)
     counts = death_counts + s_T * x[:, :2 * k].sum(axis=0)
 

@@ -200,8 +200,16 @@ def _check_ground_truth(model: SurvivalModel, gt, horizon: int, gamma: float) ->
     return gt
 
 
+def _progress(stages: int, progress: bool | None):
+    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
+    from survival_em.core._progress import progress as _reporter
+
+    return _reporter(stages, "score_policy", "stages", progress)
+
+
 def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float = DEFAULT_DISCOUNT,
-                 ground_truth: GroundTruth | None = None, tol: float = 1e-10) -> Score:
+                 ground_truth: GroundTruth | None = None, tol: float = 1e-10,
+                 progress: bool | None = None) -> Score:
     """Score one policy exactly: survival curve, lifetimes, objectives and regrets.
 
     One forward pass (:func:`~survival_em.mdp.inference.evaluate`: S(t), log P(Ā_T|π),
@@ -239,6 +247,11 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
         agents does not repeat value iteration and the survival DP; computed here when None.
     tol : float
         Error target of the discounted values (default 1e-10).
+    progress : bool, optional
+        None (default): a bar when stderr is a terminal, else a line on stderr every 10 s
+        while the run lasts, ``score_policy: <stage>: n/N stages (p %), s s``, the stages
+        being the ground truth (when computed here), the forward pass and the discounted
+        value; False: silent.  The score does not depend on it.
 
     Returns
     -------
@@ -262,12 +275,20 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
     gamma = _check_discount(discount)
     pol = as_policy(model, policy)
     check_horizon(pol, horizon)
-    if ground_truth is None:
-        gt = _ground_truth(model, horizon, gamma, tol=tol)
-    else:
+    if ground_truth is not None:
         gt = _check_ground_truth(model, ground_truth, horizon, gamma)
-    ev = evaluate(model, pol, horizon)
-    dv = discounted_value(model, pol, gamma, horizon=horizon if pol.time_varying else None, tol=tol)
+    with _progress(2 if ground_truth is not None else 3, progress) as bar:
+        if ground_truth is None:
+            bar.set_description("score_policy: ground truth")
+            gt = _ground_truth(model, horizon, gamma, tol=tol)
+            bar.update(1)
+        bar.set_description("score_policy: forward pass")
+        ev = evaluate(model, pol, horizon)
+        bar.update(1)
+        bar.set_description("score_policy: discounted value")
+        dv = discounted_value(model, pol, gamma, horizon=horizon if pol.time_varying else None,
+                              tol=tol)
+        bar.update(1)
     j, log_s, v, v_h = ev.expected_log_reward, ev.log_survival, dv.value, dv.horizon
     return Score(
         horizon=horizon, discount=gamma,
