@@ -180,10 +180,11 @@ def _exact_stats(model, policy, horizon: int, gamma: float, truth, max_count: in
     """Score ``policy`` exactly; when a count's median falls in the counters' top bin, double
     the cap (up to T + 1, which no count reaches) and recount."""
 
-    score = score_policy(model, policy, horizon, discount=gamma, ground_truth=truth)
+    # parts of the experiment's run, whose bar says "exact scoring": silent themselves
+    score = score_policy(model, policy, horizon, discount=gamma, ground_truth=truth, progress=False)
     cap = max(1, min(int(max_count), horizon + 1))
     while True:
-        life = grid_lifetime_stats(model, policy, horizon, max_count=cap)
+        life = grid_lifetime_stats(model, policy, horizon, max_count=cap, progress=False)
         if (life.eaten_a.median is not None and life.eaten_b.median is not None) or cap > horizon:
             break
         cap = min(2 * cap, horizon + 1)

@@ -183,7 +183,7 @@ def score_policy_exact(model: SurvivalModel, policy, horizon: int, name: str, *,
     (``mc_rng``)."""
     fields = _forward_stats(model, policy, horizon)
     if chain:
-        life = grid_lifetime_stats(model, policy, horizon, max_count=1)
+        life = grid_lifetime_stats(model, policy, horizon, max_count=1, progress=False)  # verify's stage
         fields["chain"] = dict(alive=life.alive_probability, death=life.death_probability,
                                battery_mean=life.battery_at_death_mean,
                                battery_std=life.battery_at_death_std,
