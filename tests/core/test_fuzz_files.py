@@ -8,7 +8,8 @@ numbers, declared sizes, lines, truncation, bytes), damaged pymdptoolbox arrays 
 shapes, ragged lists, sparse formats) and damaged Gymnasium-style tables (junk fields, outcomes,
 rows, sizes, ``death`` and ``survival``) give a named ModelError (a FormatError) with a message
 or a valid model, within a time budget and the memory cap, leaving no file behind. The default
-run draws ``DOOR_EXAMPLES`` cases per door; the ``slow`` tests ``DOOR_EXAMPLES_DEEP``.
+run draws ``DOOR_EXAMPLES`` cases per door; the ``deep`` tests (``pytest -m deep``, not in the
+default run) ``DOOR_EXAMPLES_DEEP``.
 """
 
 import io
@@ -251,6 +252,7 @@ def test_damaged_cassandra_files_are_refused_by_name_or_load(tmp_path_factory, d
 
 
 @pytest.mark.slow
+@pytest.mark.deep
 @DEEP
 @given(data=st.data())
 def test_damaged_cassandra_files_deep(tmp_path_factory, data):
@@ -277,6 +279,7 @@ def test_damaged_mdptoolbox_arrays_are_refused_by_name_or_convert(data):
 
 
 @pytest.mark.slow
+@pytest.mark.deep
 @DEEP
 @given(data=st.data())
 def test_damaged_mdptoolbox_arrays_deep(data):
@@ -295,6 +298,7 @@ def test_damaged_transition_tables_are_refused_by_name_or_convert(data):
 
 
 @pytest.mark.slow
+@pytest.mark.deep
 @DEEP
 @given(data=st.data())
 def test_damaged_transition_tables_deep(data):
