@@ -21,11 +21,25 @@ log P(Ā_T): ``log_survival``) by five routes, each in its own process, stopped 
 * tree+alpha: ``tree_depth="auto"``: the first k depths on the belief tree (at most 20 000
   nodes), vectors below (the default of the alpha planners and of ``method="alpha"``).
 
+``--bounds`` prints instead the certified bounds of ``pomdp_bounds`` (survival_em.pomdp.bounds)
+at ``--bounds-horizon`` (default 50) on ``--models`` (default hallway, 4x3.95) for each
+``--n-beliefs`` (default 64,256): lower (the exact value of the point-based plan), upper (the
+fast informed bound), gap, the gap relative to |lower| (T·J_T) and whether the issue's goal
+holds (gap ≤ 1 % of the value for T·J_T, ≤ 0.01 nats for log P, within 300 s); each call in its
+own process under ``--timeout``.
+
+``--pomdp-py`` compares with pomdp-py (PyPI ``pomdp-py``, if installed): its exact belief-tree
+value ``pomdp_py.algorithms.value_function.value`` on tiger.95's own arrays (states, actions,
+observations, T, O and R = log p read from the loaded model, so both sides solve the same
+model), undiscounted, at the root belief, for H = 1 … ``--pomdp-py-horizons``, against
+``alpha_value_iteration``; values in the file's units (value + H·reward_offset).
+
 seconds: wall time (time.perf_counter) of one call, model loading excluded; "timeout" past
 ``--timeout``; "too large" when the tree or a vector set exceeds its limit. The value column
 is the first route's optimum (the routes agree to 1e-10: tests/pomdp/test_alpha.py). A
 Cassandra file's value in its own units is value + T·``metadata["reward_offset"]``. Public API
-only (survival_em.load, survival_em.pomdp.alpha, survival_em.pomdp.belief_planning).
+only (survival_em.load, survival_em.pomdp.alpha, survival_em.pomdp.belief_planning,
+survival_em.pomdp.bounds).
 """
 
 from __future__ import annotations
@@ -103,11 +117,22 @@ def _run(name: str, route: str, objective: str, horizon: int, conn) -> None:
     conn.send((f"{time.perf_counter() - t0:.3f}", size, value))
 
 
-def _cell(name: str, route: str, objective: str, horizon: int, timeout: float):
+def _run_bounds(name: str, n_beliefs: int, objective: str, horizon: int, conn) -> None:
+    from survival_em.pomdp.bounds import pomdp_bounds
+
+    pomdp_bounds(_model("tiger.95"), 3, objective)  # warm-up (imports, caches)
+    model = _model(name)
+    conn.send("ready")
+    t0 = time.perf_counter()
+    b = pomdp_bounds(model, horizon, objective, n_beliefs=n_beliefs)
+    conn.send((f"{time.perf_counter() - t0:.1f}", (b.lower, b.upper), b.lower))
+
+
+def _cell(name: str, route, objective: str, horizon: int, timeout: float, target=None):
     """One call in a fresh process (its warm-up excluded), stopped after ``timeout`` seconds."""
     ctx = mp.get_context("spawn")
     receive, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_run, args=(name, route, objective, horizon, send))
+    proc = ctx.Process(target=target or _run, args=(name, route, objective, horizon, send))
     proc.start()
     try:
         if not receive.poll(120.0) or receive.recv() != "ready" or not receive.poll(timeout):
@@ -121,16 +146,125 @@ def _cell(name: str, route: str, objective: str, horizon: int, timeout: float):
         proc.join()
 
 
+def _pomdp_py_model(model):
+    """pomdp-py's value arguments (S, A, Z, T, O, R, gamma) over ``model`` 's own arrays."""
+    import numpy as np
+    import pomdp_py
+
+    trans, obs = model.dense_transitions(), model.observations.toarray()
+    reward = np.asarray(model.reward)
+
+    class T(pomdp_py.TransitionModel):
+        def probability(self, next_state, state, action):
+            return float(trans[action, state, next_state])
+
+    class O(pomdp_py.ObservationModel):  # noqa: E742 (pomdp-py's name)
+        def probability(self, observation, next_state, action):
+            return float(obs[next_state, observation])
+
+    class R(pomdp_py.RewardModel):
+        def sample(self, state, action, next_state):
+            return float(reward[state, action])
+
+    return (list(range(model.n_states)), list(range(model.n_actions)),
+            list(range(model.n_observations)), T(), O(), R(), 1.0)
+
+
+def _run_pomdp_py(name: str, solver: str, objective: str, horizon: int, conn) -> None:
+    from survival_em.pomdp.alpha import alpha_value_iteration
+
+    model = _model(name)
+    offset = model.metadata.get("reward_offset", 0.0)
+    if solver == "pomdp-py":
+        from pomdp_py.algorithms.value_function import value
+
+        args = _pomdp_py_model(model)
+        b0 = {s: float(p) for s, p in enumerate(model.initial)}
+        value(b0, *args, horizon=1)  # warm-up
+    else:
+        alpha_value_iteration(model, 2)  # warm-up (imports, numba's cache)
+    conn.send("ready")
+    t0 = time.perf_counter()
+    if solver == "pomdp-py":
+        v = value(b0, *args, horizon=horizon)
+    else:
+        v = alpha_value_iteration(model, horizon).value
+    conn.send((f"{time.perf_counter() - t0:.4f}", "", v + horizon * offset))
+
+
+def _pomdp_py_table(args, argv) -> list[str]:
+    lines = [f"bench_alpha.py --pomdp-py, {datetime.date.today()}, "
+             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; command: "
+             f"python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
+             "| model | H | pomdp-py value() s | value | alpha_value_iteration s | value | difference |",
+             "|" + " --- |" * 7]
+    print("\n".join(lines), flush=True)
+    for h in range(1, args.pomdp_py_horizons + 1):
+        theirs = _cell("tiger.95", "pomdp-py", "expected_log_reward", h, args.timeout, target=_run_pomdp_py)
+        ours = _cell("tiger.95", "ours", "expected_log_reward", h, args.timeout, target=_run_pomdp_py)
+        diff = (f"{abs(theirs[2] - ours[2]):.2e}" if theirs[2] is not None and ours[2] is not None
+                else "—")
+        show = [f"{x[2]:.12g}" if x[2] is not None else "—" for x in (theirs, ours)]
+        row = f"| tiger.95 | {h} | {theirs[0]} | {show[0]} | {ours[0]} | {show[1]} | {diff} |"
+        print(row, flush=True)
+        lines.append(row)
+    return lines
+
+
+#: The issue's goals for the bounds: (T·J_T gap relative to |value|, log P gap in nats, seconds).
+BOUND_GOALS = (0.01, 0.01, 300.0)
+
+
+def _bounds_table(args, argv) -> list[str]:
+    names = [m for m in (args.models or "hallway,4x3.95").split(",") if m]
+    lines = [f"bench_alpha.py --bounds, {datetime.date.today()}, "
+             f"{platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores, python {platform.python_version()}; "
+             f"command: python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
+             "| model | objective | T | beliefs/depth | lower | upper | gap | gap / abs(lower) | s | goal |",
+             "|" + " --- |" * 10]
+    print("\n".join(lines), flush=True)
+    for name in names:
+        for objective in args.objectives.split(","):
+            for n in (int(x) for x in args.n_beliefs.split(",")):
+                secs, bracket, _ = _cell(name, n, objective, args.bounds_horizon, args.timeout,
+                                         target=_run_bounds)
+                if not isinstance(bracket, tuple):
+                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | — | — | — | — | "
+                           f"{secs} | no |")
+                else:
+                    lo, up = bracket
+                    gap, rel = up - lo, (up - lo) / max(abs(lo), 1e-300)
+                    ok = (rel <= BOUND_GOALS[0] if objective == "expected_log_reward"
+                          else gap <= BOUND_GOALS[1]) and float(secs) <= BOUND_GOALS[2]
+                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | {lo:.6f} | {up:.6f} | "
+                           f"{gap:.4g} | {100 * rel:.3g} % | {secs} | {'yes' if ok else 'no'} |")
+                print(row, flush=True)
+                lines.append(row)
+    return lines
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per call (default 120)")
-    parser.add_argument("--models", default=",".join(MODELS), help="comma-separated names of MODELS")
+    parser.add_argument("--models", help="comma-separated names of MODELS (default all; "
+                                          "with --bounds: hallway,4x3.95)")
     parser.add_argument("--objectives", default="expected_log_reward,log_survival")
     parser.add_argument("--horizons", help="comma-separated T (default: each model's list)")
     parser.add_argument("--routes", default=",".join(ROUTES), help="comma-separated, of " + ", ".join(ROUTES))
     parser.add_argument("--out", type=Path, help="also write the table (Markdown) here")
+    parser.add_argument("--bounds", action="store_true", help="the certified bounds' table instead")
+    parser.add_argument("--bounds-horizon", type=int, default=50, help="T of --bounds (default 50)")
+    parser.add_argument("--n-beliefs", default="64,256", help="beliefs per depth of --bounds")
+    parser.add_argument("--pomdp-py", action="store_true", help="the pomdp-py comparison instead")
+    parser.add_argument("--pomdp-py-horizons", type=int, default=4, help="H = 1 .. this (default 4)")
     args = parser.parse_args(argv)
-    names = [m for m in args.models.split(",") if m]
+    if args.bounds or args.pomdp_py:
+        lines = (_bounds_table if args.bounds else _pomdp_py_table)(args, argv)
+        if args.out:
+            args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        return 0
+    names = [m for m in (args.models or ",".join(MODELS)).split(",") if m]
     routes = [r for r in args.routes.split(",") if r]
     if set(routes) - set(ROUTES):
         parser.error(f"--routes: unknown {sorted(set(routes) - set(ROUTES))}; expected some of {ROUTES}")
