@@ -34,6 +34,13 @@ observations, T, O and R = log p read from the loaded model, so both sides solve
 model), undiscounted, at the root belief, for H = 1 … ``--pomdp-py-horizons``, against
 ``alpha_value_iteration``; values in the file's units (value + H·reward_offset).
 
+``--paper-grid`` brackets the history-dependent optima of the default paper grid at
+``--bounds-horizon``: it checks the point-mass lemma of proofs/Q6 on every state (each
+observation row one-hot; each o₀ of positive probability from one state; each (s, a, o') at
+most one s'), under which max over history-dependent policies = the fully observed optimum
+(VI, survival DP), so lower = upper there; with ``--memoryless-budget SECONDS`` it also runs
+``optimise_memoryless`` (mirror ascent, gtol 1e-10) for the best memoryless value below.
+
 seconds: wall time (time.perf_counter) of one call, model loading excluded; "timeout" past
 ``--timeout``; "too large" when the tree or a vector set exceeds its limit. The value column
 is the first route's optimum (the routes agree to 1e-10: tests/pomdp/test_alpha.py). A
@@ -211,6 +218,53 @@ def _pomdp_py_table(args, argv) -> list[str]:
     return lines
 
 
+def _paper_grid_table(args, argv) -> list[str]:
+    import numpy as np
+
+    from survival_em import paper_grid, survival_dp, value_iteration
+
+    t0 = time.perf_counter()
+    model = paper_grid()
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    obs = model.observations
+    one_hot = bool(np.all(np.diff(obs.indptr) == 1) and np.all(obs.data == 1.0))
+    o_of = obs.indices
+    start = np.flatnonzero(model.initial > 0)
+    roots_ok = len(np.unique(o_of[start])) == len(start)
+    tm = model.transition_matrix  # rows s·A + a
+    rows = np.repeat(np.arange(tm.shape[0]), np.diff(tm.indptr))
+    keys = rows.astype(np.int64) * model.n_observations + o_of[tm.indices]
+    steps_ok = len(np.unique(keys)) == len(keys)
+    lemma = time.perf_counter() - t0
+    h = args.bounds_horizon
+    t0 = time.perf_counter()
+    observed = model.fully_observed()
+    vi, dp = value_iteration(observed, h).value, survival_dp(observed, h).log_survival
+    plan = time.perf_counter() - t0
+    lines = [f"bench_alpha.py --paper-grid, {datetime.date.today()}, "
+             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; command: "
+             f"python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
+             f"paper_grid(): S = {model.n_states}, O = {model.n_observations}, built in {build:.1f} s; "
+             f"Q6 lemma on every state: observations one-hot {one_hot}, o₀ from one state "
+             f"{roots_ok}, (s, a, o') → one s' {steps_ok} ({lemma:.1f} s)", "",
+             "| objective | T | lower | upper | gap | how | s |", "|" + " --- |" * 7]
+    exact = one_hot and roots_ok and steps_ok
+    how = "Q6: = fully observed optimum" if exact else "lemma fails: MDP is an upper bound only"
+    for name, v in (("expected_log_reward", vi), ("log_survival", dp)):
+        lo = f"{v:.10f}" if exact else "—"
+        lines.append(f"| {name} | {h} | {lo} | {v:.10f} | {0.0 if exact else '—'} | {how} | {plan:.1f} |")
+    if args.memoryless_budget:
+        from survival_em.pomdp.memoryless_opt import optimise_memoryless
+
+        t0 = time.perf_counter()
+        res = optimise_memoryless(model, h, "mirror", gtol=1e-10, budget=args.memoryless_budget)
+        lines.append(f"| log_survival, best memoryless found (mirror) | {h} | {res.log_survival:.10f} "
+                     f"| | | KKT residual {res.kkt_residual:.2g} | {time.perf_counter() - t0:.1f} |")
+    print("\n".join(lines), flush=True)
+    return lines
+
+
 #: The issue's goals for the bounds: (T·J_T gap relative to |value|, log P gap in nats, seconds).
 BOUND_GOALS = (0.01, 0.01, 300.0)
 
@@ -257,10 +311,13 @@ def main(argv=None) -> int:
     parser.add_argument("--bounds-horizon", type=int, default=50, help="T of --bounds (default 50)")
     parser.add_argument("--n-beliefs", default="64,256", help="beliefs per depth of --bounds")
     parser.add_argument("--pomdp-py", action="store_true", help="the pomdp-py comparison instead")
+    parser.add_argument("--paper-grid", action="store_true", help="the paper grid's bracket instead")
+    parser.add_argument("--memoryless-budget", type=float, help="--paper-grid: seconds of mirror ascent")
     parser.add_argument("--pomdp-py-horizons", type=int, default=4, help="H = 1 .. this (default 4)")
     args = parser.parse_args(argv)
-    if args.bounds or args.pomdp_py:
-        lines = (_bounds_table if args.bounds else _pomdp_py_table)(args, argv)
+    if args.bounds or args.pomdp_py or args.paper_grid:
+        lines = (_bounds_table if args.bounds else _pomdp_py_table if args.pomdp_py
+                 else _paper_grid_table)(args, argv)
         if args.out:
             args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
         return 0
