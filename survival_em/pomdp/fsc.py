@@ -295,8 +295,7 @@ def fsc_neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int,
     for t in range(horizon - 1, -1, -1):
         q = reward[:, :, None] + (_next_values(model, u) if t + 1 < horizon else 0.0)  # (S, A, N')
         if want_grad:
-            for n in range(acc.shape[1]):
-                acc[:, n] += d[t][:, n, None, None] * q
+            acc += d[t][:, :, None, None] * q[:, None]
         u = np.einsum("snam,sam->sn", pi_s, q) - kappa
     value = float(model.initial @ (u @ nu))
     if not want_grad:

@@ -92,7 +92,10 @@ def test_noisy_grid_observation_matrix_swaps_a_and_b_with_probability_q():
 @pytest.mark.slow
 def test_noisy_grid_ordering_is_strict_for_both_objectives():
     horizon = 6
-    order = policy_class_ordering(noisy_grid_pomdp(0.25), horizon, seeds=(0,), em_iterations=5)
+    # Two sweeps of the deterministic local search: a lower bound either way (the claims below
+    # are about the order of the levels, not how far the search climbs).
+    order = policy_class_ordering(noisy_grid_pomdp(0.25), horizon, seeds=(0,), em_iterations=5,
+                                  max_sweeps=2, progress=False)
     det, mem, ctl, belief, mdp = (order.level(c) for c in (
         "deterministic memoryless", "memoryless", "controller", "history-dependent", "fully observed"))
     assert det.exact == (False, False)  # 5^288 policies: a local optimum, a lower bound
