@@ -386,8 +386,10 @@ def _grid_rows(config: dict, params: dict) -> list[dict]:
         mdp = model.fully_observed()
         vi, dp = value_iteration(mdp, horizon), survival_dp(mdp, horizon)
         vi_eval = evaluate(model, vi.policy, horizon)
-        at_death_dp = grid_lifetime_stats(model, dp.policy, horizon, max_count=cap).battery_at_death_mean
-        at_death_vi = grid_lifetime_stats(model, vi.policy, horizon, max_count=cap).battery_at_death_mean
+        at_death_dp = grid_lifetime_stats(model, dp.policy, horizon, max_count=cap,
+                                          progress=False).battery_at_death_mean
+        at_death_vi = grid_lifetime_stats(model, vi.policy, horizon, max_count=cap,
+                                          progress=False).battery_at_death_mean
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         if started:

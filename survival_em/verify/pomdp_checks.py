@@ -101,7 +101,8 @@ def _ordering_rows(horizon: int) -> list[CheckResult]:
     orders = {}
     for name, model, t, its in (("tiger", tiger_pomdp(), 8, 15), ("aliased rooms", aliased_pomdp(), 10, 30),
                                 ("random POMDP", random_model(3, 3, 2, 2), horizon, 10)):
-        o = policy_class_ordering(model, t, seeds=(0,), em_iterations=its)
+        o = policy_class_ordering(model, t, seeds=(0,), em_iterations=its,
+                                  progress=False)  # a stage of verify's own progress
         orders[name] = o
         worst = max(worst, o.residual)
         detail[name] = {"horizon": t, "levels": [lv._asdict() for lv in o.levels],
