@@ -17,6 +17,9 @@
   with the tighter step Σ_{o'} max_{a'} (w G_{a,o'})·α_{a'}^1 at each root weight w. It is ≤
   the fully observed MDP's optimum and ≥ the POMDP's (the max over a' moves inside the sum over
   states).
+  Then the sawtooth bound (:mod:`survival_em.pomdp._sawtooth`) at the lower bound's sampled
+  beliefs, backed up depth by depth against min(fast informed, chords through the next depth's
+  points), tightens it; ``upper`` is the smaller, ``informed_upper`` the first alone.
 
 Both live on the lumped planning states of :mod:`survival_em.pomdp._planning_form`; the
 survival vectors are kept in logs (the plan's backups with a per-state log scale).
@@ -33,6 +36,7 @@ from survival_em.core.model import SurvivalModel
 from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
+from survival_em.pomdp._sawtooth import sawtooth_upper
 from survival_em.pomdp.belief_space import _segment_logsumexp
 from survival_em.pomdp.policy_graph import LayeredPlan, PlanEvaluation, evaluate_plan
 
@@ -45,9 +49,11 @@ class PomdpBounds(NamedTuple):
     """lower ≤ max over history-dependent policies ≤ upper, for ``objective``.
 
     lower: the plan's exact value (:func:`evaluate_plan`); policy: the plan.
-    upper: the fast informed bound.
+    upper: the sawtooth bound at the same beliefs (:mod:`survival_em.pomdp._sawtooth`), or the
+        fast informed bound where that is lower.
     backup_value: the plan's value by its own backups (= lower up to rounding).
     n_beliefs: the beliefs backed up at each depth.
+    informed_upper: the fast informed bound alone (≥ upper).
     """
 
     lower: float
@@ -56,6 +62,7 @@ class PomdpBounds(NamedTuple):
     objective: str
     backup_value: float
     n_beliefs: tuple
+    informed_upper: float = np.inf
 
 
 def _logsumexp(x: np.ndarray, axis: int = 0):
@@ -96,12 +103,17 @@ def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
 # -- the upper bound -----------------------------------------------------------------------
 
 
-def _informed_bound(form: PlanningForm, roots: np.ndarray, horizon: int, objective: str) -> float:
+def _informed_vectors(form: PlanningForm, horizon: int, objective: str) -> list:
+    """The fast informed bound's vectors α_a^t as ``(A, n)`` arrays (logs for log P), per depth
+    t = 1 … T − 1 (entry 0 is None: the roots take the tighter step of _informed_bound)."""
     survival = objective == "log_survival"
     with np.errstate(divide="ignore"):
         log_p = np.log(form.survival)
     q = (log_p if survival else form.reward).T.copy()  # (A, n) at depth T − 1
-    for _ in range(horizon - 2):
+    out = [None] * horizon
+    if horizon > 1:
+        out[horizon - 1] = q
+    for t in range(horizon - 2, 0, -1):
         nxt = np.empty_like(q)
         for a, per_o in enumerate(form.blocks):
             terms = []
@@ -113,7 +125,14 @@ def _informed_bound(form: PlanningForm, roots: np.ndarray, horizon: int, objecti
                 terms.append(inner.max(axis=0))
             total = _logsumexp(np.stack(terms)) + log_p[:, a] if survival else np.sum(terms, axis=0)
             nxt[a] = total if survival else total + form.reward[:, a]
-        q = nxt
+        q = out[t] = nxt
+    return out
+
+
+def _informed_bound(form: PlanningForm, roots: np.ndarray, horizon: int, objective: str,
+                    qs: list) -> float:
+    survival = objective == "log_survival"
+    q = qs[1] if horizon > 1 else None
     values = []
     for w in roots:
         per_a = []
@@ -246,9 +265,8 @@ def _root_choice(layer: _Layer, roots: np.ndarray, survival: bool) -> tuple[np.n
     return node, vals[np.arange(len(roots)), node]
 
 
-def _point_based_plan(model, form, roots, root_obs, horizon, objective, n_beliefs, seed):
+def _point_based_plan(model, form, roots, root_obs, horizon, objective, beliefs):
     survival = objective == "log_survival"
-    beliefs = _sample_beliefs(form, roots, horizon, survival, n_beliefs, np.random.default_rng(seed))
     table = (form.survival if survival else form.reward).T
     if survival:
         with np.errstate(divide="ignore"):
@@ -296,9 +314,13 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         raise ValueError(f"`n_beliefs` is {n_beliefs!r}: expected an integer >= 1")
     form = planning_form(model)
     root_obs, roots = _roots(model, form)
+    beliefs = _sample_beliefs(form, roots, horizon, objective == "log_survival", int(n_beliefs),
+                              np.random.default_rng(seed))
     plan, backup_value, sizes = _point_based_plan(model, form, roots, root_obs, horizon, objective,
-                                                  int(n_beliefs), seed)
+                                                  beliefs)
     exact = evaluate_plan(model, plan)
     lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
-    upper = _informed_bound(form, roots, horizon, objective)
-    return PomdpBounds(lower, upper, plan, objective, backup_value, sizes)
+    qs = _informed_vectors(form, horizon, objective)
+    informed = _informed_bound(form, roots, horizon, objective, qs)
+    upper = min(informed, sawtooth_upper(form, roots, beliefs, qs, objective))
+    return PomdpBounds(lower, upper, plan, objective, backup_value, sizes, informed)

@@ -398,6 +398,27 @@ def test_the_lower_bound_is_exact_where_the_beliefs_cover_the_tree():
         assert_allclose(getattr(ev, objective), res.lower, rtol=RTOL)
 
 
+def test_the_sawtooth_upper_bound_is_exact_where_the_beliefs_cover_the_tree():
+    """Every reachable belief a point: the sawtooth's backups are the exact DP at each of them."""
+    model = _file("tiger.95")
+    for objective, planner in PLANNERS:
+        res = pomdp_bounds(model, 5, objective, n_beliefs=10_000)
+        assert_allclose(res.upper, planner(model, 5).value, rtol=RTOL)
+        assert res.upper <= res.informed_upper + 1e-12 * abs(res.upper)
+
+
+@pytest.mark.parametrize("objective", ["log_survival", "expected_log_reward"])
+def test_the_sawtooth_tightens_the_fast_informed_bound(objective):
+    """4x3.95 at T = 9 (exact by the vectors): the sawtooth at 256 beliefs per depth is within
+    0.01 of the optimum, the fast informed bound alone 0.05 above it."""
+    model = _file("4x3.95")
+    planner = alpha_survival_dp if objective == "log_survival" else alpha_value_iteration
+    exact = planner(model, 9).value
+    res = pomdp_bounds(model, 9, objective, n_beliefs=256)
+    assert exact <= res.upper + 1e-10 * abs(exact) and res.upper <= res.informed_upper
+    assert res.upper - exact < 0.01 < res.informed_upper - exact
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_bounds_with_sure_death_bracket_the_history_brute_force(seed):
     model = _sure_death_model(seed)
