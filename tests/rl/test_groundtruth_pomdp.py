@@ -52,7 +52,8 @@ def test_pomdp_method_bounds_writes_a_bracket(tmp_path):
     read = read_policy_graphs(pomdp_graph_path(out))
     model = load(TIGER)
     for obj, e in read["header"]["objectives"].items():
-        assert not e["exact"] and e["method"] == "bounds" and e["lower"] <= e["upper"]
+        assert not e["exact"] and e["method"] == "bounds"
+        assert e["lower"] <= e["upper"] + 1e-10 * abs(e["upper"])  # equal here up to rounding
         assert_allclose(getattr(evaluate_plan(model, read["plans"][obj]), obj), e["lower"], rtol=1e-10)
 
 
