@@ -14,7 +14,8 @@ import scipy.sparse as sp
 from survival_em.core._checks import check_real_dtype
 from survival_em.core.errors import ModelError
 
-__all__ = ["canonical_csr", "check_compressed", "interleave_rows", "safe_sparse"]
+__all__ = ["adopt_canonical", "canonical_csr", "check_compressed", "interleave_rows",
+           "safe_sparse"]
 
 
 def canonical_csr(matrix, shape: tuple[int, int]) -> sp.csr_array:
@@ -100,8 +101,8 @@ def check_compressed(name: str, data, indices, indptr, n_major: int, n_minor: in
     if int(indptr[-1]) != indices.size or indices.size != data.size:
         raise error(f"`{name}` has `indptr[-1]` = {int(indptr[-1])}, {indices.size} indices and "
                     f"{data.size} values: the three must agree")
-    bad = (indices < 0) | (indices >= n_minor)
-    if bad.any():
+    if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= n_minor):
+        bad = (indices < 0) | (indices >= n_minor)  # only to name the first bad entry
         k = _first(bad)
         raise error(f"`{name}` has index {int(indices[k])} at stored entry {k}: expected "
                     f"0 .. {n_minor - 1}")
@@ -141,3 +142,24 @@ def safe_sparse(name: str, matrix) -> sp.csr_array:
                 raise ModelError(f"`{name}` has {what} index {int(idx[k])} at stored entry {k}: "
                                  f"expected 0 .. {n - 1}")
     return canonical_csr(matrix, (n_rows, n_cols))
+
+
+def adopt_canonical(name: str, matrix) -> sp.csr_array:
+    """``matrix``'s own arrays as a CSR, without a copy, when it already is what
+    :func:`safe_sparse` would make of it: a CSR of float64 values with one integer index dtype,
+    well formed (:func:`check_compressed`), sorted and summed (scipy's own check, no temporary
+    of the matrix's length) and without stored zeros. Anything else gets :func:`safe_sparse`'s
+    copy. For a matrix of hundreds of millions of entries, the copy would be the build's peak."""
+    if not (sp.issparse(matrix) and matrix.format == "csr" and matrix.dtype == np.float64
+            and matrix.indices.dtype == matrix.indptr.dtype
+            and matrix.indptr.dtype in (np.int32, np.int64)):
+        return safe_sparse(name, matrix)
+    n_rows, n_cols = (int(x) for x in matrix.shape)
+    check_compressed(name, matrix.data, matrix.indices, matrix.indptr, n_rows, n_cols)
+    adopted = sp.csr_array((matrix.data, matrix.indices, matrix.indptr), shape=(n_rows, n_cols),
+                           copy=False)
+    if not adopted.has_canonical_format or not np.all(adopted.data):  # unsorted, duplicate, 0
+        return safe_sparse(name, matrix)
+    for arr in (matrix.data, matrix.indices, matrix.indptr):  # the caller's handles too
+        arr.flags.writeable = False
+    return adopted

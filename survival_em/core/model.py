@@ -32,6 +32,7 @@ import scipy.sparse as sp
 
 from survival_em.core import _sparse
 from survival_em.core._checks import check_tolerance, real_array
+from survival_em.core._csr import adopt_canonical as _adopt_canonical
 from survival_em.core._csr import canonical_csr as _canonical_csr
 from survival_em.core._csr import interleave_rows as _interleave_rows
 from survival_em.core._csr import safe_sparse as _safe_sparse
@@ -70,12 +71,14 @@ def _check_rows_sum_to_one(name: str, sums: np.ndarray, index_of, atol: float) -
         )
 
 
-def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int]:
+def _transition_matrix(transitions, atol: float, copy: bool = True) -> tuple[sp.csr_array, int, int]:
     """Validate ``transitions`` and stack it into the ``(S*A, S)`` CSR matrix.
 
     Accepted: a dense ``(A, S, S)`` array; a sequence of ``A`` (sparse or dense)
     ``(S, S)`` matrices; or one sparse ``(S*A, S)`` matrix already in the stacked
-    layout (row ``s*A + a``), which is used as it is (no reordering).
+    layout (row ``s*A + a``), which is used as it is (no reordering), and with ``copy=False``
+    adopted without a copy when it is already canonical (:func:`~survival_em.core._csr.adopt_canonical`).
+    The checks need no temporary of the matrix's length beyond a byte per entry.
     """
     if sp.issparse(transitions) and transitions.ndim == 2:
         rows_total, n_states = transitions.shape
@@ -84,16 +87,20 @@ def _transition_matrix(transitions, atol: float) -> tuple[sp.csr_array, int, int
                 f"`transitions` has shape {transitions.shape}: a stacked matrix must be (S*A, S)"
             )
         n_actions = rows_total // n_states
-        stacked = _safe_sparse("transitions", transitions)
+        stacked = (_safe_sparse if copy else _adopt_canonical)("transitions", transitions)
     else:
         stacked, n_states, n_actions = _stack(transitions)
-    row = np.repeat(np.arange(stacked.shape[0]), np.diff(stacked.indptr))
 
     def entry(k):  # stacked non-zero k -> (a, s, s')
-        return (row[k] % n_actions, row[k] // n_actions, stacked.indices[k])
+        row = int(np.searchsorted(stacked.indptr, k, side="right")) - 1
+        return (row % n_actions, row // n_actions, stacked.indices[k])
 
     _check_finite_nonneg("transitions", stacked.data, entry)
-    sums = np.bincount(row, weights=stacked.data, minlength=stacked.shape[0])
+    lengths = np.diff(stacked.indptr)
+    sums = np.zeros(stacked.shape[0])
+    filled = lengths > 0
+    if filled.any():  # per-row sums in storage order (reduceat: one pass, no row array)
+        sums[filled] = np.add.reduceat(stacked.data, stacked.indptr[:-1][filled])
     _check_rows_sum_to_one(
         "transitions", sums, lambda r: (r % n_actions, r // n_actions), atol)
     return stacked, n_states, n_actions
@@ -203,6 +210,11 @@ class SurvivalModel:
         :func:`~survival_em.formats.npz.save_model` can always write it.
     atol : float
         Tolerance on every row sum (default :data:`ROW_SUM_ATOL` = 1e-12): finite and >= 0.
+    copy : bool
+        True (default): the model keeps copies of the arrays it is given. False: a stacked
+        ``(S·A, S)`` CSR that is already canonical (float64, sorted, summed, no stored zero,
+        one index dtype) is adopted as it is, its arrays made read-only and shared with the
+        caller, so a large model is never held twice; any other input is still copied.
 
     Raises
     ------
@@ -230,10 +242,11 @@ class SurvivalModel:
         observation_labels=None,
         metadata: Mapping[str, Any] | None = None,
         atol: float = ROW_SUM_ATOL,
+        copy: bool = True,
     ):
         atol = check_tolerance("atol", atol, ModelError)
         metadata = _metadata(metadata)
-        matrix, n_states, n_actions = _transition_matrix(transitions, atol)
+        matrix, n_states, n_actions = _transition_matrix(transitions, atol, bool(copy))
         survival = self._validate_survival(survival, n_states, n_actions)
         initial = self._validate_initial(initial, n_states, atol)
         obs = self._validate_observations(observations, n_states, atol)

@@ -338,30 +338,53 @@ def _step_table(layout: GridLayout, b_drift: float) -> _StepTable:
     return _StepTable(base_e[first], succ[first], np.add.reduceat(prob, first), ate_a, c_next)
 
 
-def _action_matrix(layout: GridLayout, table: _StepTable, u: int, e_next: np.ndarray,
-                   index_dtype, sticky: bool = False) -> sp.csr_array:
-    """P(s' | s, u) as a canonical CSR (S, S), broadcasting the step table over E and c
-    (with ``sticky``, a row with c = 3 keeps c' = 3)."""
-    n_xp, n_bat, n_s = layout.n_cells * layout.n_pairs, layout.n_battery, layout.n_states
-    mine = (table.base % _N_ACTIONS) == u
-    xp, succ, prob = table.base[mine] // _N_ACTIONS, table.succ[mine], table.prob[mine]
-    counts = np.bincount(xp, minlength=n_xp)
-    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ate_a = table.ate_a[np.arange(n_xp) * _N_ACTIONS + u]
-    c_next = table.c_next[np.arange(n_xp) * _N_ACTIONS + u]
-    # Row s = (xp·(E_max + 1) + E)·3 + c0 holds the entries of base xp; c is irrelevant.
-    row_xp = np.repeat(np.arange(n_xp), n_bat * _N_C)
-    row_e = np.tile(np.repeat(np.arange(n_bat), _N_C), n_xp)
-    indptr = np.concatenate([[0], np.cumsum(counts[row_xp])])
-    row = np.repeat(np.arange(n_s), counts[row_xp])
-    entry = offsets[row_xp[row]] + (np.arange(indptr[-1]) - indptr[row])
-    e_row = e_next[ate_a[row_xp[row]].astype(np.intp), row_e[row]]
-    c_col = c_next[row_xp[row]]
-    if sticky:  # the poison flag stays set: c = 3 stays 3 (row s has c − 1 = s mod 3)
-        c_col = np.where(row % _N_C == _N_C - 1, _N_C, c_col)
-    cols = (succ[entry] * n_bat + e_row) * _N_C + (c_col - 1)
-    return sp.csr_array((prob[entry], cols.astype(index_dtype), indptr.astype(index_dtype)),
-                        shape=(n_s, n_s))
+#: Non-zeros filled per chunk of the stacked build (its temporaries are a few arrays this long).
+_CHUNK_NNZ = 1 << 20
+
+
+def _stacked_matrix(layout: GridLayout, table: _StepTable, e_next: np.ndarray,
+                    sticky: bool = False) -> sp.csr_array:
+    """P(s' | s, u) as the canonical stacked ``(S·A, S)`` CSR (row ``s·A + u``), written in
+    place chunk by chunk from the step table (broadcast over E and c; with ``sticky``, a row
+    with c = 3 keeps c' = 3): the only arrays of the matrix's length are the matrix's own.
+
+    Row ``s·A + u`` holds the entries of base ``k = xp·A + u``, ``xp = s // ((E_max + 1)·3)``,
+    in the table's order (successors ascending); E and c shift every column of a row alike
+    (``col = (succ·(E_max + 1) + E')·3 + c' − 1``), so the columns stay sorted and distinct.
+    """
+    n_bat, n_s, n_a = layout.n_battery, layout.n_states, _N_ACTIONS
+    per_xp = n_bat * _N_C  # states per (x, pair)
+    n_base = layout.n_cells * layout.n_pairs * n_a
+    counts = np.bincount(table.base, minlength=n_base)
+    base_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # row r = s·A + u has base (s // per_xp)·A + u
+    rows_per_xp = per_xp * n_a
+    row_base = (np.arange(n_s * n_a) // rows_per_xp) * n_a + np.arange(n_s * n_a) % n_a
+    row_len = counts[row_base]
+    nnz = int(row_len.sum())
+    # int64 row pointers (and so indices: scipy keeps one index dtype) once nnz passes 2³¹ − 1
+    index_dtype = np.int32 if max(nnz, n_s * n_a) < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(n_s * n_a + 1, dtype=index_dtype)
+    np.cumsum(row_len, out=indptr[1:])
+    del row_len
+    data = np.empty(nnz)
+    indices = np.empty(nnz, dtype=index_dtype)  # scipy keeps one index dtype for both
+    rows_per_chunk = max(1, int(_CHUNK_NNZ // max(1, counts.max(initial=1))))
+    for r0 in range(0, n_s * n_a, rows_per_chunk):
+        r1 = min(n_s * n_a, r0 + rows_per_chunk)
+        k0, k1 = int(indptr[r0]), int(indptr[r1])
+        lengths = np.diff(indptr[r0:r1 + 1]).astype(np.int64)
+        row = np.repeat(np.arange(r0, r1), lengths)
+        base = row_base[row]
+        entry = base_start[base] + (np.arange(k0, k1) - indptr[row])
+        state = row // n_a
+        e_col = e_next[table.ate_a[base].astype(np.intp), (state // _N_C) % n_bat]
+        c_col = table.c_next[base]
+        if sticky:  # the poison flag stays set: c = 3 stays 3 (row s has c − 1 = s mod 3)
+            c_col = np.where(state % _N_C == _N_C - 1, _N_C, c_col)
+        data[k0:k1] = table.prob[entry]
+        indices[k0:k1] = (table.succ[entry] * n_bat + e_col) * _N_C + (c_col - 1)
+    return sp.csr_array((data, indices, indptr), shape=(n_s * n_a, n_s))
 
 
 def paper_grid(
@@ -473,7 +496,7 @@ def paper_grid(
             f"`scale` is {params['scale']!r}: f(E) = exp(-(E - optimum)^2 / scale) underflows "
             f"to 0 at E = {e0} (optimum {params['optimum']!r}); survival must be > 0"
         )
-    index_dtype = np.int32 if layout.n_states * (layout.n_cells ** 2) < 2**31 else np.int64
+    index_dtype = np.int32 if layout.n_states < np.iinfo(np.int32).max else np.int64
     table = _step_table(layout, float(params["b_drift"]))
     gain = np.array([[0], [params["recharge"]]])
     if params["decay_reading"] == "units":
@@ -482,8 +505,7 @@ def paper_grid(
         loss = (params["decay"] * energies + 50) // 100
     e_next = np.clip(energies[None, :] - loss[None, :] + gain, 0, layout.battery_max)
     sticky = params["poison_reading"] == "sticky"
-    transitions = [_action_matrix(layout, table, u, e_next, index_dtype, sticky)
-                   for u in range(_N_ACTIONS)]
+    transitions = _stacked_matrix(layout, table, e_next, sticky)
     g = np.array([1.0, 1.0, float(params["poison_factor"])])
     survival = np.tile((f[:, None] * g[None, :]).ravel(), layout.n_cells * layout.n_pairs)
     n_xp = layout.n_cells * layout.n_pairs
@@ -501,4 +523,5 @@ def paper_grid(
         action_labels=list(ACTION_LABELS),
         observation_labels=layout.decode_observation(np.arange(layout.n_observations)),
         metadata={"name": "paper-grid", "builder": "paper_grid", "params": params},
+        copy=False,  # the stacked matrix was built for the model: adopted, not copied
     )

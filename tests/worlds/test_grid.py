@@ -322,6 +322,27 @@ def test_transition_matrix_equals_the_loop_reference_on_small_grids(p):
     assert_allclose(got.data, ref.data, rtol=1e-14, atol=0)
 
 
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_the_stacked_build_in_small_chunks_equals_the_loop_reference(chunk, monkeypatch):
+    """The build writes the (S·A, S) matrix chunk by chunk: chunks of 1 row, of a few rows
+    (chunk boundaries inside an action block and a state) give the loop reference's matrix,
+    adopted by the model without a copy."""
+    from survival_em.worlds import grid as grid_module
+
+    sticky = dict(SMALL[0], poison_reading="sticky")  # no loop reference: the one-chunk build
+    whole = paper_grid(**sticky).transition_matrix
+    monkeypatch.setattr(grid_module, "_CHUNK_NNZ", chunk)
+    for p in (SMALL[1], SMALL[4], sticky):
+        model = paper_grid(**p)
+        ref = whole if p is sticky else ref_matrix(p, ref_states(p))
+        got = model.transition_matrix
+        assert_array_equal(got.indptr, ref.indptr)
+        assert_array_equal(got.indices, ref.indices)
+        assert_allclose(got.data, ref.data, rtol=1e-14, atol=0)
+        assert got.indptr.dtype == got.indices.dtype == np.int32
+        assert not got.data.flags.writeable  # the model owns the adopted arrays
+
+
 def test_transition_rows_equal_the_loop_reference_on_sampled_default_states(grid):
     states = ref_states(DEFAULTS)
     index = {st: i for i, st in enumerate(states)}
