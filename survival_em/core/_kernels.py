@@ -18,10 +18,23 @@ instead of eight when the matrix has at most 256 distinct values, two up to 65,5
 same values bit for bit), with unsigned counters (no wrap-around test per load); the
 E-step's three columns and the forward step's two are gathered from one interleaved array.
 
-The backend: ``SURVIVAL_EM_KERNELS=numba|numpy`` in the environment (read at import; by
-default numba when it imports), or :func:`use_backend` (a context manager, not thread-safe:
-for tests and benchmarks). The numpy path is the reference; tests/core/test_kernels.py
-checks that the two agree (bitwise for the sums, ~1e-15 relative for exp/log).
+The backend, one selector for every kernel of the package (these and
+:mod:`survival_em.pomdp._kernels`, whose ``backend="auto"`` defers to it):
+``SURVIVAL_EM_KERNELS=auto|numba|numpy`` in the environment (read at import; default
+``auto``), or :func:`use_backend` (a context manager, not thread-safe: for tests and
+benchmarks). ``numba`` and ``numpy`` force one path for every model; ``auto`` takes numba
+for a model whose (S·A, S) matrix has at least :data:`AUTO_MIN_NNZ` non-zeros and numpy
+below (and numpy for every model when numba is not installed). Why: numba compiles a kernel
+on its first call after an install (seconds per kernel, cached on disk after), while below
+that size a step of either path is mostly fixed per-call overhead and numpy's costs a
+fraction of a millisecond more (``benchmarks/bench_coldstart.py --crossover`` measures
+where numpy's time starts to grow with the matrix), so a small model (a quick start, the
+brute-force checks, ``verify --model random:3``) never waits for a compile. While numba
+compiles one of the package's kernels, the progress displays say :data:`COMPILING`. The choice
+depends on the model alone, never on timing or on what is compiled, so a run's numbers
+are the same run to run. :func:`backend` says which path a model gets. The numpy path is
+the reference; tests/core/test_kernels.py checks that the two agree (bitwise for the
+sums, ~1e-15 relative for exp/log), forcing each.
 
 Extended reals: survival may be 0, so r = −inf; every kernel keeps −inf exact, uses
 0·(−inf) = 0 where a probability is 0 (an event of probability 0 contributes nothing),
@@ -51,7 +64,8 @@ from survival_em.core._operands import (  # noqa: F401 - re-exported for the ker
     use_templates,
 )
 
-__all__ = ["backend", "use_backend", "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
+__all__ = ["backend", "mode", "use_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING",
+           "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
            "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec",
            "matvec_chosen", "policy_backward", "HAVE_NUMBA",
            "BackendError"]
@@ -69,32 +83,60 @@ except ImportError:  # pragma: no cover - exercised only without numba
     HAVE_NUMBA = False
 
 
+#: The settings of the selector (module docstring).
+MODES = ("auto", "numba", "numpy")
+#: ``auto`` takes numba for a model with at least this many transition non-zeros.
+AUTO_MIN_NNZ = 4096
+
+
 def _check(name) -> str:
-    if name not in ("numba", "numpy"):
-        raise BackendError(f"`SURVIVAL_EM_KERNELS` is {name!r}: expected 'numba' or 'numpy'")
+    if name not in MODES:
+        raise BackendError(f"`SURVIVAL_EM_KERNELS` is {name!r}: expected 'auto', 'numba' or "
+                           "'numpy'")
     if name == "numba" and not HAVE_NUMBA:
         raise BackendError("`SURVIVAL_EM_KERNELS` is 'numba' but numba is not installed "
                            "(pip install survival-em[fast])")
     return name
 
 
-_BACKEND = _check(os.environ.get("SURVIVAL_EM_KERNELS", "numba" if HAVE_NUMBA else "numpy"))
+_MODE = _check(os.environ.get("SURVIVAL_EM_KERNELS", "auto"))
 
 
-def backend() -> str:
-    """The kernels in use: ``"numba"`` or ``"numpy"``."""
-    return _BACKEND
+def mode() -> str:
+    """The selector's setting: ``"auto"``, ``"numba"`` or ``"numpy"``."""
+    return _MODE
+
+
+def backend(model=None) -> str:
+    """The kernels a call on ``model`` runs: ``"numba"`` or ``"numpy"``.
+
+    Under ``auto`` it is numba when numba is installed and the model's matrix has at least
+    :data:`AUTO_MIN_NNZ` non-zeros; without a model, the path of a large model.
+    """
+    if _MODE != "auto":
+        return _MODE
+    if not HAVE_NUMBA:
+        return "numpy"
+    if model is None:
+        return "numba"
+    return "numba" if model.transition_matrix.nnz >= AUTO_MIN_NNZ else "numpy"
+
+
+def _numpy(model) -> bool:
+    """Whether calls on ``model`` take the numpy path."""
+    return backend(model) == "numpy"
 
 
 @contextlib.contextmanager
 def use_backend(name: str):
-    """Run a block with the given backend (process-wide; not thread-safe)."""
-    global _BACKEND
-    old, _BACKEND = _BACKEND, _check(name)
+    """Run a block with the selector set to ``name`` (one of :data:`MODES`; process-wide,
+    not thread-safe)."""
+    global _MODE
+    old, _MODE = _MODE, _check(name)
     try:
         yield
     finally:
-        _BACKEND = old
+        _MODE = old
 
 
 # ---------------------------------------------------------------------------------------
@@ -113,6 +155,54 @@ if HAVE_NUMBA:
         _nb_scale,
         _nb_support,
     )
+
+
+#: What the progress displays say while numba compiles one of the package's kernels.
+COMPILING = "compiling kernels, once per install"
+
+
+def _watch_compiles() -> None:
+    """Tell the progress displays (:func:`survival_em.core._progress.notice`) while numba
+    compiles a kernel of this package: the first run after an install compiles each kernel
+    it calls (numba's cache keeps them on disk after), and without a word the display would
+    sit at its first count meanwhile."""
+    import threading
+
+    from numba.core import event
+
+    from survival_em.core import _progress
+
+    depth = {"n": 0}
+    lock = threading.Lock()
+
+    class _Compiles(event.Listener):
+        def on_start(self, ev):
+            disp = ev.data.get("dispatcher")
+            if not getattr(getattr(disp, "py_func", None), "__module__", "").startswith(
+                    "survival_em"):
+                return
+            with lock:
+                depth["n"] += 1
+                first = depth["n"] == 1
+            if first:
+                _progress.notice(COMPILING)
+
+        def on_end(self, ev):
+            disp = ev.data.get("dispatcher")
+            if not getattr(getattr(disp, "py_func", None), "__module__", "").startswith(
+                    "survival_em"):
+                return
+            with lock:
+                depth["n"] -= 1
+                last = depth["n"] == 0
+            if last:
+                _progress.notice(None)
+
+    event.register("numba:compile", _Compiles())
+
+
+if HAVE_NUMBA:
+    _watch_compiles()
 
 
 def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
@@ -154,8 +244,9 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     a planner's action table.
     """
     n_s, n_a = model.n_states, model.n_actions
-    corr = row_excess(model) if offset != 0.0 else None
-    if _BACKEND == "numpy":
+    excess = row_excess(model)
+    corr = excess if offset != 0.0 else None
+    if _numpy(model):
         y = _sparse.matvec(model._backward_op, z)
         if discount != 1.0:
             y *= discount
@@ -167,7 +258,7 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
     reward = reward_operand(model)
-    c = _NO_CORR if corr is None else row_excess_operand(model)
+    c = _corr_operand(model, excess)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
         mat, z, reward, float(discount), c, float(offset), corr is not None,
         n_a, lo, hi, v, arg))
@@ -182,7 +273,7 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     n_s, n_a = model.n_states, model.n_actions
     if top == -np.inf:
         return _into((np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)), out_arg)
-    if _BACKEND == "numpy":
+    if _numpy(model):
         from survival_em.core import _backups as bk
 
         return _into(bk.max_actions(bk.log_q_values(model, z)), out_arg)
@@ -194,6 +285,23 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
         mat, scaled, z, top, reward, surv, n_a, lo, hi, v, arg))
     return v, arg
+
+
+def _corr_operand(model, excess: np.ndarray | None):
+    """The row-sum correction as the kernels read it, whether or not a call applies it: the
+    model's :func:`row_excess_operand` when it has an excess, else a placeholder. One type
+    per model, so a kernel compiles once for the calls with and without an offset."""
+    return _NO_CORR if excess is None else row_excess_operand(model)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a``: numba compiles a kernel per writeable flag of its inputs,
+    and a policy's table comes either way; one flag, one compile."""
+    if not a.flags.writeable:
+        return a
+    view = a.view()
+    view.flags.writeable = False
+    return view
 
 
 def _arg_out(n_s: int, out_arg: np.ndarray | None) -> np.ndarray:
@@ -248,8 +356,9 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     v = np.empty(n_s)
     out_b = np.empty(n_s) if record is not None else None
     out_j = np.empty(n_s) if record is not None else None
-    corr = row_excess(model) if any(o != 0.0 for o in offsets) else None
-    if _BACKEND == "numpy":
+    excess = row_excess(model)
+    corr = excess if any(o != 0.0 for o in offsets) else None
+    if _numpy(model):
         change = _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v,
                            out_b, out_j, corr, offsets)
         return v, change, out_b, out_j
@@ -272,7 +381,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
             out_log.reshape(-1) if write_log else _NO_OUT, write_log)
     changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
         mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
-        zb, x3, topb, _NO_CORR if corr is None else row_excess_operand(model), float(offsets[0]),
+        zb, x3, topb, _corr_operand(model, excess), float(offsets[0]),
         float(offsets[1]), corr is not None, reward, survival_operand(model), *args, v, out_b,
         out_j))
     if record is None:
@@ -351,7 +460,7 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
 def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
-    if _BACKEND == "numpy":
+    if _numpy(model):
         from survival_em.core import _backups as bk
 
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
@@ -394,6 +503,7 @@ def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
     n_a = model.n_actions
     reward = reward_operand(model)
     lp = _NO_LOG if log_probs is None else log_probs
+    probs = _read_only(probs)
     ranges = _ranges(model._backward_op, n_a)
     res = _run(model._backward_op, n_a, lambda lo, hi: _nb_prepare(
         d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w, live_rows,
@@ -429,7 +539,7 @@ def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:
     (S·A,)), bitwise scipy's product (each row summed from 0 in storage order); numba reads the
     matrix through its codebook. Other shapes and dtypes, and the numpy backend, take scipy."""
     op = model._backward_op if which == "backward" else model._forward_op
-    if (_BACKEND == "numpy" or x.ndim != 1 or x.dtype != np.float64
+    if (_numpy(model) or x.ndim != 1 or x.dtype != np.float64
             or not x.flags.c_contiguous):
         return _sparse.matvec(op, x)
     out = np.empty(op.matrix.shape[0])
@@ -443,7 +553,7 @@ def matvec_chosen(model, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """``y[s] = Σ_{s'} P(s'|s, a(s)) x(s')``: the rows s·A + a(s) of ``P x`` alone, bitwise
     :func:`matvec`'s entries (numba; the numpy backend takes scipy's product of the rows)."""
     n_s, n_a = model.n_states, model.n_actions
-    if _BACKEND == "numpy" or x.dtype != np.float64 or not x.flags.c_contiguous:
+    if _numpy(model) or x.dtype != np.float64 or not x.flags.c_contiguous:
         rows = np.arange(n_s) * n_a + np.asarray(actions, dtype=np.intp)
         return model.transition_matrix[rows] @ x
     out = np.empty(n_s)
@@ -464,6 +574,7 @@ def policy_backward(model, zb: np.ndarray, probs: np.ndarray, log_probs: np.ndar
     out = np.empty(n_s)
     mat = matrix_operands(model)
     lp = _NO_LOG if log_probs is None else log_probs
+    probs = _read_only(probs)
     reward, surv = reward_operand(model), survival_operand(model)
     _run(model._backward_op, n_a, lambda lo, hi: _nb_policy_backward(
         mat, probs, lp, sb, zb, topb, reward, surv, n_a, lo, hi, out))

@@ -472,7 +472,10 @@ def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n
     """A policy's log βₜ(s) = log Σ_a π(a|s) p(s,a) (P βₜ₊₁)(s,a) over the states s0..s1, in
     linear scale from ``scaled`` = e^{zb − topb} (one log per state), the actions with
     π(a|s) = 0 left out (0·(−inf) = 0); a sum below EXACT_BELOW is redone in log space
-    with each action's exact row, as in _nb_em's record."""
+    with each action's exact row, as in _nb_em's record. Each action's term of the exact
+    path is taken once and kept (``u``): the same numbers as taking it in each of the two
+    loops, and one inlined copy of the exact row instead of two (compile time)."""
+    u = np.empty(n_a)
     for s in range(s0, s1):
         acc = 0.0
         for a in range(n_a):
@@ -486,11 +489,12 @@ def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n
         bt = -np.inf
         for a in range(n_a):
             p, lp = _policy_at(probs, log_probs, s, a)
+            u[a] = -np.inf
             if p > 0.0:
                 row = s * n_a + a
-                u = lp + _rew(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
-                if u > bt:
-                    bt = u
+                u[a] = lp + _rew(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
+                if u[a] > bt:
+                    bt = u[a]
         if bt == -np.inf:
             out_b[s] = -np.inf
             continue
@@ -498,7 +502,5 @@ def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n
         for a in range(n_a):
             p, lp = _policy_at(probs, log_probs, s, a)
             if p > 0.0:
-                row = s * n_a + a
-                acc += np.exp(lp + _rew(reward, s, row)
-                              + _log_dot(mat, scaled, zb, topb, row, s) - bt)
+                acc += np.exp(u[a] - bt)
         out_b[s] = np.log(acc) + bt

@@ -10,6 +10,10 @@ nothing when not on a terminal.
 
 The line of a counted run reads ``desc: n/total unit (p %), t s, postfix``; of a run without
 a total ``desc (t s)``, or ``desc: n unit, t s`` once something was counted.
+
+:func:`notice` puts a note beside every open display while a stage that no counter sees is
+under way: the kernels call it while numba compiles (``compiling kernels, once per
+install``), so a run does not seem to hang at ``0/20 it``.
 """
 
 from __future__ import annotations
@@ -17,10 +21,11 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import weakref
 
 from survival_em.core._display import _isatty, fit, terminal_width
 
-__all__ = ["progress", "INTERVAL", "REFRESH"]
+__all__ = ["progress", "notice", "INTERVAL", "REFRESH"]
 
 #: Seconds between two progress lines when stderr is not a terminal.
 INTERVAL = 10.0
@@ -28,7 +33,47 @@ INTERVAL = 10.0
 REFRESH = 1.0
 
 
+#: The open displays (:func:`notice` writes beside them) and the note now shown.
+_OPEN: weakref.WeakSet = weakref.WeakSet()
+_NOTE = {"text": ""}
+
+
+def notice(text: str | None) -> None:
+    """Show ``text`` beside every open progress display now, and on those opened while it is
+    set (None or "": take it away). A terminal's line is redrawn at once; elsewhere a line is
+    printed at once, so a log shows the note even when the stage is shorter than the
+    interval."""
+    text = text or ""
+    if text == _NOTE["text"]:
+        return
+    _NOTE["text"] = text
+    for display in list(_OPEN):
+        _show(display, text)
+
+
+def _show(display, text: str) -> None:
+    if isinstance(display, _Silent):
+        display.note(text)
+        return
+    if getattr(display, "disable", False):  # a closed tqdm bar
+        return
+    base = getattr(display, "_se_desc", None)
+    if base is None:
+        base = display._se_desc = display.desc
+    display.set_description_str(f"{base} ({text})" if text else base)
+
+
+def _opened(display):
+    _OPEN.add(display)
+    if _NOTE["text"]:
+        _show(display, _NOTE["text"])
+    return display
+
+
 class _Silent:
+    def note(self, text: str) -> None:
+        pass
+
     def update(self, n: int = 1) -> None:
         pass
 
@@ -60,7 +105,7 @@ class _Lines(_Silent):
 
     def __init__(self, total, desc: str, unit: str, interval: float, stream):
         self.total, self.desc, self.unit = total, desc, unit
-        self.n, self.postfix, self.stream = 0, "", stream
+        self.n, self.postfix, self.stream, self._note, self._noted = 0, "", stream, "", set()
         self.start = time.perf_counter()
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -73,10 +118,19 @@ class _Lines(_Silent):
             seconds = f"{time.perf_counter() - self.start:.0f} s"
             head = f"{self.desc}: {count}, {seconds}" if count else f"{self.desc} ({seconds})"
             tail = f", {self.postfix}" if self.postfix else ""
-            return fit(head + tail, terminal_width(self.stream))
+            note = f" ({self._note})" if self._note else ""
+            return fit(head + note + tail, terminal_width(self.stream))
 
     def _tick(self, interval: float) -> None:
         while not self._stop.wait(interval):
+            print(self._line(), file=self.stream, flush=True)
+
+    def note(self, text: str) -> None:
+        with self._lock:
+            self._note = text
+            first = text and text not in self._noted
+            self._noted.add(text)
+        if first and not self._stop.is_set():  # once per note: a log is not flooded
             print(self._line(), file=self.stream, flush=True)
 
     def update(self, n: int = 1) -> None:
@@ -103,7 +157,7 @@ class _Status(_Silent):
     """
 
     def __init__(self, tqdm, desc: str, unit: str, stream):
-        self.stream = stream
+        self.stream, self._desc, self._note = stream, desc, ""
         self._bar = tqdm(total=None, desc=self._fit(desc), unit=unit, leave=False, file=stream,
                          bar_format="{desc} ({elapsed_s:.0f} s){postfix}")
         self._stop = threading.Event()
@@ -124,7 +178,12 @@ class _Status(_Silent):
         self._bar.set_postfix(refresh=refresh, **kwargs)
 
     def set_description(self, desc: str) -> None:
-        self._bar.set_description_str(self._fit(desc))
+        self._desc = desc
+        self._bar.set_description_str(self._fit(f"{desc} ({self._note})" if self._note else desc))
+
+    def note(self, text: str) -> None:
+        self._note = text
+        self.set_description(self._desc)
 
     def close(self) -> None:
         self._stop.set()
@@ -149,6 +208,7 @@ def progress(total: int | None = None, desc: str = "", unit: str = "it",
             pass
         else:
             if total is None:
-                return _Status(tqdm, desc, unit, stream)
-            return tqdm(total=total, desc=desc, unit=unit, leave=False, file=stream, dynamic_ncols=True)
-    return _Lines(total, desc, unit, interval, stream)
+                return _opened(_Status(tqdm, desc, unit, stream))
+            return _opened(tqdm(total=total, desc=desc, unit=unit, leave=False, file=stream,
+                                dynamic_ncols=True))
+    return _opened(_Lines(total, desc, unit, interval, stream))

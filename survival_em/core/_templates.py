@@ -6,7 +6,7 @@ s + o₁, …, s + o₈ with the same eight probabilities for almost every s. Su
 pair (offsets, values) relative to its *anchor* (the state s of a backward row; s'·A for
 a row s' of the transpose), and the paper grid's 981,720 rows take 1,368 distinct pairs.
 
-:func:`row_templates` finds them: each row becomes a template number (one or two bytes),
+:func:`row_templates` finds them: each row becomes a template number (two bytes),
 and the templates are stored once, as offsets and float64 values in the row's own storage
 order. The kernels then stream 2 bytes per row instead of 5 bytes per non-zero (a 1-byte
 codebook code and a 4-byte column index), and they read the templates from cache. The
@@ -41,7 +41,7 @@ _M3 = np.uint64(0x94D049BB133111EB)
 class RowTemplates(NamedTuple):
     """A matrix as template numbers per row and the templates.
 
-    tid: (m,) uint8 or uint16, the template of each row.
+    tid: (m,) uint16, the template of each row.
     tptr: (n_templates + 1,) int64, template t's entries are tptr[t]:tptr[t+1].
     offsets: (n_entries,) uint64, the column minus anchor·mul, two's complement.
     values: (n_entries,) float64, the stored coefficients.
@@ -122,6 +122,12 @@ else:
         return True
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
 def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int,
                   use_numba: bool | None = None) -> RowTemplates | None:
     """The rows of ``matrix`` as templates relative to the anchor ``(i // anchor_div)·mul``
@@ -141,8 +147,11 @@ def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int,
     lens = np.diff(indptr)
     bits = matrix.data.view(np.uint64)
     if numba_path:
+        # read-only views: the (S·A, S) matrix's arrays are read-only, its transpose's are
+        # not, and numba compiles a kernel per flag; one flag, one compile
+        indices, bits = _read_only(matrix.indices), _read_only(bits)
         row_hash = np.empty(n_rows, dtype=np.uint64)
-        _nb_hashes(indptr, matrix.indices, bits, anchor_div, mul, row_hash)
+        _nb_hashes(indptr, indices, bits, anchor_div, mul, row_hash)
     else:
         row_of = np.repeat(np.arange(n_rows, dtype=np.int64), lens)
         offsets = matrix.indices.astype(np.int64) - (row_of // anchor_div) * mul
@@ -156,7 +165,7 @@ def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int,
     inverse = inverse.reshape(-1)
     rep = first[inverse]                      # the representative row of each row
     if numba_path:
-        if not _nb_rows_equal(indptr, matrix.indices, bits, anchor_div, mul, rep):
+        if not _nb_rows_equal(indptr, indices, bits, anchor_div, mul, rep):
             return None                       # a collision between rows: keep the CSR
     else:
         if not np.array_equal(lens[rep], lens):   # a collision between lengths
@@ -170,6 +179,8 @@ def row_templates(matrix: sp.csr_array, anchor_div: int, mul: int,
     take = np.repeat(indptr[first], tlens) + (np.arange(tptr[-1]) - np.repeat(tptr[:-1], tlens))
     anchors = np.repeat((first.astype(np.int64) // anchor_div) * mul, tlens)
     t_offsets = matrix.indices[take].astype(np.int64) - anchors
-    tid = inverse.astype(np.uint8 if n_templates <= 256 else np.uint16)
+    # always two bytes: one byte for ≤ 256 templates would save 1 byte per row of a step
+    # that gathers 8 bytes per non-zero, and would compile every kernel a second time
+    tid = inverse.astype(np.uint16)
     return RowTemplates(tid, tptr, t_offsets.view(np.uint64),
                         np.ascontiguousarray(matrix.data[take]), int(mul))

@@ -225,7 +225,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     reward_total, log_s = _Sum(), _Sum()
     shape = (model.n_states, model.n_actions)
     sure_death = _has_sure_death(model)
-    if _kernels.backend() == "numba":
+    if _kernels.backend(model) == "numba":
         return _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s,
                                sure_death)
     weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
@@ -325,7 +325,7 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     log_curve = np.zeros(horizon + 1)
     log_f[0] = model.log_initial
     log_s = _Sum()
-    if _kernels.backend() == "numba":  # evaluate's fused loop, keeping its filter
+    if _kernels.backend(model) == "numba":  # evaluate's fused loop, keeping its filter
         _evaluate_fused(model, pol, horizon, model.initial.copy(), model.log_initial.copy(),
                         log_curve, _Sum(), log_s, _has_sure_death(model), filtered=log_f)
         return ForwardMessages(log_f, log_curve)
@@ -352,7 +352,7 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     # Scaled messages: z = log βₜ₊₁ − mₜ₊₁ with O(1) entries near the top, and the
     # shifts mₜ summed with compensation, so 10⁵ steps add no drift.
     z, shift = np.zeros(model.n_states), _Sum()
-    fused = _kernels.backend() == "numba"  # one kernel a step: linear scale, exact when low
+    fused = _kernels.backend(model) == "numba"  # one kernel a step: linear scale, exact when low
     for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=fused):
         if fused:
             z = _kernels.policy_backward(model, z, probs, log_probs)

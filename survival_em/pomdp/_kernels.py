@@ -21,7 +21,9 @@ matrix once per direction and touches each (S, A) array once:
 The numba kernels (``@njit(nogil=True, cache=True)``, float64) run over row ranges on the
 package's thread pool; :data:`HAVE_NUMBA` is False when numba is not installed and then
 :func:`forward_step` and :func:`backward_step` compute the same formulas with numpy and
-scipy (``backend="numpy"`` forces that path; the tests compare the two). The products are
+scipy (``backend="numpy"`` forces that path; the tests compare the two). ``backend="auto"``
+is the package's one selector (:mod:`survival_em.core._kernels`: ``SURVIVAL_EM_KERNELS``,
+numpy for a small model), resolved per model by :func:`resolve_backend`. The products are
 taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
 in their order (relative differences ~1e-16 per step).
 
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from survival_em.core import _kernels as _core_kernels
 from survival_em.core import _sparse
 from survival_em.core._kernels import _ranges, _run  # the row blocks, on the package's pool
 from survival_em.core._operands import matrix_operands
@@ -51,16 +54,18 @@ except ImportError:  # pragma: no cover - exercised only without numba
 else:
     HAVE_NUMBA = True
 
-#: The values of ``backend``: "auto" (numba when installed), "numba", "numpy".
+#: The values of ``backend``: "auto" (the package's one selector decides), "numba", "numpy".
 BACKENDS = ("auto", "numba", "numpy")
 
 
-def resolve_backend(backend: str) -> str:
-    """``"auto"`` → ``"numba"`` when numba is importable, else ``"numpy"``; checks the name."""
+def resolve_backend(backend: str, model: SurvivalModel | None = None) -> str:
+    """``"auto"`` → the path :func:`survival_em.core._kernels.backend` gives ``model`` (under
+    ``SURVIVAL_EM_KERNELS=auto``: numba for a large model when numba is installed, numpy
+    otherwise); ``"numba"`` and ``"numpy"`` force a path for this call. Checks the name."""
     if backend not in BACKENDS:
         raise ValueError(f"`backend` is {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
     if backend == "auto":
-        return "numba" if HAVE_NUMBA else "numpy"
+        return _core_kernels.backend(model)
     if backend == "numba" and not HAVE_NUMBA:
         raise ValueError("`backend` is 'numba' but numba is not installed: use 'auto' or 'numpy'")
     return backend

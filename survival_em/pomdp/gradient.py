@@ -285,7 +285,7 @@ def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
     forward-backward recursion and of the gradient is the module docstring.
     """
     horizon = _check_horizon(horizon)
-    backend = _kernels.resolve_backend(backend)
+    backend = _kernels.resolve_backend(backend, model)
     phi = _check_logits(model, "phi", phi, horizon)
     theta = _check_logits(model, "theta", theta, horizon)
     if phi.ndim == 2 and theta.ndim == 3:

@@ -104,7 +104,7 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
         The recursions of the module docstring.
     """
     horizon = _check_horizon(horizon)
-    backend = _kernels.resolve_backend(backend)
+    backend = _kernels.resolve_backend(backend, model)
     pi = _check_probs(model, probs)
     obs = _observation_matrix(model)
     n_s = model.n_states

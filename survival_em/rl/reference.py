@@ -169,7 +169,7 @@ def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
     only the rows it reaches, which is faster than building the sub-model (paper grid, T =
     300: 2.0–2.7 s against 6.3–9.9 s), so the sub-model is the numpy backend's path only."""
     actions = _state_actions(model, policy)
-    if actions is None or _kernels.backend() == "numba":
+    if actions is None or _kernels.backend(model) == "numba":
         return evaluate(model, policy, horizon)
     n_s, n_a = model.n_states, model.n_actions
     table = actions.reshape(-1, n_s)

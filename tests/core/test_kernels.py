@@ -229,12 +229,83 @@ def test_recursions_agree_on_a_larger_model(seed, n_actions, codebook):
 
 
 def test_backend_selection():
+    assert _kernels.mode() in _kernels.MODES
     assert _kernels.backend() in ("numba", "numpy")
     with _kernels.use_backend("numpy"):
         assert _kernels.backend() == "numpy"
+    with _kernels.use_backend("auto"):
+        assert _kernels.mode() == "auto"
     with pytest.raises(_kernels.BackendError, match="`SURVIVAL_EM_KERNELS` is 'fortran'"):
         with _kernels.use_backend("fortran"):
             pass
+
+
+def _sized(nnz_rows: int):
+    """A sparse model with 8 non-zeros a row and 2 actions: 16·S non-zeros."""
+    import scipy.sparse as sp
+
+    from survival_em.core.model import SurvivalModel
+
+    n_s = max(8, nnz_rows // 16)
+    cols = (np.arange(n_s * 2)[:, None] // 2 + np.arange(8)[None, :]) % n_s
+    rows = np.repeat(np.arange(n_s * 2), 8)
+    m = sp.csr_array((np.full(rows.size, 0.125), (rows, np.sort(cols, axis=1).reshape(-1))),
+                     shape=(n_s * 2, n_s))
+    return SurvivalModel(m, np.full(n_s, 0.99), np.full(n_s, 1.0 / n_s))
+
+
+def test_auto_takes_numpy_below_the_size_and_numba_from_it():
+    from survival_em.pomdp._kernels import resolve_backend
+
+    small, large = _sized(_kernels.AUTO_MIN_NNZ - 16), _sized(_kernels.AUTO_MIN_NNZ)
+    assert small.transition_matrix.nnz < _kernels.AUTO_MIN_NNZ <= large.transition_matrix.nnz
+    with _kernels.use_backend("auto"):
+        assert _kernels.backend(small) == "numpy"
+        assert _kernels.backend(large) == "numba"
+        assert resolve_backend("auto", small) == "numpy"   # the POMDP kernels: the same rule
+        assert resolve_backend("auto", large) == "numba"
+        assert resolve_backend("numba", small) == "numba"  # a call may still force a path
+    for forced in ("numba", "numpy"):
+        with _kernels.use_backend(forced):
+            assert _kernels.backend(small) == _kernels.backend(large) == forced
+            assert resolve_backend("auto", small) == forced
+
+
+def test_auto_runs_each_model_on_its_path():
+    # under auto, a small model's results are the numpy path's and a large one's the numba
+    # path's, bit for bit; the two paths agree to rounding
+    small, large = random_model(4, 12, 3, sparse=True), _sized(2 * _kernels.AUTO_MIN_NNZ)
+    assert small.transition_matrix.nnz < _kernels.AUTO_MIN_NNZ
+    for model in (small, large):
+        pol = random_policy(4, model, 20)
+        run = {}
+        for name in ("auto", "numba", "numpy"):
+            with _kernels.use_backend(name):
+                ev = evaluate(model, pol, 20)
+                run[name] = np.concatenate([ev.log_survival_curve, [ev.expected_log_reward]])
+        expected = run["numpy" if model is small else "numba"]
+        assert_array_equal(run["auto"], expected)
+        _same(run["numba"], run["numpy"])
+
+
+def test_a_small_model_compiles_nothing(tmp_path):
+    # the README's quick start in a fresh interpreter with an empty numba cache: under auto
+    # it writes no cache file, so it compiled nothing (the goal: no compile wait for it)
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    quick = re.findall(r"```python\n(.*?)```", readme, re.S)[0]
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "SURVIVAL_EM_KERNELS": "auto"}
+    out = subprocess.run([sys.executable, "-c", quick], env=env, capture_output=True, text=True,
+                         cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert sorted(p.name for p in cache.rglob("*") if p.is_file()) == []
 
 
 def test_uniform_prior_e_step_is_exact_on_both_backends():
@@ -244,7 +315,9 @@ def test_uniform_prior_e_step_is_exact_on_both_backends():
     assert_allclose(got.e_step_value, ref.e_step_value, **REL)
 
 
-@pytest.mark.parametrize(("value", "expected"), [("numpy", "numpy"), ("numba", "numba"),
+@pytest.mark.parametrize(("value", "expected"), [("numpy", "numpy numpy"),
+                                                 ("numba", "numba numba"),
+                                                 ("auto", "auto numba"), (None, "auto numba"),
                                                  ("cuda", "BackendError")])
 def test_environment_variable_selects_the_backend(value, expected):
     import os
@@ -252,8 +325,10 @@ def test_environment_variable_selects_the_backend(value, expected):
     import sys
 
     code = ("from survival_em.core import _kernels\n"
-            "print(_kernels.backend())")
-    env = {**os.environ, "SURVIVAL_EM_KERNELS": value}
+            "print(_kernels.mode(), _kernels.backend())")
+    env = {k: v for k, v in os.environ.items() if k != "SURVIVAL_EM_KERNELS"}
+    if value is not None:
+        env["SURVIVAL_EM_KERNELS"] = value
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert expected in (out.stdout if out.returncode == 0 else out.stderr)
     assert (out.returncode == 0) == (expected != "BackendError")
