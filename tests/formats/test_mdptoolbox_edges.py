@@ -5,6 +5,8 @@ mix of dense and sparse P and R against a dense einsum over P's support."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -153,3 +155,14 @@ def test_the_metadata_names_the_format_and_the_mapping():
     assert meta["name"] == "pymdptoolbox" and meta["format"] == "mdptoolbox" and meta["reward_offset"] == 3.0
     assert meta["mapping"] == ("survival exp(R(s,a) - reward_offset), R(s,a) = sum over s' of "
                                "P[a][s, s'] R[a][s, s'] (or R as given, shape (S,) or (S, A))")
+
+
+def test_an_overflowing_expected_reward_is_one_error_and_no_warning():
+    big = np.finfo(np.float64).max
+    P = np.array([[[0.5, 0.5 + 2.0**-42], [0.0, 1.0]]])     # within atol of 1, yet Σ P·max > max
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(FormatError) as info:
+            from_mdptoolbox(P, np.full((1, 2, 2), big))
+    assert str(info.value) == ("from_mdptoolbox: the expected reward of `R[0][0]` under `P[0][0]` is inf: "
+                               "the sum overflows float64; rescale the rewards")

@@ -128,3 +128,12 @@ def test_each_matrix_refusal_is_one_message_naming_the_door(P, message):
     with pytest.raises(FormatError) as info:
         from_mdptoolbox(P, np.zeros(2))
     assert str(info.value) == f"from_mdptoolbox: {message}"
+
+
+def test_a_file_that_ends_before_a_number_names_what_was_expected():
+    with pytest.raises(FormatError) as info:
+        Tokens("", "f", TOKEN).number("the count")
+    assert str(info.value) == "`f` line 1: the file ends where a number for the count was expected (column 1)"
+    with pytest.raises(FormatError) as info:
+        Tokens("# only a comment\n", "f", TOKEN).number(["T:"])
+    assert str(info.value) == "`f` line 2: the file ends where a number for `T:` was expected (column 1)"
