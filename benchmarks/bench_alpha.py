@@ -24,7 +24,8 @@ log P(Ā_T): ``log_survival``) by five routes, each in its own process, stopped 
 ``--bounds`` prints instead the certified bounds of ``pomdp_bounds`` (survival_em.pomdp.bounds)
 at ``--bounds-horizon`` (default 50) on ``--models`` (default hallway, 4x3.95) for each
 ``--n-beliefs`` (default 64,256): lower (the exact value of the point-based plan), upper (the
-fast informed bound), gap, the gap relative to |lower| (T·J_T) and whether the issue's goal
+sawtooth, or the fast informed bound where lower; the latter alone in its own column), gap,
+the gap relative to |lower| (T·J_T) and whether the issue's goal
 holds (gap ≤ 1 % of the value for T·J_T, ≤ 0.01 nats for log P, within 300 s); each call in its
 own process under ``--timeout``.
 
@@ -132,7 +133,7 @@ def _run_bounds(name: str, n_beliefs: int, objective: str, horizon: int, conn) -
     conn.send("ready")
     t0 = time.perf_counter()
     b = pomdp_bounds(model, horizon, objective, n_beliefs=n_beliefs)
-    conn.send((f"{time.perf_counter() - t0:.1f}", (b.lower, b.upper), b.lower))
+    conn.send((f"{time.perf_counter() - t0:.1f}", (b.lower, b.upper, b.informed_upper), b.lower))
 
 
 def _cell(name: str, route, objective: str, horizon: int, timeout: float, target=None):
@@ -275,8 +276,9 @@ def _bounds_table(args, argv) -> list[str]:
              f"{platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, python {platform.python_version()}; "
              f"command: python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
-             "| model | objective | T | beliefs/depth | lower | upper | gap | gap / abs(lower) | s | goal |",
-             "|" + " --- |" * 10]
+             "| model | objective | T | beliefs/depth | lower | upper | fast informed | gap | "
+             "gap / abs(lower) | s | goal |",
+             "|" + " --- |" * 11]
     print("\n".join(lines), flush=True)
     for name in names:
         for objective in args.objectives.split(","):
@@ -284,15 +286,15 @@ def _bounds_table(args, argv) -> list[str]:
                 secs, bracket, _ = _cell(name, n, objective, args.bounds_horizon, args.timeout,
                                          target=_run_bounds)
                 if not isinstance(bracket, tuple):
-                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | — | — | — | — | "
+                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | — | — | — | — | — | "
                            f"{secs} | no |")
                 else:
-                    lo, up = bracket
+                    lo, up, fib = bracket
                     gap, rel = up - lo, (up - lo) / max(abs(lo), 1e-300)
                     ok = (rel <= BOUND_GOALS[0] if objective == "expected_log_reward"
                           else gap <= BOUND_GOALS[1]) and float(secs) <= BOUND_GOALS[2]
                     row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | {lo:.6f} | {up:.6f} | "
-                           f"{gap:.4g} | {100 * rel:.3g} % | {secs} | {'yes' if ok else 'no'} |")
+                           f"{fib:.6f} | {gap:.4g} | {100 * rel:.3g} % | {secs} | {'yes' if ok else 'no'} |")
                 print(row, flush=True)
                 lines.append(row)
     return lines

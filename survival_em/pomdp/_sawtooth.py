@@ -26,17 +26,30 @@ _CHUNK = 4_000_000  # entries of one (queries, points, states) ratio block
 
 def _upper_at(b: np.ndarray, points: np.ndarray, gap: np.ndarray, corner: np.ndarray,
               fib: np.ndarray) -> np.ndarray:
-    """min(max_a b·α_a, min_i [b·c − κ_i(b) gap_i]) for each row of ``b``."""
-    out = np.minimum((b @ fib.T).max(axis=1), b @ corner)
+    """min(max_a b·α_a, min_i [b·c − κ_i(b) gap_i]) for each row of ``b``.
+
+    κ_i(b) > 0 only when supp b_i ⊆ supp b (found by one product of 0/1 matrices); the ratios
+    are formed for those pairs alone (beliefs after an observation have small supports)."""
+    base = b @ corner
+    out = np.minimum((b @ fib.T).max(axis=1), base)
     support = points > 0
     inv = np.where(support, 1.0 / np.where(support, points, 1.0), np.inf)
-    step = max(1, _CHUNK // max(1, points.size))
+    useful = np.flatnonzero(gap > 0)
+    if not useful.size:
+        return out
+    sup_f = support[useful].astype(np.float64)
+    step = max(1, _CHUNK // max(1, useful.size * b.shape[1]))
     for lo in range(0, len(b), step):
         chunk = b[lo:lo + step]
+        q, i = np.nonzero(((chunk == 0).astype(np.float64) @ sup_f.T) == 0)
+        if not q.size:
+            continue
+        k = useful[i]
         with np.errstate(invalid="ignore"):  # 0·inf off the support
-            kappa = np.where(support[None], chunk[:, None, :] * inv[None], np.inf).min(axis=2)
-        saw = (chunk @ corner) - (kappa * gap[None, :]).max(axis=1)
-        out[lo:lo + step] = np.minimum(out[lo:lo + step], saw)
+            kappa = np.where(support[k], chunk[q] * inv[k], np.inf).min(axis=1)
+        cut = np.zeros(len(chunk))
+        np.maximum.at(cut, q, kappa * gap[k])
+        out[lo:lo + step] = np.minimum(out[lo:lo + step], base[lo:lo + step] - cut)
     return out
 
 
