@@ -147,7 +147,7 @@ def test_the_vector_environment_refuses_start_states_of_another_dtype_or_shape(b
 def test_counts_of_one_are_valid_and_a_one_step_limit_truncates_every_step(value):
     model = se.SurvivalModel(np.array([[[1.0]]]), np.array([1.0]), np.array([1.0]))  # immortal
     env = SurvivalVectorEnv(model, value, max_episode_steps=1)
-    assert env.num_envs == int(value) and env.max_episode_steps == 1
+    assert env.num_envs == int(value) and env.max_episode_steps == 1 and env.render_mode is None
     env.reset(seed=0)
     flags = [env.step(np.zeros(int(value), dtype=np.int64))[3].all() for _ in range(4)]
     assert flags == [True, False, True, False]          # step, autoreset, step, autoreset
@@ -180,6 +180,8 @@ def test_many_autoresets_draw_initial_states_by_the_initial_distribution():
         _, rew, term, _, info = env.step(np.zeros(n, dtype=np.int64))
         if not term.any():
             starts.append(info["state"])
+    # each reset draws afresh: no two resets of 100 copies start in the same states
+    assert len({tuple(s) for s in starts}) == len(starts) == 11
     starts = np.concatenate(starts)
     assert starts.size == 1100
     counts = np.bincount(starts, minlength=3)
