@@ -187,3 +187,32 @@ def test_many_autoresets_draw_initial_states_by_the_initial_distribution():
     counts = np.bincount(starts, minlength=3)
     assert counts[1] == 0
     assert abs(counts[0] / starts.size - 0.75) < 5 * np.sqrt(0.75 * 0.25 / starts.size)
+
+
+def test_the_vector_info_holds_boolean_masks_and_alive_flags_after_reset_and_step():
+    model = sure_death_model(observed=False)
+    env = SurvivalVectorEnv(model, 6)
+    with pytest.raises(gymnasium.error.ResetNeeded, match=r"^step\(\) called before reset\(\)$"):
+        env.step(np.zeros(6, dtype=np.int64))
+    _, info = env.reset(seed=4)
+    assert set(info) == {"state", "_state", "alive", "_alive"}
+    for key in ("_state", "alive", "_alive"):
+        assert info[key].dtype == np.bool_ and info[key].shape == (6,) and info[key].all()
+    assert len(set(info["state"].tolist())) > 1                  # six draws of s₀, not one
+    _, _, term, _, info = env.step(np.array([0, 1, 0, 1, 0, 1]))
+    assert set(info) == {"state", "_state", "alive", "_alive"}
+    for key in ("_state", "alive", "_alive"):
+        assert info[key].dtype == np.bool_ and info[key].shape == (6,)
+    assert info["_state"].all() and info["_alive"].all()
+    assert_array_equal(info["alive"], ~term)
+
+
+def test_a_single_copy_restarts_where_the_initial_distribution_puts_it():
+    # initial mass on state 2 only; every step is fatal: each autoreset of the one copy is in 2
+    model = se.SurvivalModel(np.full((1, 3, 3), 1 / 3), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    env = SurvivalVectorEnv(model, 1)
+    _, info = env.reset(seed=0)
+    for _ in range(6):
+        _, rew, term, _, info = env.step(np.zeros(1, dtype=np.int64))
+        assert info["state"].tolist() == [2]
+        assert (rew.tolist(), term.tolist()) in (([-np.inf], [True]), ([0.0], [False]))
