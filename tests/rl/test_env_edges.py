@@ -216,3 +216,36 @@ def test_a_single_copy_restarts_where_the_initial_distribution_puts_it():
         _, rew, term, _, info = env.step(np.zeros(1, dtype=np.int64))
         assert info["state"].tolist() == [2]
         assert (rew.tolist(), term.tolist()) in (([-np.inf], [True]), ([0.0], [False]))
+
+
+#: The ANSI pictures of three states of a 3 × 2 paper grid, written out by hand from their
+#: labels (x, a, b, E, c): '@' the agent, 'A' and 'B' the food, E the battery, c what it ate.
+PICTURES = {
+    0: ("+---------+\n|@A B  .  |\n|.  .  .  |\n+---------+\nE = 0, ate nothing\n"
+        "observation 0 (0, 0, 1, 1, 0); last action -; alive\n"),
+    7: ("+---------+\n|@A B  .  |\n|.  .  .  |\n+---------+\nE = 2, ate A\n"
+        "observation 24 (0, 0, 1, 2, 4); last action -; alive\n"),
+    5939: ("+---------+\n|.  .  .  |\n|.  B  @A |\n+---------+\nE = 10, ate B\n"
+           "observation 10799 (5, 5, 4, 3, 19); last action -; alive\n"),
+}
+
+
+def test_the_ansi_picture_of_a_small_grid_is_exactly_its_state():
+    env = gymnasium.make("survival_em/PaperGrid-v0", render_mode="ansi", width=3, height=2, battery_max=10,
+                         battery_start=5, optimum=5, scale=50).unwrapped
+    for s, picture in PICTURES.items():
+        assert tuple(int(v) for v in env.model.state_labels[s]) == {
+            0: (0, 0, 1, 0, 1), 7: (0, 0, 1, 2, 2), 5939: (5, 5, 4, 10, 3)}[s]
+        env.reset(seed=0, options={"state": s})
+        assert env.render() == picture
+
+
+def test_the_ansi_text_of_a_model_without_labels_names_state_observation_action_and_life():
+    model = sure_death_model(observed=False)
+    env = SurvivalEnv(model, render_mode="ansi")
+    assert env.render() == "(no episode: call reset())\n"
+    env.reset(seed=0, options={"state": 0})
+    obs = env._obs
+    assert env.render() == f"state 0\nobservation {obs}; last action -; alive\n"
+    env.step(0)                                              # sure death
+    assert env.render() == f"state 0\nobservation {obs}; last action 0; dead\n"
