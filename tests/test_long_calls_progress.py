@@ -1,8 +1,8 @@
 """Long library calls show progress and can be told not to (issue 21, item 3).
 
-``score_policy``, ``grid_lifetime_stats`` and ``policy_class_ordering`` take ``progress``: off a
-terminal, ``True`` (and the default ``None``) print ``desc: n/N unit (p %), t s`` on stderr every
-interval while the run lasts, ``False`` prints nothing, and the result is the same either way.
+``score_policy``, ``ground_truth``, ``grid_lifetime_stats`` and ``policy_class_ordering`` take
+``progress``: off a terminal, ``True`` (and the default ``None``) print ``desc: n/N unit (p %),
+t s`` on stderr every interval while the run lasts, ``False`` prints nothing, and the result is the same either way.
 
 The interval is cut to 0.01 s and one inner call of each run waits for the next line before it
 goes on, so a line is printed at a known stage however fast or loaded the machine is.
@@ -21,7 +21,7 @@ import pytest
 from survival_em.core import _progress
 from survival_em.core.policy import uniform_policy
 from survival_em.pomdp import ordering
-from survival_em.rl import lifetime, scoring
+from survival_em.rl import lifetime, reference, scoring
 from survival_em.rl.reference import ground_truth
 from survival_em.worlds.grid import paper_grid
 from survival_em.worlds.random_models import random_model
@@ -54,7 +54,8 @@ def calls(small_grid):
     policy = uniform_policy(small_grid)
     truth = ground_truth(small_grid, HORIZON)
     pomdp = random_model(0, 3, 2, 2)
-    score_stage = r"score_policy: (ground truth|forward pass|discounted value)"
+    # A line may come before the first stage is named (the reporter's clock starts first).
+    score_stage = r"score_policy(: (ground truth|forward pass|discounted value))?"
     return {
         "score_policy": (
             lambda p: scoring.score_policy(small_grid, policy, HORIZON, progress=p),
@@ -67,6 +68,11 @@ def calls(small_grid):
             (scoring, "evaluate"),
             r"score_policy: forward pass: 0/2 stages \(0 %\), \d+ s",
             score_stage + r": [0-2]/2 stages \(\d+ %\), \d+ s"),
+        "ground_truth": (
+            lambda p: ground_truth(small_grid, HORIZON, progress=p),
+            (reference, "survival_dp"),
+            r"ground_truth: survival DP: 1/7 stages \(14 %\), \d+ s",
+            r"ground_truth(: [^:]+)?: [0-7]/7 stages \(\d+ %\), \d+ s"),
         "grid_lifetime_stats": (
             lambda p: lifetime.grid_lifetime_stats(small_grid, policy, HORIZON, max_count=4,
                                                    progress=p),
@@ -79,12 +85,12 @@ def calls(small_grid):
             (ordering, "observation_posterior_em"),
             r"policy_class_ordering: memoryless posterior EM, uniform start: 3/11 stages \(27 %\),"
             r" \d+ s",
-            r"policy_class_ordering: [^:]+: \d+/11 stages \(\d+ %\), \d+ s"),
+            r"policy_class_ordering(: [^:]+)?: \d+/11 stages \(\d+ %\), \d+ s"),
     }
 
 
-NAMES = ["score_policy", "score_policy with a ground truth", "grid_lifetime_stats",
-         "policy_class_ordering"]
+NAMES = ["score_policy", "score_policy with a ground truth", "ground_truth",
+         "grid_lifetime_stats", "policy_class_ordering"]
 
 
 @pytest.fixture

@@ -295,7 +295,7 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
     try:
         bar.set_description("Sarsa(λ): ground truth")
         t0 = time.perf_counter()
-        truth = ground_truth(model, exact_horizon, config.gamma)
+        truth = ground_truth(model, exact_horizon, config.gamma, progress=False)  # our bar's stage
         optimum = _optimum(truth)
         timings["ground_truth"] = time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     stages = 2 + (args.memoryless_em is not None) + bool(args.pomdp)
     with progress(stages, desc="groundtruth", unit="stage", enabled=False if args.quiet else None) as bar:
         bar.set_postfix(stage="optima and baselines")
-        truth = ground_truth(model, args.horizon, args.discount)
+        truth = ground_truth(model, args.horizon, args.discount, progress=False)  # a stage
         bar.update()
         if args.memoryless_em is not None:
             bar.set_postfix(stage=f"best memoryless ({method})")

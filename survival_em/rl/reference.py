@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from survival_em.core import _kernels
+from survival_em.core._progress import progress as _reporter
 from survival_em.core.errors import ModelError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
@@ -306,7 +307,8 @@ def with_best_memoryless(gt: GroundTruth, model: SurvivalModel, policy, *, tol: 
 
 def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_DISCOUNT, *,
                  tol: float = 1e-10, best_memoryless=None,
-                 best_memoryless_method: str | None = None) -> GroundTruth:
+                 best_memoryless_method: str | None = None,
+                 progress: bool | None = None) -> GroundTruth:
     """Compute once the optima and baselines that :func:`score_policy` compares with.
 
     * ``value_iteration(model, horizon)``: max T·J_T and its (T, S) policy;
@@ -343,6 +345,11 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         ``best_memoryless``; validated before any planning.
     best_memoryless_method : str, optional
         How it was found (default "supplied to ground_truth; search not recorded").
+    progress : bool, optional
+        None (default): a bar over the stages (the three optima, then each policy's exact
+        evaluation) when stderr is a terminal, else a line on stderr every 10 s while the run
+        lasts, ``ground_truth: <stage>: k/n stages (p %), s s``; False: silent. The result does
+        not depend on it.
 
     Raises
     ------
@@ -359,9 +366,29 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     # The fully observed optima: the reference an agent that sees the state can reach (on the
     # paper grid every reachable belief is a point mass, so they are the POMDP's too: Q6).
     observed = model.fully_observed()
-    vi = value_iteration(observed, horizon)
-    dp = survival_dp(observed, horizon)
-    vd = discounted_optimum(observed, gamma, tol=tol)
+    stages = 7 + (memoryless is not None)
+    with _reporter(stages, "ground_truth", "stages", progress) as bar:
+        def stage(name, compute):
+            bar.set_description(f"ground_truth: {name}")
+            out = compute()
+            bar.update(1)
+            return out
+
+        vi = stage("value iteration", lambda: value_iteration(observed, horizon))
+        dp = stage("survival DP", lambda: survival_dp(observed, horizon))
+        vd = stage("discounted optimum", lambda: discounted_optimum(observed, gamma, tol=tol))
+        refs = {
+            "value_iteration": stage("VI policy", lambda: _reference(
+                model, vi.policy, horizon, gamma, tol, own_actions=True)),
+            "survival_dp": stage("DP policy", lambda: _reference(
+                model, dp.policy, horizon, gamma, tol, own_actions=True)),
+            "discounted_value_iteration": stage("discounted policy", lambda: _reference(
+                model, vd.policy, horizon, gamma, tol, guess=vd.state_values, own_actions=True)),
+            "uniform": stage("uniform policy", lambda: _reference(
+                model, uniform_policy(model), horizon, gamma, tol)),
+            "best_memoryless": None if memoryless is None else stage(
+                "best memoryless", lambda: _reference(model, memoryless, horizon, gamma, tol)),
+        }
     return GroundTruth(
         horizon=horizon, discount=gamma, n_states=model.n_states, n_actions=model.n_actions,
         n_observations=model.n_observations,
@@ -369,13 +396,7 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         max_discounted_value=vd.value, max_discounted_error_bound=vd.error_bound,
         state_values=vi.state_values, state_log_survival=dp.state_log_survival,
         discounted_state_values=vd.state_values,
-        value_iteration=_reference(model, vi.policy, horizon, gamma, tol, own_actions=True),
-        survival_dp=_reference(model, dp.policy, horizon, gamma, tol, own_actions=True),
-        discounted_value_iteration=_reference(model, vd.policy, horizon, gamma, tol,
-                                              guess=vd.state_values, own_actions=True),
-        uniform=_reference(model, uniform_policy(model), horizon, gamma, tol),
-        best_memoryless=None if memoryless is None else _reference(model, memoryless, horizon,
-                                                                   gamma, tol),
+        **refs,
         best_memoryless_method=None if memoryless is None else (
             best_memoryless_method or "supplied to ground_truth; search not recorded"),
     )

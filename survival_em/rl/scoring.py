@@ -280,7 +280,7 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
     with _progress(2 if ground_truth is not None else 3, progress) as bar:
         if ground_truth is None:
             bar.set_description("score_policy: ground truth")
-            gt = _ground_truth(model, horizon, gamma, tol=tol)
+            gt = _ground_truth(model, horizon, gamma, tol=tol, progress=False)  # a stage of ours
             bar.update(1)
         bar.set_description("score_policy: forward pass")
         ev = evaluate(model, pol, horizon)
