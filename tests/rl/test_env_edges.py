@@ -249,3 +249,29 @@ def test_the_ansi_text_of_a_model_without_labels_names_state_observation_action_
     assert env.render() == f"state 0\nobservation {obs}; last action -; alive\n"
     env.step(0)                                              # sure death
     assert env.render() == f"state 0\nobservation {obs}; last action 0; dead\n"
+
+
+def test_a_labelled_model_that_is_no_grid_is_told_by_its_labels():
+    model = se.SurvivalModel(np.full((2, 3, 3), 1 / 3), np.ones(3), np.array([1.0, 0.0, 0.0]),
+                             state_labels=np.array(["left", "mid", "right"]),
+                             action_labels=np.array(["stay", "go"]))
+    env = SurvivalEnv(model, render_mode="ansi")
+    env.reset(seed=0)
+    assert env.render() == "state 0 left\nobservation 0; last action -; alive\n"
+    _, _, _, _, info = env.step(1)
+    s = info["state"]
+    name = ["left", "mid", "right"][s]
+    assert env.render() == f"state {s} {name}\nobservation {s}; last action go; alive\n"
+    with pytest.warns(UserWarning, match=r"render\(\) called without a render_mode: pass render_mode='ansi'"):
+        assert SurvivalEnv(model).render() is None
+
+
+def test_stepping_with_no_episode_running_says_to_reset():
+    env = SurvivalEnv(sure_death_model(observed=True))
+    message = r"^step\(\) called with no episode running: call reset\(\) first \(after a termination too\)$"
+    with pytest.raises(gymnasium.error.ResetNeeded, match=message):
+        env.step(0)
+    env.reset(seed=0, options={"state": 0})
+    env.step(0)                                              # sure death
+    with pytest.raises(gymnasium.error.ResetNeeded, match=message):
+        env.step(np.int64(1))
