@@ -275,3 +275,16 @@ def test_stepping_with_no_episode_running_says_to_reset():
     env.step(0)                                              # sure death
     with pytest.raises(gymnasium.error.ResetNeeded, match=message):
         env.step(np.int64(1))
+
+
+def test_unseeded_resets_draw_fresh_start_states_and_report_them_alive():
+    # initial (1/2, 1/4, 1/4): 60 resets in a row do not all start alike, each info is the same dict
+    env = SurvivalEnv(sure_death_model(observed=True))
+    starts = []
+    for k in range(60):
+        obs, info = env.reset(seed=0 if k == 0 else None)
+        assert info == {"state": info["state"], "alive": True} and obs == info["state"]
+        starts.append(info["state"])
+    assert set(starts) == {0, 1, 2}
+    counts = np.bincount(starts, minlength=3)
+    assert counts[0] > 10 and counts[1] > 3 and counts[2] > 3
