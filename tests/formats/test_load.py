@@ -96,8 +96,9 @@ def test_verify_runs_on_a_public_pomdp_file_and_names_it(tmp_path, capsys):
                      str(report), "--quiet"]) == 0
     data = json.loads(report.read_text())
     assert data["model"]["metadata"]["format"] == "cassandra"
-    # the MDP rows are about its hidden-state MDP; Q2, Q3, Q5 about the POMDP itself
+    # the MDP rows are about its hidden-state MDP; Q2, Q3, Q5, Q9-Q11 about the POMDP itself
     assert {r["about"] for r in data["checks"]} == {
         "tiger.95.POMDP", "tiger.95.POMDP (hidden state)",
         "tiger.95.POMDP (hidden state) + built-in example"}
-    assert {r["id"] for r in data["checks"] if r["about"] == "tiger.95.POMDP"} == {"Q2", "Q3", "Q5"}
+    assert {r["id"] for r in data["checks"] if r["about"] == "tiger.95.POMDP"} == {
+        "Q2", "Q3", "Q5", "Q9", "Q10", "Q11"}
