@@ -35,9 +35,8 @@ def interleave_rows(mats: list[sp.csr_array], n_states: int) -> sp.csr_array:
     """The (S·A, S) matrix whose row s·A + a is row s of ``mats[a]``, each of ``mats`` a
     canonical (S, S) CSR (:func:`canonical_csr`), so the result is canonical too.
 
-    Built from the arrays directly (each entry moved once): scipy's ``vstack`` and a row
-    permutation followed by re-canonicalisation took 2.5 s on the paper grid's 8.9 million
-    non-zeros, this 0.1 s.
+    Built from the arrays directly (each entry moved once), instead of scipy's ``vstack``,
+    a row permutation and a re-canonicalisation (several passes and copies).
     """
     n_a = len(mats)
     lengths = np.stack([np.diff(m.indptr) for m in mats], axis=1).reshape(-1)

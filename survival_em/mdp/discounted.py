@@ -46,8 +46,8 @@ __all__ = [
 #: The paper's γ (Sarsa(λ) with γ = 0.95).
 DEFAULT_DISCOUNT = 0.95
 #: ``method="auto"`` of :func:`discounted_value` factorises (I − γP_π) when S is at most this.
-#: On the default paper grid (S = 196,344) SuperLU with COLAMD needs 9.3 GB and 9 minutes
-#: (measured: L and U hold 3.9·10⁸ non-zeros), so the grid uses the iterative solver.
+#: Past it the LU factors' fill-in grows far faster than the matrix (on the default paper grid
+#: L and U would hold ~40 times its non-zeros), so larger models use the iterative solver.
 DIRECT_SOLVE_MAX_STATES = 5000
 
 class DiscountedValue(NamedTuple):
@@ -406,10 +406,11 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
     * ``"modified_policy_iteration"`` (default; Puterman §6.5): from V = 0, repeat: TV and a;
       stop if ‖TV − V‖ ≤ tol·(1 − γ); else V ← TV, then ``sweeps`` partial evaluations
       V ← r_a + γP_aV on the rows s·A + a(s) alone (selected again only when a changes: a
-      1/A of the matrix). The paper grid (γ = 0.95): about 400 cheap
-      sweeps and 22 backups instead of 400 backups, ~4x faster.
+      1/A of the matrix): many cheap sweeps and few backups instead of as
+      many backups.
     * ``"policy_iteration"`` (Howard): V ← the solution of (I − γP_a)V = r_a (BiCGSTAB on P_a,
-      warm-started), then TV and a; fewer, dearer iterations (measured slower on the grid).
+      warm-started), then TV and a; fewer, dearer iterations (slower on the paper grid:
+      ``benchmarks/bench_planning.py``).
     * ``"value_iteration"``: :func:`~survival_em.mdp.planning.value_iteration` (``discount=γ``).
 
     A model with a sure death (some reward log 0 = −inf) always uses value iteration, which

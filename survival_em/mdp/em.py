@@ -168,8 +168,8 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     view = table.view()
     view.flags.writeable = False
     # The kernel wrote each row as e/Σe (or kept the prior's row): a probability table by
-    # construction. Validating it again would re-read the (T, S, A) table every iteration
-    # (0.55 s on the paper grid at T = 50).
+    # construction. Validating it again would re-read the whole (T, S, A) table every
+    # iteration.
     return EStep(_trusted(view, "state", n_a), value, state_values, max_change), rec
 
 

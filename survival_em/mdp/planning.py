@@ -116,8 +116,9 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     horizon = _check_horizon(horizon)
     # Shifted: z = Vₜ − mₜ with a scalar mₜ (the largest finite entry), the shifts summed with
     # compensation. Vₜ grows like (T − t)·|r|, and a product P·Vₜ₊₁ rounds relative to |Vₜ₊₁|:
-    # unshifted, T = 10⁵ drifted 2.8e-12 relative (issue 10). P Vₜ₊₁ = P z + M(1 + δ) with δ the
-    # rows' excess over 1 (kept: a row off by 1e-15 would otherwise drift by T²|r|·1e-15/2).
+    # unshifted, T = 10⁵ drifts by a few 1e-12 relative (tests/mdp/test_vi_drift.py).
+    # P Vₜ₊₁ = P z + M(1 + δ) with δ the rows' excess over 1 (kept: a row off by 1e-15 would
+    # otherwise drift by T²|r|·1e-15/2).
     z, shift = np.zeros(model.n_states), _Sum()
     actions = _action_table(model, horizon)  # the argmaxes go straight into it
     for t in range(horizon - 1, -1, -1):

@@ -273,16 +273,12 @@ def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
     -----
     Cost.  The states are reordered (c, E, x, a, b) so that a state's predecessors lie in
     a few nearby blocks, which makes the product about 3 times faster on the grid.
-    Set-up: a sort of the nnz(P) = 8.9·10⁶ transition non-zeros (~2 s on the default
-    grid) and, per policy (per step for a time-varying one), one ``bincount`` into the
-    nnz(P_π) = 7.1·10⁶ entries of the pushed matrix.  Per step: one sparse × dense
-    product, nnz(P_π)·(2K + 1) multiply-adds with K = max_count + 1, and O(S·K)
-    element-wise work.  Memory: two (S, 2K + 1) float64 arrays (162 MB each on the
-    default grid with K = 51) and the matrix; peak resident memory 0.78 GiB, model
-    included.  The product is memory-bound: 0.13 s (K = 31) to 0.25 s (K = 51) on an idle
-    core; measured on a shared 2-CPU machine with K = 51 (``benchmarks/bench_scoring.py``):
-    about 45 CPU s at T = 100 and 300 CPU s at T = 500 (0.45–0.6 CPU s per step,
-    set-up included).  The cost is linear in T and in max_count.
+    Set-up: a sort of the nnz(P) transition non-zeros and, per policy (per step for a
+    time-varying one), one ``bincount`` into the nnz(P_π) entries of the pushed matrix.
+    Per step: one sparse × dense product, nnz(P_π)·(2K + 1) multiply-adds with
+    K = max_count + 1, and O(S·K) element-wise work.  Memory: two (S, 2K + 1) float64 arrays
+    and the matrix.  The product is memory-bound; the cost is linear in T and in max_count
+    (``benchmarks/bench_scoring.py`` times it on the paper grid).
 
     Raises
     ------

@@ -322,13 +322,11 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
     Each policy is evaluated exactly (:func:`~survival_em.mdp.inference.evaluate` and
     :func:`discounted_value`; with the numba kernels a deterministic policy is read as its
     actions and only the rows it reaches are scattered; with numpy, on the sub-model of the
-    actions it uses, the same sums without the terms of weight 0).  Cost on the default paper
-    grid: 2T backward sweeps, the discounted optimum (22 hard backups and ~650 sweeps over the
+    actions it uses, the same sums without the terms of weight 0).  Cost: 2T backward sweeps,
+    the discounted optimum (a few dozen hard backups and some hundreds of sweeps over the
     chosen rows), four forward passes of T steps, two finite discounted sums over the chosen
-    rows and one iterative solve (the uniform policy).  Measured at T = 300 on the idle 2-core
-    machine (load ~1.5): 15.5–16.0 s wall, 24–26 CPU s, with huge pages on or off (34–37 s
-    before the planners wrote their action tables in place, 55 s before the chosen-rows kernel
-    and the direct evaluation, 69–84 s before the row templates).
+    rows and one iterative solve (the uniform policy); ``benchmarks/bench_groundtruth.py``
+    times it on the paper grid.
 
     Parameters
     ----------

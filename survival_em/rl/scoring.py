@@ -266,10 +266,9 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
     Notes
     -----
     Cost on the default paper grid with a precomputed ground truth: a forward pass
-    of T steps and, for a stationary policy, one BiCGSTAB solve with S = 196,344
-    unknowns (about 130–150 iterations).  Measured (``benchmarks/bench_scoring.py``,
-    a shared 2-CPU machine): 16 CPU s (24 s wall) at T = 100 and 35 CPU s (42–47 s
-    wall) at T = 500; without a precomputed ground truth add :func:`ground_truth`'s cost.
+    of T steps and, for a stationary policy, one BiCGSTAB solve with S unknowns
+    (``benchmarks/bench_scoring.py`` times it); without a precomputed ground truth add
+    :func:`ground_truth`'s cost.
     """
     horizon = _check_horizon(horizon)
     gamma = _check_discount(discount)
