@@ -176,16 +176,13 @@ def huge_pages_off() -> bool:
     """Turn transparent huge pages off for this process (Linux; the command-line tools call it
     first). Returns True when they were turned off.
 
-    numpy asks for huge pages (``madvise``) on every array of 4 MiB or more. On the 2-core
-    virtual machines this project is measured on, a huge page's first touch costs ~8 ms
-    (1 GiB: 6.8 s of system time in a fresh process, against 1.1 s in 4 KiB pages), and a run
-    pays it on every byte of its peak memory: ``python -m survival_em.verify`` spent 15-18 of
-    its 36 s in the kernel with them and 2-4 of 23-29 s without, while the kernels' steps,
-    once the memory is touched, take the same time either way (measured: hard, soft and
-    record steps and ``run_em(iterations=1)`` on the paper grid). ``prctl(PR_SET_THP_DISABLE)``
-    applies to this process and the processes it starts only. Not called on import: a
-    program that imports the library keeps its own setting. ``SURVIVAL_EM_HUGE_PAGES=1``
-    keeps huge pages in the tools too.
+    numpy asks for huge pages (``madvise``) on every array of 4 MiB or more. Where the system
+    compacts memory on a huge page's first touch (``defrag`` set to ``madvise``, common on
+    virtual machines), that touch is slow and a run pays it on every byte of its peak memory,
+    while the kernels' steps, once the memory is touched, take the same time either way.
+    ``prctl(PR_SET_THP_DISABLE)`` applies to this process and the processes it starts only.
+    Not called on import: a program that imports the library keeps its own setting.
+    ``SURVIVAL_EM_HUGE_PAGES=1`` keeps huge pages in the tools too.
     """
     if os.environ.get(HUGE_PAGES_ENV) == "1" or not sys.platform.startswith("linux"):
         return False

@@ -57,9 +57,8 @@ stationary φ (Σₜ dₜ qₜ is accumulated on states first).
 Cost: T−1 forward steps and T backward steps, each one pass over the model's matrix and
 over each (S, A) array (the fused kernels of :mod:`survival_em.pomdp._kernels`; the
 numpy / scipy path, ``backend="numpy"``, computes the same formulas), and the (T, S)
-table of dₜ in memory. On the paper grid at T = 100, measured on a heavily shared 2-core
-machine (``benchmarks/bench_gradient.py``, two runs, rows interleaved): 0.85–0.96x the plain
-stacked-CSR value-iteration loop with the kernels, 1.20–1.93x with numpy.
+table of dₜ in memory (``benchmarks/bench_gradient.py`` times it against the plain
+stacked-CSR value-iteration loop).
 
 Gauge
 -----
@@ -82,15 +81,14 @@ and so does the curvature of row o (the KL term's block is ρ(o)·(diag π − �
 the ascent runs in rounds of at most 100 iterations: each round fixes
 w(o) = √max(ρ(o), 10⁻²·max ρ) at its start point and runs L-BFGS-B on
 x = w·(φ − φ_round), a diagonal preconditioner refreshed as the visits change (it
-rescales whole rows, so the gauge argument below is unchanged). Measured on a 3x2 grid
-(S = 22,140, O = 4,320, T = 100) from the uniform θ, after 400 iterations: plain
-max |∇| 4.9e-5 (−F = −38.2213308), preconditioned 9.4e-7 (−F = −38.2212350); the plain
-ascent is at 5.3e-6 (−38.2212366) after 1,500. The floor matters: −F(·, θ) is not
-concave, and scaling rows by √ρ down to ρ ≈ 10⁻²⁰ (no floor, or a floor of 10⁻⁴)
-drove rarely seen rows to near-deterministic logits (π down to 1e-110) and ended at a
-lower local maximum (−38.4684). The rounds end when max |∂(−F)/∂φ| ≤ gtol, when a round
-gains ≤ ftol·max(|−F|, 1), or when the iteration / evaluation budget is spent
-(:data:`DEFAULT_INNER`). ``precondition=False`` gives one plain L-BFGS-B run.
+rescales whole rows, so the gauge argument below is unchanged). On a 3x2 grid from the
+uniform θ the preconditioned ascent reaches in 400 iterations a gradient about fifty times
+smaller than the plain one, which needs several times as many to come near it.
+The floor matters: −F(·, θ) is not concave, and scaling rows by √ρ down to ρ ≈ 10⁻²⁰
+(no floor, or a floor of 10⁻⁴) drove rarely seen rows to near-deterministic logits
+(π down to 1e-110) and ended at a lower local maximum. The rounds end when
+max |∂(−F)/∂φ| ≤ gtol, when a round gains ≤ ftol·max(|−F|, 1), or when the iteration /
+evaluation budget is spent (:data:`DEFAULT_INNER`). ``precondition=False`` gives one plain L-BFGS-B run.
 
 Claims C4 and C5 are proofs/C4_bound_equals_rl_objective.md and
 proofs/C5_monotone_bound.md (its "parametric version" paragraph).
