@@ -11,7 +11,7 @@ values of that plan (:func:`~survival_em.pomdp.policy_graph.evaluate_plan`) and 
   (:func:`~survival_em.pomdp.policy_graph.alpha_policy_graph`); lower = upper = the plan's
   value, and ``planner_value`` is the planner's own (equal to 1e-10: Q9 §9);
 * ``method="bounds"``: :func:`~survival_em.pomdp.bounds.pomdp_bounds`: lower = the exact value
-  of its point-based plan, upper = the fast informed bound;
+  of its point-based plan, upper = the fast informed bound tightened by the sawtooth;
 * ``method="auto"`` (default): "alpha" with at most ``max_vectors`` vectors per face and
   ``time_limit`` seconds, "bounds" when either is exceeded
   (:class:`~survival_em.pomdp.alpha.AlphaVectorsTooLarge`,
@@ -53,7 +53,7 @@ class PomdpOptimum(NamedTuple):
     """lower ≤ max over history-dependent policies of ``objective`` ≤ upper, and a policy at lower.
 
     lower: ``objective`` 's value of ``policy`` (exact, :func:`evaluate_plan`).
-    upper: = lower when ``exact``; else the fast informed bound.
+    upper: = lower when ``exact``; else the fast informed bound tightened by the sawtooth.
     policy: the plan (run it with :class:`~survival_em.pomdp.policy_graph.GraphAgent`).
     values: both objectives of ``policy`` (:class:`PlanEvaluation`).
     exact: whether ``policy`` is optimal (the alpha vectors ran).

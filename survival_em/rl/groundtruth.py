@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--pomdp-method", choices=POMDP_METHODS, metavar="METHOD",
         help="with --pomdp: auto (default: alpha vectors, the bounds past "
              f"{AUTO_MAX_VECTORS} vectors per face or {AUTO_TIME_LIMIT:g} s), alpha (exact or "
-             "fail), bounds (point-based lower bound, fast informed upper bound)")
+             "fail), bounds (point-based lower bound, sawtooth-tightened fast informed upper bound)")
     parser.add_argument("--version", action="version", version=f"survival-em {__version__}")
     add_model_file_arguments(parser)
     return parser
