@@ -81,8 +81,11 @@ def test_sure_death_of_a_state_in_the_single_and_the_vector_environment():
     assert np.isneginf(rew).all() and term.all() and not info["alive"].any()
 
 
-def test_the_single_environment_survives_p_1_forever_and_dies_at_p_0_at_once():
-    model = sure_death_model(observed=False)
+@pytest.mark.parametrize("observed", [True, False])
+def test_the_single_environment_survives_p_1_forever_and_dies_at_p_0_at_once(observed):
+    # fully observed, the first step after a seeded reset starts a block of uniforms (the
+    # step's slower path); partially observed, o₀ started it (the inlined path)
+    model = sure_death_model(observed)
     env = SurvivalEnv(model)
     env.reset(seed=2, options={"state": 0})
     _, reward, terminated, _, info = env.step(1)
@@ -111,6 +114,8 @@ def test_first_and_last_valid_action_and_state_and_one_copy():
         with pytest.raises(InvalidActionError, match=r"expected an integer in 0 .. 1$"):
             env.step(bad)
     env.step(np.array(1))                              # a 0-d array of A − 1
+    env.reset(seed=0, options={"state": 1})
+    env.step(np.array(0))                              # and of 0 (the checked path)
     vector = SurvivalVectorEnv(model, 1)               # N = 1 is valid
     obs, info = vector.reset(seed=0, options={"state": 2})
     assert obs.shape == (1,) and info["state"].tolist() == [2]
@@ -288,3 +293,24 @@ def test_unseeded_resets_draw_fresh_start_states_and_report_them_alive():
     assert set(starts) == {0, 1, 2}
     counts = np.bincount(starts, minlength=3)
     assert counts[0] > 10 and counts[1] > 3 and counts[2] > 3
+
+
+def test_the_registered_survival_id_hands_over_the_observation_and_render_modes():
+    env = gymnasium.make("survival_em/Survival-v0", model=sure_death_model(observed=True),
+                         render_mode="ansi").unwrapped
+    assert env.render_mode == "ansi" and env.observation_mode == "index" and env.observation_fields is None
+    grid = gymnasium.make("survival_em/PaperGrid-v0", observation="tuple", width=3, height=1, battery_max=10,
+                          battery_start=5, optimum=5, scale=50).unwrapped
+    env = gymnasium.make("survival_em/Survival-v0", model=grid.model, observation="tuple").unwrapped
+    assert env.observation_mode == "tuple" and env.render_mode is None
+    assert env.observation_fields == grid.observation_fields and len(env.observation_fields) == 5
+
+
+def test_the_single_environment_refuses_what_it_cannot_observe_in_one_message():
+    with pytest.raises(TypeError) as info:
+        SurvivalEnv(np.eye(2))
+    assert str(info.value) == "`model` is a ndarray: expected a SurvivalModel"
+    with pytest.raises(ValueError) as info:
+        SurvivalEnv(sure_death_model(observed=True), observation="tuple")
+    assert str(info.value) == ("`observation` is 'tuple' but the model's `observation_labels` is None: a "
+                               "tuple observation needs a structured array (as paper_grid builds); use 'index'")
