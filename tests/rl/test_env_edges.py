@@ -312,5 +312,6 @@ def test_the_single_environment_refuses_what_it_cannot_observe_in_one_message():
     assert str(info.value) == "`model` is a ndarray: expected a SurvivalModel"
     with pytest.raises(ValueError) as info:
         SurvivalEnv(sure_death_model(observed=True), observation="tuple")
-    assert str(info.value) == ("`observation` is 'tuple' but the model's `observation_labels` is None: a "
-                               "tuple observation needs a structured array (as paper_grid builds); use 'index'")
+    assert str(info.value) == (
+        "`observation` is 'tuple' but the model's `observation_labels` is None: a tuple observation needs "
+        "a structured array (as paper_grid builds); use 'index'")
