@@ -100,6 +100,8 @@ def test_the_rewards_of_an_array_P_are_checked_and_averaged_as_a_list_P():
         mdptoolbox_rewards(P3, np.zeros((2, 3)), where="mine")
     with pytest.raises(FormatError, match=r"^mine: `R` is a str"):
         mdptoolbox_rewards(P3, "R", where="mine")
+    with pytest.raises(FormatError, match=r"^mine: `R` has dtype complex128: expected real numbers"):
+        mdptoolbox_rewards(P3, R3.astype(complex), where="mine")
 
 
 def _mixes():

@@ -11,6 +11,7 @@ import pytest
 from survival_em.formats import FormatError, from_mdptoolbox
 from survival_em.formats._errors import FileTooLargeError
 from survival_em.formats._validate import check_budget, estimate, stochastic_rows
+from survival_em.formats.gymnasium import from_transition_table
 
 ATOL, ROUNDING = 2.0**-10, 2.0**-8
 
@@ -75,3 +76,19 @@ def test_an_estimate_equal_to_the_budget_fits_and_one_byte_more_does_not():
         check_budget("w", "the arrays", estimate(a_b=61, c=40, d=0), 100)
     assert str(info.value) == ("w: the arrays: about 101 B needed (a b 61 B, c 40 B), more than the 100 B "
                                "allowed by `max_bytes`")
+
+
+@pytest.mark.parametrize("q", [0.0, 1.0, 0.25])
+def test_a_survival_of_exactly_0_or_1_is_accepted_from_a_table(q):
+    table = {0: {0: [(0.5, 1, 0.0, False), (0.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, False)]}}
+    model = from_transition_table(table, 2, 1, death=[], survival=lambda s, a, s2, r, d: q)
+    np.testing.assert_array_equal(model.survival.ravel(), [q, q])
+
+
+@pytest.mark.parametrize("q", [1.0 + 2.0**-52, -0.5, float("nan")])
+def test_a_survival_outside_0_1_is_refused_naming_the_outcome(q):
+    table = {0: {0: [(0.5, 1, 0.0, False), (0.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, False)]}}
+    with pytest.raises(FormatError) as info:
+        from_transition_table(table, 2, 1, death=[], survival=lambda s, a, s2, r, d: q)
+    assert str(info.value) == (f"from_transition_table: `survival` of `P[0][0][0]` is {q!r}: expected a real "
+                               "number in [0, 1]")
