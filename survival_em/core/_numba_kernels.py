@@ -17,7 +17,7 @@ from survival_em.core._sparse import _EXACT_BELOW as EXACT_BELOW
 _jit = _numba.njit(nogil=True, cache=True)
 # Every helper is inlined in numba's IR: a call left to LLVM passes its arrays with
 # reference counting, and even a call on a rare branch (the exact row) slowed the
-# steps around it (measured: the survival-DP step 6x, the E-step 2.6x on the grid).
+# steps around it several times over (benchmarks/bench_kernels.py times the steps).
 _inline = _numba.njit(nogil=True, cache=True, inline="always")
 _ONE = np.uint64(1)
 _ZERO = np.uint64(0)
@@ -56,8 +56,7 @@ def _rew_impl(reward, s, row):
 # _col(mat, base, k) and _coef(mat, k); numba compiles each form on its own.
 #
 # Row spans are walked with unsigned counters: with a signed one numba adds a
-# negative-index wrap-around test to every load, which halves the speed of the loop
-# (measured on the paper grid: 37 ms against 18 ms per hard step on one core).
+# negative-index wrap-around test to every load, which slows the loop about twofold.
 
 def _span(mat, row):  # pragma: no cover - replaced by the overload below inside numba
     raise NotImplementedError
