@@ -114,3 +114,15 @@ def test_a_setup_error_without_an_errno_names_its_text_and_leaves_nothing(tmp_pa
         _prepare(SPEC, plan_sweep(SPEC, out))
     assert str(info.value) == f"`--out` {str(out)!r} cannot be written (the disk went away)"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failure_after_results_csv_was_written_removes_it_too(tmp_path, monkeypatch):
+    def late(spec, out, done):                       # results.csv written, then the disk fills
+        (out / "results.csv").write_text("model,seed\n")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(engine, "_write_csv", late)
+    out = tmp_path / "o"
+    with pytest.raises(SweepError, match=r"cannot be written \(No space left on device\)$"):
+        _prepare(SPEC, plan_sweep(SPEC, out))
+    assert list(tmp_path.iterdir()) == []
