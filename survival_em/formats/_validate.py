@@ -74,7 +74,7 @@ def matrices(where: str, name: str, value) -> list:
     float64 arrays, sparse ones as checked CSR (:func:`~survival_em.core._csr.safe_sparse`)."""
     if isinstance(value, str | bytes) or not (
             isinstance(value, np.ndarray | Sequence) or sp.issparse(value)):
-        raise FormatError(f"{where}: `{name}` is a {type(value).__name__}: expected a 3-D array "
+        raise FormatError(f"{where}: `{name}` is of type {type(value).__name__}: expected a 3-D array "
                           "or a sequence of matrices")
     if sp.issparse(value):
         raise FormatError(f"{where}: `{name}` is one sparse {value.shape} matrix: expected a "

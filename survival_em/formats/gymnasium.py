@@ -113,7 +113,7 @@ def _death_rule(where: str, death, n_states: int):
 def _outcomes(where: str, table, n_states: int, n_actions: int):
     """Every outcome of the table: (s, a, k, probability, next_state, reward, terminated)."""
     if isinstance(table, str | bytes):
-        raise FormatError(f"{where}: `P` is a {type(table).__name__}: expected a table P[s][a]")
+        raise FormatError(f"{where}: `P` is of type {type(table).__name__}: expected a table P[s][a]")
     _check_length(where, "P", table, n_states, "states")
     for s in range(n_states):
         try:

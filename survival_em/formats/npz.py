@@ -212,7 +212,7 @@ def load_model(path: str | os.PathLike, *, max_bytes: float | None = None) -> Su
         The file is missing, unreadable, truncated, corrupt, of another format/version, or its
         header disagrees with its arrays (module docstring).
     ModelError
-        The arrays it holds do not form a valid model.
+        The arrays it holds do not form a valid model (the message starts with the file).
     """
     path = Path(path)
     p = repr(str(path))
@@ -246,8 +246,11 @@ def load_model(path: str | os.PathLike, *, max_bytes: float | None = None) -> Su
     if not header["fully_observed"]:
         obs = sp.csr_array((arrays["obs_data"], arrays["obs_indices"], arrays["obs_indptr"]),
                            shape=(n_s, n_o))
-    return SurvivalModel(
-        tm, arrays["survival"], arrays["initial"], obs,
-        **{name: arrays.get(name) for name in _LABELS},
-        metadata=header.get("metadata") or {},
-    )
+    try:  # the arrays were read for this model alone: a canonical matrix is adopted, not copied
+        return SurvivalModel(
+            tm, arrays["survival"], arrays["initial"], obs,
+            **{name: arrays.get(name) for name in _LABELS},
+            metadata=header.get("metadata") or {}, copy=False,
+        )
+    except ModelError as exc:  # the file's arrays, named with the file
+        raise type(exc)(f"`path` {p}: {exc}") from None

@@ -53,7 +53,7 @@ def test_rewards_of_shape_s_keep_state_survival():
     ([P3[0], np.eye(2)], r"^from_mdptoolbox: `P\[1\]` has shape \(2, 2\): expected \(3, 3\)"),
     ([P3[0], [[1, 0], [0, 1, 0]]], r"`P\[1\]` is not a rectangular array"),
     ([P3[0], sp.csr_array(P3[1].astype(complex))], r"`P\[1\]` has dtype complex128"),
-    ("P", r"`P` is a str"),
+    ("P", r"`P` is of type str"),
     (P3[0], r"`P` has shape \(3, 3\): expected a 3-D array"),
     (np.where(P3 == 0.5, np.nan, P3), r"`P\[0\]\[0, 0\]` is nan: a probability must be finite"),
     (np.where(P3 == 0.25, -0.25, P3), r"`P\[1\]\[1, 0\]` is -0.25: .*\(< 0\)"),

@@ -44,7 +44,7 @@ def _r_sparse_inf():
                          "shape (3,) or (3, 2)"),
     ([np.zeros((3, 3)), np.zeros((2, 2))], "`R[1]` has shape (2, 2): expected (3, 3), the shape of `R[0]`"),
     (np.zeros((2, 3)), "`R` has shape (2, 3): expected (3,), (3, 2) or (2, 3, 3)"),
-    ("R", "`R` is a str: expected a 3-D array or a sequence of matrices"),
+    ("R", "`R` is of type str: expected a 3-D array or a sequence of matrices"),
 ])
 def test_each_reward_refusal_is_one_message_naming_the_door_and_the_entry(R, message):
     with pytest.raises(FormatError) as info:
@@ -98,7 +98,7 @@ def test_the_rewards_of_an_array_P_are_checked_and_averaged_as_a_list_P():
         mdptoolbox_rewards(P3, np.full((2, 3, 3), np.nan), where="mine")
     with pytest.raises(FormatError, match=r"^mine: `R` has shape \(2, 3\): expected \(3,\), \(3, 2\)"):
         mdptoolbox_rewards(P3, np.zeros((2, 3)), where="mine")
-    with pytest.raises(FormatError, match=r"^mine: `R` is a str"):
+    with pytest.raises(FormatError, match=r"^mine: `R` is of type str"):
         mdptoolbox_rewards(P3, "R", where="mine")
     with pytest.raises(FormatError, match=r"^mine: `R` has dtype complex128: expected real numbers"):
         mdptoolbox_rewards(P3, R3.astype(complex), where="mine")

@@ -59,10 +59,13 @@ def test_a_negative_gymnasium_entry_is_refused(table, death, message):
     assert str(info.value) == f"from_transition_table: {message}"
 
 
+FILE = r"^`path` '[^']*bad\.npz': "  # a value error of the arrays names the file first
+
+
 @pytest.mark.parametrize(("key", "index", "value", "error", "message"), [
-    ("tm_data", 0, -0.5, ModelError, r"^`transitions\[0, 0, 0\]` is -0.5: probabilities are >= 0$"),
-    ("survival", 1, -1.0, ModelError, r"^`survival\[1\]` is -1.0: must lie in \[0, 1\]"),
-    ("initial", 0, -1.0, ModelError, r"^`initial\[0\]` is -1.0: probabilities are >= 0$"),
+    ("tm_data", 0, -0.5, ModelError, FILE + r"`transitions\[0, 0, 0\]` is -0.5: probabilities are >= 0$"),
+    ("survival", 1, -1.0, ModelError, FILE + r"`survival\[1\]` is -1.0: must lie in \[0, 1\]"),
+    ("initial", 0, -1.0, ModelError, FILE + r"`initial\[0\]` is -1.0: probabilities are >= 0$"),
     ("tm_indices", 0, -1, ModelFileError, r": `tm` has index -1 at stored entry 0: expected 0 .. 1$"),
     ("tm_indptr", 1, -1, ModelFileError, r": `tm` has `indptr\[1\]` = -1 < `indptr\[0\]` = 0"),
 ])

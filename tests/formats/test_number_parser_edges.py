@@ -122,7 +122,7 @@ def test_a_token_of_a_later_chunk_is_placed_on_its_own_line():
      "string and object arrays are refused, not coerced)"),
     (np.ones(3), "`P` has shape (3,): expected a 3-D array or a sequence of matrices"),
     (np.ones((2, 2)), "`P` has shape (2, 2): expected a 3-D array or a sequence of matrices"),
-    (5, "`P` is a int: expected a 3-D array or a sequence of matrices"),
+    (5, "`P` is of type int: expected a 3-D array or a sequence of matrices"),
 ])
 def test_each_matrix_refusal_is_one_message_naming_the_door(P, message):
     with pytest.raises(FormatError) as info:
