@@ -2,7 +2,8 @@
 
 ``score_policy``, ``ground_truth``, ``grid_lifetime_stats`` and ``policy_class_ordering`` take
 ``progress``: off a terminal, ``True`` (and the default ``None``) print ``desc: n/N unit (p %),
-t s`` on stderr every interval while the run lasts, ``False`` prints nothing, and the result is the same either way.
+t s`` on stderr every interval while the run lasts, ``False`` prints nothing, and the result is
+the same either way.
 
 The interval is cut to 0.01 s and one inner call of each run waits for the next line before it
 goes on, so a line is printed at a known stage however fast or loaded the machine is.

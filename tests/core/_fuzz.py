@@ -59,7 +59,8 @@ def memory_cap(extra: int = MEMORY_CAP_BYTES):
 #: valid tiny model takes milliseconds, the largest declared sizes the fuzz writes about 3 s).
 TIME_BUDGET_S = 30.0
 
-#: The default run's examples per door (a few seconds each); the deep run behind ``deep`` (``pytest -m deep``).
+#: The default run's examples per door (a few seconds each); the deep run's, behind the ``deep``
+#: marker (``pytest -m deep``).
 DOOR_EXAMPLES = 100
 DOOR_EXAMPLES_DEEP = 2000
 
