@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from test_alpha import _assert_same, _file, _sure_death_model, history_optima_extended
 
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
@@ -31,7 +32,6 @@ from survival_em.pomdp.policy_graph import (
 from survival_em.rl.env import SurvivalEnv
 from survival_em.worlds.pomdps import tiger_pomdp
 from survival_em.worlds.random_models import random_model
-from tests.pomdp.test_alpha import _assert_same, _file, _sure_death_model, history_optima_extended
 
 PLANNERS = {"expected_log_reward": alpha_value_iteration, "log_survival": alpha_survival_dp}
 
