@@ -113,28 +113,27 @@ def _watch_compiles() -> None:
     depth = {"n": 0}
     lock = threading.Lock()
 
+    def ours(ev) -> bool:  # a kernel of this package (numba compiles other code too)
+        disp = ev.data.get("dispatcher")
+        return getattr(getattr(disp, "py_func", None), "__module__", "").startswith("survival_em")
+
+    def count(ev, step: int) -> None:
+        """Nested compiles (a kernel and its inlined helpers) count once: the notice goes up
+        at the first start and down at the last end."""
+        if not ours(ev):
+            return
+        with lock:
+            depth["n"] += step
+            edge = depth["n"] == (1 if step > 0 else 0)
+        if edge:
+            _progress.notice(COMPILING if step > 0 else None)
+
     class _Compiles(event.Listener):
         def on_start(self, ev):
-            disp = ev.data.get("dispatcher")
-            if not getattr(getattr(disp, "py_func", None), "__module__", "").startswith(
-                    "survival_em"):
-                return
-            with lock:
-                depth["n"] += 1
-                first = depth["n"] == 1
-            if first:
-                _progress.notice(COMPILING)
+            count(ev, +1)
 
         def on_end(self, ev):
-            disp = ev.data.get("dispatcher")
-            if not getattr(getattr(disp, "py_func", None), "__module__", "").startswith(
-                    "survival_em"):
-                return
-            with lock:
-                depth["n"] -= 1
-                last = depth["n"] == 0
-            if last:
-                _progress.notice(None)
+            count(ev, -1)
 
     event.register("numba:compile", _Compiles())
 
