@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from survival_em import uniform_policy
-from survival_em.core import _backups as bk
+from survival_em.core import backups as bk
 from survival_em.mdp.em import soft_bellman_e_step
 from survival_em.worlds.grid import paper_grid
 

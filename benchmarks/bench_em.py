@@ -26,7 +26,7 @@ from survival_em.worlds.grid import paper_grid
 
 horizon, kind = int(sys.argv[1]), sys.argv[2]
 model = paper_grid()
-model._backward_op, model._forward_op  # build the cached operators before measuring
+model.backward_operator, model.forward_operator  # build the cached operators before measuring
 table = np.empty((horizon, model.n_states, model.n_actions))
 table[:] = 1.0 / model.n_actions
 prior = Policy(table, "state", model.n_actions)  # uniform; the E-step overwrites it in place

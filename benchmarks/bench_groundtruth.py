@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from survival_em.core import _backups as bk
+from survival_em.core import backups as bk
 from survival_em.core.policy import state_policy_at, uniform_policy
 from survival_em.mdp.discounted import discounted_optimum, discounted_value
 from survival_em.mdp.inference import evaluate

@@ -9,7 +9,7 @@ slows them alike), each row's figure the median over the rounds:
   over the cores (numpy ``bitwise_xor.reduce`` over 8-byte words: no arithmetic to wait on):
   the time no step that reads the matrix as stored can beat; and the same for the arrays a
   CSR walk streams through the codebook (one- or two-byte codes instead of the 8-byte
-  coefficients: ``survival_em.core._kernels.codebook``). The numba kernels read the paper
+  coefficients: ``survival_em.core.kernels.codebook``). The numba kernels read the paper
   grid through its row templates (``survival_em.core._templates``: a 2-byte template number
   per row, the 1,368 templates in cache), which goes below both floors; the CSR rows show
   what the templates gain;
@@ -46,8 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from survival_em import evaluate, uniform_policy, value_iteration  # noqa: E402
-from survival_em.core import _kernels  # noqa: E402
-from survival_em.core._backups import log_of  # noqa: E402
+from survival_em.core import kernels as _kernels  # noqa: E402
+from survival_em.core.backups import log_of  # noqa: E402
 from survival_em.core.resources import huge_pages_off  # noqa: E402
 from survival_em.mdp.em import run_em  # noqa: E402
 from survival_em.pomdp.gradient import neg_free_energy_and_grad  # noqa: E402
@@ -60,7 +60,7 @@ from survival_em.mdp.em import run_em
 from survival_em.worlds.grid import paper_grid
 horizon = int(sys.argv[1])
 model = paper_grid().fully_observed()
-model._backward_op, model._forward_op, model.reward, model.log_initial
+model.backward_operator, model.forward_operator, model.reward, model.log_initial
 run_em(model, 2, 1, progress=False)  # compile and cache the kernels, build the row excess
 def status(key):
     for line in open("/proc/self/status"):
@@ -92,9 +92,9 @@ def main() -> None:
     model = paper_grid().fully_observed()
     n_s, n_a = model.n_states, model.n_actions
     tm = model.transition_matrix
-    _ = model._backward_op, model._forward_op  # build the cached operators
+    _ = model.backward_operator, model.forward_operator  # build the cached operators
     matrix_bytes = tm.data.nbytes + tm.indices.nbytes + tm.indptr.nbytes
-    fwd = model._forward_op.matrix
+    fwd = model.forward_operator.matrix
     fwd_bytes = fwd.data.nbytes + fwd.indices.nbytes + fwd.indptr.nbytes
 
     pool = ThreadPoolExecutor(cores)

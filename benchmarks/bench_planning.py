@@ -284,7 +284,7 @@ def main(argv=None) -> None:
 
 def _explain_policy_differences(model, horizon: int, vi, fh) -> None:
     """Whether the differing actions are ties of survival_em's Q-values within 1e-12."""
-    from survival_em.core._backups import q_values
+    from survival_em.core.backups import q_values
 
     v = np.zeros(model.n_states)
     worst = 0.0

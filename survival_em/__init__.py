@@ -3,7 +3,9 @@
 The public API; everything not listed in ``__all__`` is private.
 """
 
-from survival_em._version import __version__
+#: The library version (the CLIs and the exported files carry it; pyproject.toml says the same).
+__version__ = "0.1.0"
+
 from survival_em.algorithm1 import run_em
 from survival_em.core.errors import (
     HorizonError,

@@ -74,10 +74,10 @@ def _layer(module: str) -> str | None:
 
 @pytest.mark.parametrize("module, parts, path", list(_modules()), ids=lambda x: str(x))
 def test_modules_import_only_from_lower_layers(module, parts, path):
-    if len(parts) == 1 and parts[0] in ("__init__", "_version"):
+    if parts == ("__init__",):
         return  # the package root re-exports everything
     own = parts[0]
-    allowed = ALLOWED[own] | {own, "_version"}
+    allowed = ALLOWED[own] | {own, "__version__"}
     for target in _imports(path):
         layer = _layer(target)
         assert layer in allowed, f"{module} imports {target}: layer {own!r} may use {sorted(allowed)}"
@@ -122,9 +122,109 @@ def test_every_old_public_name_is_still_exported(name):
     assert getattr(survival_em, name) is not None
 
 
+def test_the_version_is_the_one_pyproject_declares():
+    pyproject = PKG.parent / "pyproject.toml"
+    if not pyproject.exists():  # an installed copy without its source tree
+        pytest.skip("no pyproject.toml beside the package")
+    import tomllib
+
+    assert survival_em.__version__ == tomllib.loads(pyproject.read_text())["project"]["version"]
+
+
 def test_every_exported_name_resolves():
     for name in survival_em.__all__:
         getattr(survival_em, name)
     for module, _, _ in _modules():
         if not module.endswith("__main__"):
             importlib.import_module(module)
+
+
+# ---------------------------------------------------------------------------------------
+# package-level privacy: what one subpackage offers the others is public
+# ---------------------------------------------------------------------------------------
+#: The public methods of a named tuple that happen to start with an underscore.
+NAMEDTUPLE_API = {"_replace", "_asdict", "_fields", "_make", "_field_defaults"}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _room(parts: tuple[str, ...]) -> str:
+    """The subpackage a module belongs to (a top-level module is a room of its own)."""
+    return parts[0].removesuffix(".py")
+
+
+def private_imports(source: str, room: str) -> list[str]:
+    """Each import of a private module or name from another subpackage, as ``line: text``."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("survival_em"):
+            path = node.module.split(".")[1:]
+            names = [a.name for a in node.names]
+            there = path[0] if path else (names[0] if len(names) == 1 else "")
+            if there != room and any(map(_private, path + names)):
+                found.append(f"{node.lineno}: from {node.module} import {', '.join(names)}")
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                path = alias.name.split(".")[1:]
+                if alias.name.startswith("survival_em.") and path[0] != room and any(map(_private, path)):
+                    found.append(f"{node.lineno}: import {alias.name}")
+    return found
+
+
+def _defined_here(tree: ast.AST) -> set[str]:
+    """Private names a module defines: its functions, classes, assignments, and the attributes
+    its own methods set on ``self``."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            names.add(node.id)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            names.add(node.attr)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.isidentifier():
+            names.add(node.value)  # __slots__ entries
+    return {n for n in names if _private(n)}
+
+
+def foreign_private_reads(source: str) -> list[str]:
+    """Each ``x._name`` (x not ``self``/``cls``) where ``_name`` is not defined in this module:
+    a read of another module's or class's private attribute."""
+    tree = ast.parse(source)
+    own = _defined_here(tree) | NAMEDTUPLE_API
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr) and node.attr not in own:
+            if not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls")):
+                found.append(f"{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+@pytest.mark.parametrize("module, parts, path", list(_modules()), ids=lambda x: str(x))
+def test_no_private_name_crosses_a_subpackage_boundary(module, parts, path):
+    found = private_imports(path.read_text(encoding="utf-8"), _room(parts))
+    assert not found, f"{module} imports private names of another subpackage: {found}"
+
+
+@pytest.mark.parametrize("module, parts, path", list(_modules()), ids=lambda x: str(x))
+def test_no_module_reads_another_modules_private_attributes(module, parts, path):
+    found = foreign_private_reads(path.read_text(encoding="utf-8"))
+    assert not found, f"{module} reads private attributes it does not define: {found}"
+
+
+def test_the_privacy_checks_catch_a_planted_crossing():
+    crossing = ("from survival_em.core import _kernels\n"
+                "from survival_em.core.model import _fmt_index\n"
+                "from survival_em.mdp._forward import step\n"
+                "import survival_em.core._x\n")
+    assert len(private_imports(crossing, "rl")) == 4
+    assert private_imports(crossing, "core") == [  # core's own rooms may share
+        "3: from survival_em.mdp._forward import step"]
+    assert private_imports("from survival_em.mdp import _forward\n", "mdp") == []
+    assert private_imports("from survival_em import __version__\n", "rl") == []
+    reads = "def f(model, r):\n    r._asdict()\n    return model._backward_op\n"
+    assert foreign_private_reads(reads) == ["3: model._backward_op"]
+    own = "class A:\n    def __init__(self):\n        self._x = 1\n\ndef g(a):\n    return a._x\n"
+    assert foreign_private_reads(own) == []

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from survival_em.core import _progress
+from survival_em.core import progress as _progress
 from survival_em.core.policy import uniform_policy
 from survival_em.pomdp import ordering
 from survival_em.rl import lifetime, reference, scoring

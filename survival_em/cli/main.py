@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from survival_em._version import __version__
+from survival_em import __version__
 from survival_em.cli.solve import OneLineParser
 
 __all__ = ["COMMANDS", "main"]

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em._version import __version__
-from survival_em.core._atomic import write_atomic_file
+from survival_em import __version__
+from survival_em.core.atomic import write_atomic_file
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.inference import evaluate

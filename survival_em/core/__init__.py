@@ -1,14 +1,18 @@
-"""The foundation: the validated model, policies, errors, and the private sparse kernels.
+"""The foundation: the validated model, policies, errors, and the kernels every recursion runs on.
 
-``model`` (:class:`SurvivalModel`, immutable, validated where data enters), ``policy``
-(Markov, deterministic and observation policies), ``errors`` (the ``ValueError`` subclasses
-that name argument, index and value), ``resources`` (the memory estimate and budget every
-command line checks before work), ``_checks`` (real dtypes, tolerances, discounts), ``_csr``
-(raw sparse arrays checked before scipy runs), ``_sparse`` and ``_backups`` (the row-block
-products every recursion runs on), ``_kernels`` (the fused step kernels: numba in
-``_numba_kernels``, numpy as the reference) and ``_operands`` (the arrays they read: the
-matrix's row templates from ``_templates`` or its codebook, row excess, per-state reward and
-survival), ``_atomic`` (atomic, fsync'ed file writes). Imports nothing else of the package.
+What the other subpackages may use is public here (a module or name with a leading underscore
+is core's own; ``tests/test_architecture.py`` fails when one crosses a subpackage boundary):
+
+``model`` (:class:`SurvivalModel`, immutable, validated where data enters, with its cached
+operators), ``policy`` (Markov, deterministic and observation policies), ``errors`` (the
+``ValueError`` subclasses that name argument, index and value), ``resources`` (the memory
+estimate and budget every command line checks before work), ``checks`` (horizons, discounts,
+real dtypes, tolerances), ``csr`` (raw sparse arrays checked before scipy runs), ``sparse`` and
+``backups`` (the row-block products), ``kernels`` (the fused step kernels behind one selector,
+``backend``: numba in ``numba_kernels``, numpy as the reference) and ``operands`` (the arrays
+they read: row templates or a codebook, row excess, per-state reward and survival),
+``atomic`` (atomic, fsync'ed file writes), ``progress`` and ``display`` (progress bars, terminal
+tables and the figures' legend). Imports nothing else of the package.
 
 Reproducibility: the same inputs with the same numpy/scipy/BLAS build, CPU and BLAS thread count
 give bit-identical results. Across BLAS thread counts the reductions that go through BLAS (e.g.

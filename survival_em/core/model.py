@@ -30,12 +30,12 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core import _sparse
-from survival_em.core._checks import check_tolerance, real_array
-from survival_em.core._csr import adopt_canonical as _adopt_canonical
-from survival_em.core._csr import canonical_csr as _canonical_csr
-from survival_em.core._csr import interleave_rows as _interleave_rows
-from survival_em.core._csr import safe_sparse as _safe_sparse
+from survival_em.core import sparse as _sparse
+from survival_em.core.checks import check_tolerance, real_array
+from survival_em.core.csr import adopt_canonical as _adopt_canonical
+from survival_em.core.csr import canonical_csr as _canonical_csr
+from survival_em.core.csr import interleave_rows as _interleave_rows
+from survival_em.core.csr import safe_sparse as _safe_sparse
 from survival_em.core.errors import ModelError
 
 __all__ = ["SurvivalModel", "ROW_SUM_ATOL"]
@@ -71,13 +71,13 @@ def _check_rows_sum_to_one(name: str, sums: np.ndarray, index_of, atol: float) -
         )
 
 
-def _transition_matrix(transitions, atol: float, copy: bool = True) -> tuple[sp.csr_array, int, int]:
+def validated_transition_matrix(transitions, atol: float, copy: bool = True) -> tuple[sp.csr_array, int, int]:
     """Validate ``transitions`` and stack it into the ``(S*A, S)`` CSR matrix.
 
     Accepted: a dense ``(A, S, S)`` array; a sequence of ``A`` (sparse or dense)
     ``(S, S)`` matrices; or one sparse ``(S*A, S)`` matrix already in the stacked
     layout (row ``s*A + a``), which is used as it is (no reordering), and with ``copy=False``
-    adopted without a copy when it is already canonical (:func:`~survival_em.core._csr.adopt_canonical`).
+    adopted without a copy when it is already canonical (:func:`~survival_em.core.csr.adopt_canonical`).
     The checks need no temporary of the matrix's length beyond a byte per entry.
     """
     if sp.issparse(transitions) and transitions.ndim == 2:
@@ -246,7 +246,7 @@ class SurvivalModel:
     ):
         atol = check_tolerance("atol", atol, ModelError)
         metadata = _metadata(metadata)
-        matrix, n_states, n_actions = _transition_matrix(transitions, atol, bool(copy))
+        matrix, n_states, n_actions = validated_transition_matrix(transitions, atol, bool(copy))
         survival = self._validate_survival(survival, n_states, n_actions)
         initial = self._validate_initial(initial, n_states, atol)
         obs = self._validate_observations(observations, n_states, atol)
@@ -352,7 +352,7 @@ class SurvivalModel:
     def _fully_observed_view(self) -> SurvivalModel:
         view = object.__new__(SurvivalModel)
         view.__dict__.update({k: v for k, v in self.__dict__.items()
-                              if k not in ("_observation_cumsum", "_fully_observed_view")})
+                              if k not in ("observation_cdf", "_fully_observed_view")})
         view._observations = None
         view._n_observations = self._n_states
         view._observation_labels = None
@@ -427,25 +427,30 @@ class SurvivalModel:
     def metadata(self) -> dict:
         return dict(self._metadata)
 
-    # -- operators used by the recursions (cached, private) ------------------------------
+    # -- what the recursions and samplers read (built on first use, then cached) ---------
     @cached_property
-    def _backward_op(self) -> _sparse.BlockedCSR:
-        """Blocks of ``transition_matrix`` for ``(P v)[s*A + a] = Σ_{s'} P(s'|s,a) v(s')``."""
+    def backward_operator(self) -> _sparse.BlockedCSR:
+        """``transition_matrix`` cut into row blocks (one per worker thread) for the backward
+        products ``(P v)[s*A + a] = Σ_{s'} P(s'|s,a) v(s')``; the same arrays, no copy."""
         return _sparse.blocked(self._matrix, align=self._n_actions)
 
     @cached_property
-    def _forward_op(self) -> _sparse.BlockedCSR:
-        """Blocks of the transpose, ``(S, S*A)``, for ``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)``."""
+    def forward_operator(self) -> _sparse.BlockedCSR:
+        """The transpose, ``(S, S*A)``, in row blocks, for the forward products
+        ``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` (built once: a copy of the matrix's size)."""
         t = _canonical_csr(self._matrix.T, (self._n_states, self._n_states * self._n_actions))
         return _sparse.blocked(t)
 
     @cached_property
-    def _transition_cumsum(self) -> np.ndarray:
-        """Per-row running sums of ``transition_matrix.data`` (inverse-CDF sampling)."""
+    def transition_cdf(self) -> np.ndarray:
+        """Per-row running sums of ``transition_matrix.data``, aligned with it: the inverse CDF
+        of each row (s, a) for sampling s', without a renormalised copy."""
         return _row_cumsum(self._matrix)
 
     @cached_property
-    def _observation_cumsum(self) -> np.ndarray | None:
+    def observation_cdf(self) -> np.ndarray | None:
+        """Per-row running sums of ``observations.data`` (sampling o given s); None when the
+        model is fully observed."""
         return None if self._observations is None else _row_cumsum(self._observations)
 
     def __repr__(self) -> str:

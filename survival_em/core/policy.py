@@ -25,7 +25,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from survival_em.core._checks import check_real_dtype, check_tolerance
+from survival_em.core.checks import check_real_dtype, check_tolerance
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
 
@@ -74,7 +74,7 @@ class Policy(_PolicyFields):
         return cls(*iterable)
 
     def __reduce__(self):  # pickle/copy rebuild the validated tuple without re-checking
-        return (_trusted, tuple(self))
+        return (trusted_policy, tuple(self))
 
     @property
     def deterministic(self) -> bool:
@@ -90,24 +90,24 @@ class Policy(_PolicyFields):
         return int(self.table.shape[0]) if self.time_varying else None
 
 
-def _trusted(table: np.ndarray, over: Over, n_actions: int) -> Policy:
+def trusted_policy(table: np.ndarray, over: Over, n_actions: int) -> Policy:
     """A Policy from fields already validated here (private)."""
     if table.flags.writeable:
         table = _readonly(table)
     return _PolicyFields.__new__(Policy, table, over, n_actions)
 
 
-def _action_table(model: SurvivalModel, horizon: int) -> np.ndarray:
+def action_table(model: SurvivalModel, horizon: int) -> np.ndarray:
     """An empty (T, S) table of action indices in the dtype :func:`deterministic_policy` keeps
     (int8 for up to 127 actions), for a planner to fill in place (private)."""
     return np.empty((horizon, model.n_states), dtype=_action_dtype(model.n_actions))
 
 
-def _trusted_actions(model: SurvivalModel, actions: np.ndarray) -> Policy:
-    """The deterministic policy of a planner's own filled :func:`_action_table` (its argmaxes:
+def trusted_actions(model: SurvivalModel, actions: np.ndarray) -> Policy:
+    """The deterministic policy of a planner's own filled :func:`action_table` (its argmaxes:
     valid by construction), made read-only in place, without a copy (private)."""
-    actions.flags.writeable = False  # so that _trusted keeps it as it is
-    return _trusted(actions, "state", model.n_actions)
+    actions.flags.writeable = False  # so that trusted_policy keeps it as it is
+    return trusted_policy(actions, "state", model.n_actions)
 
 
 def _action_dtype(n_actions: int):
@@ -205,13 +205,13 @@ def _check_probs(name: str, raw: np.ndarray, n_x: int, n_actions: int, atol) -> 
 
 def markov_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
     """A state-based policy from probabilities ``(S, A)`` or ``(T, S, A)``."""
-    return _trusted(_validate_probs(probs, model.n_states, model.n_actions, atol), "state",
+    return trusted_policy(_validate_probs(probs, model.n_states, model.n_actions, atol), "state",
                     model.n_actions)
 
 
 def observation_policy(model: SurvivalModel, probs, *, atol: float = ROW_SUM_ATOL) -> Policy:
     """A memoryless observation-based policy from ``(O, A)`` or ``(T, O, A)``."""
-    return _trusted(_validate_probs(probs, model.n_observations, model.n_actions, atol),
+    return trusted_policy(_validate_probs(probs, model.n_observations, model.n_actions, atol),
                     "observation", model.n_actions)
 
 
@@ -227,14 +227,14 @@ def deterministic_policy(model: SurvivalModel, actions, *, over: Over = "state")
     if raw.dtype.kind not in "iu":
         raise PolicyError(f"`actions` has dtype {raw.dtype}: expected integer action indices")
     _check_actions("actions", raw, model.n_actions)
-    return _trusted(_readonly(raw.astype(_action_dtype(model.n_actions))), over, model.n_actions)
+    return trusted_policy(_readonly(raw.astype(_action_dtype(model.n_actions))), over, model.n_actions)
 
 
 def uniform_policy(model: SurvivalModel) -> Policy:
     """The stationary uniformly random policy π(a | s) = 1/A."""
     probs = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
     probs.flags.writeable = False
-    return _trusted(probs, "state", model.n_actions)
+    return trusted_policy(probs, "state", model.n_actions)
 
 
 def as_policy(model: SurvivalModel, policy) -> Policy:
@@ -263,7 +263,7 @@ def as_policy(model: SurvivalModel, policy) -> Policy:
     return markov_policy(model, raw)
 
 
-def check_horizon(policy: Policy, horizon: int) -> None:
+def check_policy_horizon(policy: Policy, horizon: int) -> None:
     """Raise unless a time-varying ``policy`` covers exactly ``horizon`` steps."""
     if policy.time_varying and policy.horizon != horizon:
         raise PolicyError(
@@ -272,7 +272,7 @@ def check_horizon(policy: Policy, horizon: int) -> None:
         )
 
 
-def _x_probs_at(policy: Policy, t: int) -> np.ndarray:
+def table_probs_at(policy: Policy, t: int) -> np.ndarray:
     table = policy.table[t] if policy.time_varying else policy.table
     if not policy.deterministic:
         return table
@@ -283,7 +283,7 @@ def _x_probs_at(policy: Policy, t: int) -> np.ndarray:
 
 def state_policy_at(model: SurvivalModel, policy: Policy, t: int) -> np.ndarray:
     """π_t(a | s) as an ``(S, A)`` array (through P(o | s) for observation policies)."""
-    probs = _x_probs_at(policy, t)
+    probs = table_probs_at(policy, t)
     if policy.over == "state" or model.observations is None:
         return probs
     return np.asarray(model.observations @ probs)
@@ -292,5 +292,5 @@ def state_policy_at(model: SurvivalModel, policy: Policy, t: int) -> np.ndarray:
 def policy_table(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     """The dense ``(T, S, A)`` table π_t(a | s); for small models and tests."""
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     return np.stack([state_policy_at(model, pol, t) for t in range(horizon)])

@@ -46,17 +46,17 @@ class NpzReader:
 
     def __init__(self, path: Path, error: type[ValueError], what: str):
         self.path, self.error, self.what = Path(path), error, what
-        self._p = repr(str(path))
+        self.quoted_path = repr(str(path))
         try:
             self._fh = open(self.path, "rb")  # noqa: SIM115 (closed by close / __exit__)
         except FileNotFoundError:
-            raise error(f"`path` {self._p} does not exist") from None
+            raise error(f"`path` {self.quoted_path} does not exist") from None
         except IsADirectoryError:
-            raise error(f"`path` {self._p} is a folder, not a {what}") from None
+            raise error(f"`path` {self.quoted_path} is a folder, not a {what}") from None
         except PermissionError:
-            raise error(f"`path` {self._p} cannot be read: permission denied") from None
+            raise error(f"`path` {self.quoted_path} cannot be read: permission denied") from None
         except OSError as exc:
-            raise error(f"`path` {self._p} cannot be read ({exc.strerror or exc})") from None
+            raise error(f"`path` {self.quoted_path} cannot be read ({exc.strerror or exc})") from None
         try:
             self._zip = zipfile.ZipFile(self._fh)
             self._entries = {info.filename: info for info in self._zip.infolist()}
@@ -66,8 +66,9 @@ class NpzReader:
             start = self._fh.read(6)
             self._fh.close()
             if start == b"\x93NUMPY":
-                raise error(f"`path` {self._p} is a single .npy array, not a {what} (.npz)") from None
-            raise error(f"`path` {self._p} is not a readable {what} (truncated or corrupt .npz: "
+                raise error(f"`path` {self.quoted_path} is a single .npy array, not a {what} "
+                            "(.npz)") from None
+            raise error(f"`path` {self.quoted_path} is not a readable {what} (truncated or corrupt .npz: "
                         f"{type(exc).__name__}: {exc})") from None
 
     def __enter__(self):
@@ -86,14 +87,14 @@ class NpzReader:
         return {n[:-4] for n in self._entries if n.endswith(".npy")}
 
     def _corrupt(self, name: str, exc: BaseException) -> ValueError:
-        return self.error(f"`path` {self._p}: member `{name}` is truncated or corrupt "
+        return self.error(f"`path` {self.quoted_path}: member `{name}` is truncated or corrupt "
                           f"({type(exc).__name__}: {exc})")
 
     def info(self, name: str) -> MemberInfo:
         """The ``.npy`` header of member ``name`` (its data is not read)."""
         entry = self._entries.get(name + ".npy")
         if entry is None:
-            raise self.error(f"`path` {self._p} lacks the array `{name}`")
+            raise self.error(f"`path` {self.quoted_path} lacks the array `{name}`")
         try:
             with self._zip.open(entry) as fh:
                 version = npy_format.read_magic(fh)
@@ -105,17 +106,17 @@ class NpzReader:
                     raise ValueError(f".npy format version {version} is not read here")
                 offset = fh.tell()
         except (ValueError, EOFError) as exc:
-            raise self.error(f"`path` {self._p}: member `{name}` is not a .npy array "
+            raise self.error(f"`path` {self.quoted_path}: member `{name}` is not a .npy array "
                              f"({type(exc).__name__}: {exc})") from None
         except (zipfile.BadZipFile, zlib.error, OSError, NotImplementedError) as exc:
             raise self._corrupt(name, exc) from None
         if dtype.hasobject:
-            raise self.error(f"`path` {self._p}: member `{name}` has dtype {dtype} with Python "
+            raise self.error(f"`path` {self.quoted_path}: member `{name}` has dtype {dtype} with Python "
                              "objects (pickles are never loaded)")
         info = MemberInfo(name, tuple(int(n) for n in shape), dtype, fortran)
         if offset + info.nbytes != entry.file_size:
             raise self.error(
-                f"`path` {self._p}: member `{name}` declares shape {info.shape} of {dtype} "
+                f"`path` {self.quoted_path}: member `{name}` declares shape {info.shape} of {dtype} "
                 f"({format_bytes(info.nbytes)}) but its zip entry holds {entry.file_size - offset} "
                 "bytes of data: tampered or corrupt")
         return info
@@ -125,7 +126,7 @@ class NpzReader:
         total = sum(i.nbytes for i in infos)
         limit = available_memory() if limit is None else limit
         if limit is not None and total > limit:
-            raise self.error(f"`path` {self._p}: its arrays declare {format_bytes(total)}, more "
+            raise self.error(f"`path` {self.quoted_path}: its arrays declare {format_bytes(total)}, more "
                              f"than the {format_bytes(limit)} of memory available")
 
     def read(self, info: MemberInfo) -> np.ndarray:

@@ -427,7 +427,7 @@ class _Parser:
         tokens; False (nothing read) for anything else, which :meth:`_entry` reads (and
         refuses with its message)."""
         t, entries = self.t, self.entries[kind]
-        toks, i, d = t._toks, t._i, len(entries.dims)
+        (toks, i), d = t.loaded(), len(entries.dims)
         end = i + 2 * d + 1
         if end > len(toks):
             return False
@@ -447,7 +447,7 @@ class _Parser:
         except NumberError:
             return False
         entries.add(tuple(fixed), 0, VALUES, value)
-        t._i = end
+        t.skip_to(end)
         return True
 
     def _entry(self, kind: str) -> None:

@@ -141,6 +141,15 @@ class Tokens:
         col = pos - (self.text.rfind("\n", 0, pos) + 1) + 1
         return FormatError(f"`{self.source}` line {line}: {message} (column {col})")
 
+    def loaded(self) -> tuple[list[str], int]:
+        """The tokens loaded so far and the position of the next one in that list: a fast
+        reader's view, which :meth:`skip_to` moves past what it read."""
+        return self._toks, self._i
+
+    def skip_to(self, position: int) -> None:
+        """Go on at ``position`` of :meth:`loaded`'s list (at most its length)."""
+        self._i = position
+
     def peek(self, offset: int = 0) -> str | None:
         while self._i + offset >= len(self._toks):
             if not self._load():

@@ -19,8 +19,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core._checks import real_array as _real_array
-from survival_em.core._csr import safe_sparse
+from survival_em.core.checks import real_array as _real_array
+from survival_em.core.csr import safe_sparse
 from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.resources import MemoryEstimate, available_memory, format_bytes
@@ -71,7 +71,7 @@ def _matrix(where: str, name: str, value):
 def matrices(where: str, name: str, value) -> list:
     """A stack of matrices: a 3-D array, or a sequence (a list, a tuple, a 1-D object array) of
     2-D matrices, dense or scipy sparse, each real and all of one shape. Dense ones come back as
-    float64 arrays, sparse ones as checked CSR (:func:`~survival_em.core._csr.safe_sparse`)."""
+    float64 arrays, sparse ones as checked CSR (:func:`~survival_em.core.csr.safe_sparse`)."""
     if isinstance(value, str | bytes) or not (
             isinstance(value, np.ndarray | Sequence) or sp.issparse(value)):
         raise FormatError(f"{where}: `{name}` is of type {type(value).__name__}: expected a 3-D array "

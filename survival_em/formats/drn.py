@@ -7,7 +7,7 @@ reachability problem of an MDP with one extra absorbing state ``dead`` (index ``
     P⁺(dead | s, a) = 1 − p(s, a),               P⁺(dead | dead, ·) = 1.
 
 :func:`to_drn` writes it; Storm itself is used for checking in :mod:`survival_em.verify.storm`.
-``stormpy`` is optional and imported inside the functions (:func:`_stormpy`);
+``stormpy`` is optional and imported inside the functions (:func:`import_stormpy`);
 :func:`_storm_output` keeps what Storm's C++ logger prints away from the terminal (the readers of
 :mod:`survival_em.formats.storm` turn it into their errors and warnings).
 """
@@ -49,15 +49,17 @@ NO_LABEL = "__NOLABEL__"
 _DRN_NAME = re.compile(r"\S+\Z")
 
 
-def _stormpy():
+def import_stormpy():
+    """The ``stormpy`` module (with the submodules the readers and the Storm check use), or an
+    ImportError that says how to install it."""
     try:
         import stormpy
         import stormpy.datastructures
         import stormpy.models
     except ImportError as err:  # pragma: no cover - depends on the environment
         raise ImportError(
-            "survival_em.formats.drn needs stormpy (the Storm model checker's Python API); "
-            "install it with `pip install stormpy` (or `pip install survival-em[test]`)"
+            "reading PRISM/JANI/DRN and the Storm cross-check need stormpy (the Storm model "
+            "checker's Python API): `pip install survival-em[storm]` (or `pip install stormpy`)"
         ) from err
     return stormpy
 
@@ -104,7 +106,7 @@ def _row_survival(model: SurvivalModel) -> np.ndarray:
     return np.broadcast_to(p, (model.n_states, model.n_actions)).reshape(-1)
 
 
-def _survival_matrix(model: SurvivalModel) -> sp.csr_array:
+def survival_matrix(model: SurvivalModel) -> sp.csr_array:
     """The ``(S*A + 1, S + 1)`` matrix P⁺ with the dead state ``S``, CSR, sorted.
 
     Row ``s*A + a`` holds p(s,a)·P(·|s,a) in columns ``< S`` and 1 − p(s,a) in
@@ -177,7 +179,7 @@ def to_drn(model: SurvivalModel, path: str | os.PathLike | None = None) -> str:
     (``boost::lexical_cast<double>``), so the DRN route builds the same matrix
     as :func:`storm_model`.
     """
-    matrix = _survival_matrix(model)
+    matrix = survival_matrix(model)
     n_s, n_a = model.n_states, model.n_actions
     names, notes = _action_names(model)
     indptr, cols, vals = matrix.indptr.tolist(), matrix.indices.tolist(), matrix.data.tolist()

@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core._atomic import write_atomic_file
-from survival_em.core._csr import check_compressed
+from survival_em.core.atomic import write_atomic_file
+from survival_em.core.csr import check_compressed
 from survival_em.core.errors import ModelError, ModelFileError
 from survival_em.core.model import SurvivalModel
 from survival_em.formats._archive import MemberInfo, NpzReader
@@ -104,7 +104,7 @@ MAX_HEADER_BYTES = 64 * 2**20
 
 
 def _read_header(reader: NpzReader, fmt: str, version: int) -> dict:
-    error, p = reader.error, reader._p
+    error, p = reader.error, reader.quoted_path
     if "header" not in reader.members:
         raise error(f"`path` {p} has no `header`: not a {reader.what}")
     info = reader.info("header")

@@ -70,7 +70,7 @@ from survival_em.core.errors import ModelError
 from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
 from survival_em.core.resources import MemoryEstimate, check_memory, estimate_run_memory
 from survival_em.formats._errors import FormatError
-from survival_em.formats.drn import _storm_output
+from survival_em.formats.drn import _storm_output, import_stormpy
 
 __all__ = ["read_prism", "read_jani", "read_drn", "from_storm_model", "MAX_METADATA_STATES"]
 
@@ -79,15 +79,6 @@ MAX_METADATA_STATES = 100_000
 #: Storm rows read per batch (bounds the Python objects alive at once).
 _ROW_BATCH = 1 << 15
 _LOG_PREFIX = re.compile(r"^(?:ERROR|WARN|INFO|DEBUG|TRACE)\s*\([^)]*\):\s*")
-
-
-def _stormpy():
-    try:
-        import stormpy
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError("reading PRISM/JANI/DRN needs stormpy: `pip install survival-em[storm]` "
-                          "(or `pip install stormpy`)") from err
-    return stormpy
 
 
 def _storm_call(source: str, what: str, call):
@@ -362,7 +353,7 @@ def from_storm_model(storm_model, *, death_label: str | None = None,
     choices_of = np.diff(starts)
     _check_size(source, n_storm, int(choices_of.max()), storm_model.transition_matrix.nr_entries,
                 max_bytes)
-    indptr, cols, vals = _umb_csr(_stormpy(), storm_model) or _storm_csr(storm_model.transition_matrix)
+    indptr, cols, vals = _umb_csr(import_stormpy(), storm_model) or _storm_csr(storm_model.transition_matrix)
     state_of_row = np.repeat(np.arange(n_storm), choices_of)
     _check_rows(storm_model, source, indptr, cols, vals, state_of_row, starts, atol)
 
@@ -491,7 +482,7 @@ def read_prism(path: str | os.PathLike, *, death_label: str | None = None,
                initial=None, atol: float = ROW_SUM_ATOL,
                max_bytes: float | None = None) -> SurvivalModel:
     """A PRISM MDP/DTMC file (``.prism``, ``.nm``, ``.pm``); ``constants``: e.g. ``"N=3,K=2"``."""
-    stormpy, source = _stormpy(), str(path)
+    stormpy, source = import_stormpy(), str(path)
 
     program = _storm_call(source, "not a PRISM program Storm can parse",
                           lambda: stormpy.parse_prism_program(source))
@@ -508,7 +499,7 @@ def read_jani(path: str | os.PathLike, *, death_label: str | None = None,
               atol: float = ROW_SUM_ATOL, max_bytes: float | None = None) -> SurvivalModel:
     """A JANI model file (``.jani``), built with the file's own properties, so that their
     atomic expressions are labels too (e.g. ``"((s = 7) & (d = 6))"`` in stormpy's die.jani)."""
-    stormpy, source = _stormpy(), str(path)
+    stormpy, source = import_stormpy(), str(path)
     jani, properties = _storm_call(source, "not a JANI model Storm can parse",
                                    lambda: stormpy.parse_jani_model(source))
     model = _storm_call(source, "Storm cannot build the model",
@@ -522,7 +513,7 @@ def read_drn(path: str | os.PathLike, *, death_label: str | None = None,
              atol: float = ROW_SUM_ATOL, max_bytes: float | None = None) -> SurvivalModel:
     """A Storm DRN file (``.drn``), e.g. one written by :func:`~survival_em.formats.drn.to_drn`;
     its ``action`` names are the choice labels."""
-    stormpy, source = _stormpy(), str(path)
+    stormpy, source = import_stormpy(), str(path)
     if not Path(path).is_file():
         raise FormatError(f"`path` {source!r}: no such file")
 

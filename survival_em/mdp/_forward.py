@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from survival_em.core import _backups as bk
-from survival_em.core import _kernels, _sparse
+from survival_em.core import backups as bk
+from survival_em.core import kernels as _kernels
+from survival_em.core import sparse as _sparse
 from survival_em.core.model import SurvivalModel
 
 #: The forward step restricted to the weighted (s, a) when they are at most this share of S·A.
-_SUPPORT_SHARE = 1 / 8
+SUPPORT_SHARE = 1 / 8
 
 
 def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, top: float,
@@ -28,11 +29,11 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
     tests/mdp/test_inference_shortcuts.py):
 
     * every (s, a) weighted: the fused kernel, one read of Pᵀ;
-    * at most :data:`_SUPPORT_SHARE` of them (a deterministic policy on the paper grid reaches
+    * at most :data:`SUPPORT_SHARE` of them (a deterministic policy on the paper grid reaches
       ~300 of 196,344 states): the rows of P of the weighted (s, a) only, ``P[rows]ᵀ w[rows]``
       (each output adds its terms in increasing (s, a) as Pᵀ's rows do; the left-out terms are
       exact zeros), the rows below ``EXACT_BELOW`` that a finite input reaches recomputed
-      exactly, the others exactly −inf (as :func:`~survival_em.core._sparse.log_finish`);
+      exactly, the others exactly −inf (as :func:`~survival_em.core.sparse.log_finish`);
     * else the scipy products and ``log_finish``. The kernel's exact fallback would take log
       of every non-zero of a row that no weighted (s, a) reaches.
     """
@@ -41,7 +42,7 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
         return _kernels.forward_step(model, weights, log_w, top, scaled)
     live = (~unweighted | (weights > 0)).reshape(-1)
     n_live = int(np.count_nonzero(live))
-    if n_live > _SUPPORT_SHARE * live.size:
+    if n_live > SUPPORT_SHARE * live.size:
         return (_kernels.matvec(model, weights.reshape(-1), "forward"),
                 bk.log_push_forward(model, log_w, top, scaled))
     return _support_forward(model, weights, log_w, top, scaled, live)
@@ -50,7 +51,7 @@ def _forward_step(model: SurvivalModel, weights: np.ndarray, log_w: np.ndarray, 
 def _support_forward(model, weights, log_w, top, scaled, live):
     """:func:`_forward_step` from the rows of P of the (s, a) in ``live`` only."""
     rows = np.flatnonzero(live)
-    sub_t = model._matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
+    sub_t = model.transition_matrix[rows].T  # (S, n_live), the columns in increasing (s, a)
     return sub_t @ weights.reshape(-1)[rows], _support_log(model, sub_t, rows, log_w, top, scaled)
 
 
@@ -63,7 +64,7 @@ def _fused_forward(model: SurvivalModel, x2: np.ndarray, log_w: np.ndarray, top:
                    low: float, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_forward_step` on the numba kernels' interleaved ``x2`` = (w, e^{log w − top}).
 
-    ``rows``: the live (s, a), when at most :data:`_SUPPORT_SHARE` of them (else None): P's
+    ``rows``: the live (s, a), when at most :data:`SUPPORT_SHARE` of them (else None): P's
     rows of those only, scattered. Else one read of Pᵀ; when no finite input's product with
     a coefficient can underflow (``low``, the smallest scaled value of a finite log w, times
     the smallest coefficient is > 1e-300), a row summing to exactly 0 reaches only −inf
@@ -72,7 +73,7 @@ def _fused_forward(model: SurvivalModel, x2: np.ndarray, log_w: np.ndarray, top:
     if rows is not None:
         return _kernels.support_forward(model, rows, x2, log_w, top)
     zero_dead = low == np.inf or (
-        low > 0 and float(np.log(low)) + model._forward_op.log_min_coefficient > _LOG_NO_UNDERFLOW)
+        low > 0 and float(np.log(low)) + model.forward_operator.log_min_coefficient > _LOG_NO_UNDERFLOW)
     return _kernels.forward_fused(model, x2, log_w, top, zero_dead)
 
 
@@ -82,12 +83,12 @@ def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
     with np.errstate(divide="ignore"):
         log_d = np.log(y)
     log_d += top
-    low = np.flatnonzero(y < _sparse._EXACT_BELOW)
+    low = np.flatnonzero(y < _sparse.EXACT_BELOW)
     if low.size:
         finite = np.isfinite(log_w.reshape(-1)[rows]).astype(np.float64)
         low = low[(sub_t @ finite)[low] > 0]  # reached by a finite input: exact; else −inf
         if low.size:
-            log_d[low] = _sparse.exact_rows(model._forward_op.matrix, low, log_w.reshape(-1))
+            log_d[low] = _sparse.exact_rows(model.forward_operator.matrix, low, log_w.reshape(-1))
     return log_d
 
 
@@ -97,7 +98,7 @@ def _log_forward(model: SurvivalModel, log_w: np.ndarray) -> np.ndarray:
     top = float(np.max(log_w))
     scaled = np.exp(log_w - top)
     finite = np.isfinite(log_w).reshape(-1)
-    if np.count_nonzero(finite) > _SUPPORT_SHARE * finite.size:
+    if np.count_nonzero(finite) > SUPPORT_SHARE * finite.size:
         return bk.log_push_forward(model, log_w, top, scaled)
     rows = np.flatnonzero(finite)
-    return _support_log(model, model._matrix[rows].T, rows, log_w, top, scaled)
+    return _support_log(model, model.transition_matrix[rows].T, rows, log_w, top, scaled)

@@ -70,10 +70,10 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, markov_policy, policy_table
-from survival_em.mdp.inference import _check_horizon
 
 __all__ = [
     "ConvexEStep",
@@ -263,7 +263,7 @@ def convex_e_step(model: SurvivalModel, prior, horizon: int, *, solver: str | No
         The solver did not reach an optimum ("optimal_inaccurate" only warns).
     """
     require_fully_observed(model, "convex_e_step")
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     n_s, n_a = model.n_states, model.n_actions
     _check_size(horizon * n_s * n_a, max_size, "T·S·A", mass_tol)
     pol = _state_prior(model, prior)

@@ -20,9 +20,9 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 
 __all__ = ["DeathReach", "sure_death_states", "rl_objective_reach", "absorb_death",
            "DegenerateObjectiveWarning"]
@@ -75,7 +75,7 @@ def rl_objective_reach(model: SurvivalModel, horizon: int) -> DeathReach:
     (proofs/recursions.md §8); this one is independent of it and cheap (one sparse product of
     a 0/1 vector per step, stopping once U stops changing).
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     fatal = _fatal_pairs(model)
     dead = sure_death_states(model)
     n_s, n_a = model.n_states, model.n_actions

@@ -22,17 +22,17 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from survival_em.core import _kernels
+from survival_em.core import kernels as _kernels
+from survival_em.core.checks import check_discount, check_horizon
 from survival_em.core.errors import HorizonError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
     as_policy,
-    check_horizon,
+    check_policy_horizon,
     deterministic_policy,
     state_policy_at,
 )
-from survival_em.mdp.inference import _check_horizon
 from survival_em.mdp.planning import ValueIteration, value_iteration
 
 __all__ = [
@@ -72,7 +72,7 @@ class DiscountedValue(NamedTuple):
     method: str
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         kind = "infinite horizon" if self.horizon is None else f"truncated at T = {self.horizon}"
         return fields_table(self, title=f"DiscountedValue ({kind})")
@@ -80,15 +80,9 @@ class DiscountedValue(NamedTuple):
 
 def _expected_next(model: SurvivalModel, v: np.ndarray) -> np.ndarray:
     """``P v`` as (S, A): the numba product through the codebook when numba is on (bitwise
-    scipy's sums, :func:`survival_em.core._kernels.matvec`)."""
+    scipy's sums, :func:`survival_em.core.kernels.matvec`)."""
     return _kernels.matvec(model, np.ascontiguousarray(v, dtype=np.float64)).reshape(
         model.n_states, model.n_actions)
-
-
-def _check_discount(discount) -> float:
-    if isinstance(discount, bool) or not isinstance(discount, Real) or not 0 < discount < 1:
-        raise HorizonError(f"`discount` is {discount!r}: expected 0 < γ < 1")
-    return float(discount)
 
 
 def _policy_matrix(model: SurvivalModel, probs: np.ndarray) -> sp.csr_array:
@@ -101,7 +95,7 @@ def _policy_matrix(model: SurvivalModel, probs: np.ndarray) -> sp.csr_array:
     return sp.csr_array(coo)  # sums the duplicates (one per action reaching s')
 
 
-def _state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
+def state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
     """The action table a(s) / aₜ(s) of a deterministic policy over states (directly or, for a
     fully observed model, over o = s); None for any other policy."""
     if pol.deterministic and (pol.over == "state" or model.observations is None):
@@ -112,7 +106,7 @@ def _state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
 class _Selected:
     """P_a[s, s'] = P(s'|s, a(s)): the rows s·A + a(s) of the model's own matrix, (S, S).
 
-    ``P_a @ v`` reads those rows in place (:func:`survival_em.core._kernels.matvec_chosen`:
+    ``P_a @ v`` reads those rows in place (:func:`survival_em.core.kernels.matvec_chosen`:
     with numba, through the model's templates or codebook; the sums of scipy's product of
     the rows); ``csr`` is their CSR copy, built when first asked for (ρ, the direct solve)."""
 
@@ -151,7 +145,7 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
     once for a run of steps with the same actions) or the chosen column of the full P V;
     either is the same sum as Σ_a π(a|s)(P V)(s, a) with π one-hot."""
     v = np.zeros(model.n_states)
-    actions = _state_actions(model, pol)
+    actions = state_actions(model, pol)
     cached = selected = None
     for t in range(horizon - 1, -1, -1):
         if actions is not None:
@@ -176,7 +170,7 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         q += model.reward
         # 0·(−inf) = 0: an action the policy never takes adds nothing, even a fatal one
         v = np.einsum("sa,sa->s", cached, np.where(cached > 0, q, 0.0))
-    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, 0.0, 0.0, horizon,
+    return DiscountedValue(_kernels.masked_dot(model.initial, v), v, 0.0, 0.0, horizon,
                            "backward")
 
 
@@ -296,13 +290,13 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         With the a-posteriori ``error_bound``; when refinement cannot reach ``tol``
         a ``RuntimeWarning`` is issued and the achieved bound is returned.
     """
-    gamma = _check_discount(discount)
+    gamma = check_discount(discount, HorizonError)
     pol = as_policy(model, policy)
     if horizon is not None or pol.time_varying:
         if horizon is None:
             raise HorizonError("`policy` is time-varying: the discounted sum needs its `horizon`")
-        horizon = _check_horizon(horizon)
-        check_horizon(pol, horizon)
+        horizon = check_horizon(horizon)
+        check_policy_horizon(pol, horizon)
         return _finite_discounted(model, pol, gamma, horizon)
     if method not in ("auto", "direct", "iterative"):
         raise HorizonError(f"`method` is {method!r}: expected 'auto', 'direct' or 'iterative'")
@@ -312,7 +306,7 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         method = "direct" if model.n_states <= DIRECT_SOLVE_MAX_STATES else "iterative"
     if guess is not None and np.shape(guess) != (model.n_states,):
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
-    actions = _state_actions(model, pol)
+    actions = state_actions(model, pol)
     if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
         selected = _Selected(model, actions)
         r_pi = _chosen(model, model.reward, actions)
@@ -377,7 +371,7 @@ def _with_sure_death(model: SurvivalModel, p_pi: sp.csr_array, r_pi: np.ndarray,
         sub_guess = None if guess is None else np.asarray(guess, dtype=np.float64)[live]
         v[live], err = _solve_discounted(m, r_pi[live], tol / factor, method, sub_guess)
     bound = _bounded(err * factor, tol, method, stacklevel=4)
-    return DiscountedValue(_kernels._masked_dot(model.initial, v), v, bound, err, None, method)
+    return DiscountedValue(_kernels.masked_dot(model.initial, v), v, bound, err, None, method)
 
 
 def _bounded(bound: float, tol: float, method: str, stacklevel: int = 3) -> float:
@@ -435,7 +429,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
         ``iterations`` counts the hard backups (value iteration: its sweeps).
     """
     require_fully_observed(model, "discounted_optimum")
-    gamma = _check_discount(discount)
+    gamma = check_discount(discount, HorizonError)
     if method not in _OPTIMUM_METHODS:
         raise HorizonError(f"`method` is {method!r}: expected one of "
                            f"{', '.join(map(repr, _OPTIMUM_METHODS))}")
@@ -475,7 +469,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
         raise HorizonError(f"`max_iterations` ({max_iterations}) backups reached with "
                            f"‖TV − V‖ = {residual:.3g} > {target:.3g}; raise it or `tol`")
     return ValueIteration(
-        value=_kernels._masked_dot(model.initial, v), state_values=v,
+        value=_kernels.masked_dot(model.initial, v), state_values=v,
         policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
         iterations=it, error_bound=residual / (1.0 - gamma),
     )

@@ -25,21 +25,22 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from survival_em.core import _backups as bk
-from survival_em.core import _kernels
-from survival_em.core._checks import check_discount, check_tolerance
+from survival_em.core import backups as bk
+from survival_em.core import kernels as _kernels
+from survival_em.core.checks import check_discount, check_horizon, check_tolerance
 from survival_em.core.errors import HorizonError, PolicyError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
-    _trusted,
     as_policy,
-    check_horizon,
+    check_policy_horizon,
     markov_policy,
     state_policy_at,
+    trusted_policy,
     uniform_policy,
 )
-from survival_em.mdp.inference import _check_horizon, _steps, _Sum
+from survival_em.core.progress import progress as progress_reporter
+from survival_em.mdp.inference import CompensatedSum, _steps
 
 __all__ = [
     "EStep",
@@ -72,7 +73,7 @@ class EStep(NamedTuple):
     max_change: float
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         return fields_table(self)
 
@@ -98,7 +99,7 @@ def _initial_value(model: SurvivalModel, z: np.ndarray, log_space: bool) -> floa
     """Σ_s P(s₀=s) zₛ (0·(−inf) = 0), or its log-space analogue log Σ_s P(s₀=s) e^{zₛ}."""
     if log_space:
         return bk.log_total(model.log_initial + z)
-    return _kernels._masked_dot(model.initial, z)
+    return _kernels.masked_dot(model.initial, z)
 
 
 class _Record(NamedTuple):
@@ -113,7 +114,7 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     """The shared backward pass: z ← shifted Vₜ (or log βₜ), πₜ ← π^k_t exp(Ψₜ − Vₜ).
 
     Soft-Bellman: Ψₜ = r + P Vₜ₊₁; posterior: Ψₜ = r + log P exp(log βₜ₊₁) (the exact
-    log-space product). One kernel call per step (:func:`survival_em.core._kernels.em_backup`):
+    log-space product). One kernel call per step (:func:`survival_em.core.kernels.em_backup`):
     the fast form x = Ψ + log π, π_Q = e^{x − max}/Σ, log π_Q = x − max − log Σ. πₜ^k is read
     before πₜ is written, so ``out`` may be the prior's own table (and ``log_table`` its log
     table, given as ``prior_log``: log π then never goes through exp and log again).
@@ -122,11 +123,11 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     same product (two more columns: one read of the matrix per step).
     """
     pol = as_policy(model, prior)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     table = _writable_table(model, pol, horizon, out)
     n_s, n_a = model.n_states, model.n_actions
-    z, shift = np.zeros(n_s), _Sum()
-    zb, zj, shift_b, shift_j = np.zeros(n_s), np.zeros(n_s), _Sum(), _Sum()
+    z, shift = np.zeros(n_s), CompensatedSum()
+    zb, zj, shift_b, shift_j = np.zeros(n_s), np.zeros(n_s), CompensatedSum(), CompensatedSum()
     columns = np.empty((n_s, 3)) if record else None  # the record's packed columns, reused
     stationary = None
     if not pol.time_varying:
@@ -170,7 +171,7 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     # The kernel wrote each row as e/Σe (or kept the prior's row): a probability table by
     # construction. Validating it again would re-read the whole (T, S, A) table every
     # iteration.
-    return EStep(_trusted(view, "state", n_a), value, state_values, max_change), rec
+    return EStep(trusted_policy(view, "state", n_a), value, state_values, max_change), rec
 
 
 def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
@@ -194,7 +195,7 @@ def soft_bellman_e_step(model: SurvivalModel, prior, horizon: int, *,
         ``value`` = max_{π_Q} −F(Q_{π_Q}, P_{π^k}).
     """
     require_fully_observed(model, "soft_bellman_e_step")
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     return _backward_e_step(model, prior, horizon, out, log_space=False)[0]
 
 
@@ -208,7 +209,7 @@ def posterior_e_step(model: SurvivalModel, prior, horizon: int, *,
     ``value`` is log P(Ā_T | π^k). ``out`` as in :func:`soft_bellman_e_step`.
     """
     require_fully_observed(model, "posterior_e_step")
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     return _backward_e_step(model, prior, horizon, out, log_space=True)[0]
 
 
@@ -245,7 +246,7 @@ def soft_bellman_e_step_discounted(model: SurvivalModel, prior, discount: float,
     dead = v == -np.inf  # every action impossible: keep the prior row (never reached by Q)
     with np.errstate(invalid="ignore"):
         new = np.where(dead[:, None], probs, np.exp(psi + log_probs - v[:, None]))
-    return EStep(markov_policy(model, new, atol=1e-9), _kernels._masked_dot(model.initial, v), v,
+    return EStep(markov_policy(model, new, atol=1e-9), _kernels.masked_dot(model.initial, v), v,
                  float(np.max(np.abs(new - probs))))
 
 
@@ -306,7 +307,7 @@ class EMResult(NamedTuple):
     unavoidable_starts: tuple = ()
 
     def __repr__(self) -> str:
-        from survival_em.core._display import table
+        from survival_em.core.display import table
 
         hist = list(self.history)
         shown = hist if len(hist) <= 8 else hist[:3] + [None] + hist[-4:]
@@ -317,13 +318,6 @@ class EMResult(NamedTuple):
                  f"policy {self.policy.table.shape}"
                  + (", degenerate: T·J_T = −inf for every policy" if self.degenerate else ""))
         return table(title, rows, header=("k", "−F", "T·J_T", "log P(Ā_T)", "max Δπ"))
-
-
-def _progress(iterations: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(iterations, "EM", "it", progress)
 
 
 def _jensen_gap(log_survival: float, expected_log_reward: float) -> float:
@@ -389,7 +383,7 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         (tests/mdp/test_em_record.py checks them against :func:`evaluate` and :func:`free_energy`).
     """
     require_fully_observed(model, f"run_em(e_step={e_step!r})")
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     tol = check_tolerance("tol", tol, HorizonError)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
@@ -400,12 +394,12 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     pol = as_policy(model, uniform_policy(model) if initial_policy is None else initial_policy)
     if pol.over != "state":
         raise PolicyError("`initial_policy` must be a state policy for the MDP E-steps")
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     table = np.empty((horizon, model.n_states, model.n_actions))
     # log π carried between iterations (never exp'd and logged); not needed when K = 1
     log_table = np.empty_like(table) if iterations > 1 else None
     history: list[EMRecord] = []
-    bar = _progress(iterations, progress)
+    bar = progress_reporter(iterations, "EM", "it", progress)
     converged = stuck = degenerate = False
     starts: tuple = ()
     prior, prior_log = pol, None
@@ -437,5 +431,5 @@ def run_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     if bar is not None:
         bar.close()
     table.flags.writeable = False  # no other reference to it is left: returned without a copy
-    return EMResult(_trusted(table, "state", model.n_actions), history, converged and not stuck,
+    return EMResult(trusted_policy(table, "state", model.n_actions), history, converged and not stuck,
                     degenerate, starts)

@@ -20,11 +20,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from survival_em.core import _backups as bk
-from survival_em.core import _kernels, _sparse
+from survival_em.core import backups as bk
+from survival_em.core import kernels as _kernels
+from survival_em.core import sparse as _sparse
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import Policy, as_policy, check_horizon, state_policy_at
+from survival_em.core.policy import Policy, as_policy, check_policy_horizon, state_policy_at
 from survival_em.mdp import _forward
 from survival_em.mdp._forward import _forward_step, _fused_forward, _log_forward
 
@@ -66,7 +68,7 @@ class Evaluation(NamedTuple):
         return float(np.exp(self.log_survival))
 
     def __repr__(self) -> str:
-        from survival_em.core._display import table
+        from survival_em.core.display import table
 
         rows = [("log_survival", "log P(Ā_T)", self.log_survival),
                 ("survival", "S(T)", float(self.survival_curve[-1])),
@@ -89,7 +91,7 @@ class ForwardMessages(NamedTuple):
     log_survival_curve: np.ndarray
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         return fields_table(self)
 
@@ -111,12 +113,12 @@ class FreeEnergy(NamedTuple):
     log_survival: float
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         return fields_table(self, title="FreeEnergy (−F = log P(Ā_T) − KL(Q‖posterior))")
 
 
-class _Sum:
+class CompensatedSum:
     """Neumaier-compensated running sum (T up to 10⁵ terms without drift)."""
 
     __slots__ = ("total", "comp")
@@ -140,12 +142,6 @@ class _Sum:
     @property
     def value(self) -> float:
         return self.total + self.comp
-
-
-def _check_horizon(horizon) -> int:
-    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-        raise HorizonError(f"`horizon` is {horizon!r}: expected an integer >= 1")
-    return int(horizon)
 
 
 def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = False,
@@ -172,9 +168,9 @@ def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = F
 
 
 def _prepare(model, policy, horizon) -> tuple[Policy, int]:
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     return pol, horizon
 
 
@@ -222,7 +218,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     d = model.initial.copy()
     log_f = model.log_initial.copy()
     log_curve = np.zeros(horizon + 1)
-    reward_total, log_s = _Sum(), _Sum()
+    reward_total, log_s = CompensatedSum(), CompensatedSum()
     shape = (model.n_states, model.n_actions)
     sure_death = _has_sure_death(model)
     if _kernels.backend(model) == "numba":
@@ -273,7 +269,7 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
     from the step where S(t) = 0 on."""
     n = model.n_states * model.n_actions
     x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
-    cap = int(_forward._SUPPORT_SHARE * n)
+    cap = int(_forward.SUPPORT_SHARE * n)
     for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
         parts, top, rows = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
                                                      sure_death, x2, log_w, live_rows, cap)
@@ -296,7 +292,7 @@ def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_
     return _evaluation(log_curve, reward_total)
 
 
-def _evaluation(log_curve: np.ndarray, reward_total: _Sum) -> Evaluation:
+def _evaluation(log_curve: np.ndarray, reward_total: CompensatedSum) -> Evaluation:
     curve = np.exp(log_curve)
     return Evaluation(
         log_survival=float(log_curve[-1]),
@@ -324,10 +320,10 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     log_f = np.empty((horizon + 1, model.n_states))
     log_curve = np.zeros(horizon + 1)
     log_f[0] = model.log_initial
-    log_s = _Sum()
+    log_s = CompensatedSum()
     if _kernels.backend(model) == "numba":  # evaluate's fused loop, keeping its filter
         _evaluate_fused(model, pol, horizon, model.initial.copy(), model.log_initial.copy(),
-                        log_curve, _Sum(), log_s, _has_sure_death(model), filtered=log_f)
+                        log_curve, CompensatedSum(), log_s, _has_sure_death(model), filtered=log_f)
         return ForwardMessages(log_f, log_curve)
     for t, _, log_probs in _steps(model, pol, horizon):
         log_w = log_f[t][:, None] + log_probs + model.reward
@@ -351,7 +347,7 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     log_beta = np.zeros((horizon + 1, model.n_states))
     # Scaled messages: z = log βₜ₊₁ − mₜ₊₁ with O(1) entries near the top, and the
     # shifts mₜ summed with compensation, so 10⁵ steps add no drift.
-    z, shift = np.zeros(model.n_states), _Sum()
+    z, shift = np.zeros(model.n_states), CompensatedSum()
     fused = _kernels.backend(model) == "numba"  # one kernel a step: linear scale, exact when low
     for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=fused):
         if fused:
@@ -396,12 +392,12 @@ def _local_kl(model: SurvivalModel, q: Policy, p: Policy, t: int,
     if model.observations is None or (q.over == "state" and p.over == "state"):
         p_probs = state_policy_at(model, p, t)
         return _kl_rows(q_probs, p_probs)
-    from survival_em.core.policy import _x_probs_at  # the raw (X, A) tables
+    from survival_em.core.policy import table_probs_at  # the raw (X, A) tables
 
     obs = model.observations
     rows = np.repeat(np.arange(model.n_states), np.diff(obs.indptr))
     cols = obs.indices
-    q_x, p_x = _x_probs_at(q, t), _x_probs_at(p, t)
+    q_x, p_x = table_probs_at(q, t), table_probs_at(p, t)
     q_rows = q_x[cols] if q.over == "observation" else q_x[rows]
     p_rows = p_x[cols] if p.over == "observation" else p_x[rows]
     return np.bincount(rows, weights=obs.data * _kl_rows(q_rows, p_rows),

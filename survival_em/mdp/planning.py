@@ -15,13 +15,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from survival_em.core import _backups as bk
-from survival_em.core import _kernels
-from survival_em.core._checks import check_discount, check_tolerance
+from survival_em.core import backups as bk
+from survival_em.core import kernels as _kernels
+from survival_em.core.checks import check_discount, check_horizon, check_tolerance
 from survival_em.core.errors import HorizonError, require_fully_observed
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import Policy, _action_table, _trusted_actions, deterministic_policy
-from survival_em.mdp.inference import _check_horizon, _Sum
+from survival_em.core.policy import Policy, action_table, deterministic_policy, trusted_actions
+from survival_em.mdp.inference import CompensatedSum
 
 __all__ = ["ValueIteration", "SurvivalDP", "value_iteration", "survival_dp"]
 
@@ -49,7 +49,7 @@ class ValueIteration(NamedTuple):
     error_bound: float
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         kind = f"T = {self.horizon}" if self.horizon is not None else f"γ = {self.discount}"
         return fields_table(self, skip=("horizon", "discount"), title=f"ValueIteration ({kind})")
@@ -78,7 +78,7 @@ class SurvivalDP(NamedTuple):
         return np.exp(self.state_log_survival)
 
     def __repr__(self) -> str:
-        from survival_em.core._display import fields_table
+        from survival_em.core.display import fields_table
 
         return fields_table(self)
 
@@ -113,22 +113,22 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
         raise HorizonError("give exactly one of `horizon` and `discount`")
     if discount is not None:
         return _discounted(model, discount, tol, max_iterations)
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     # Shifted: z = Vₜ − mₜ with a scalar mₜ (the largest finite entry), the shifts summed with
     # compensation. Vₜ grows like (T − t)·|r|, and a product P·Vₜ₊₁ rounds relative to |Vₜ₊₁|:
     # unshifted, T = 10⁵ drifts by a few 1e-12 relative (tests/mdp/test_vi_drift.py).
     # P Vₜ₊₁ = P z + M(1 + δ) with δ the rows' excess over 1 (kept: a row off by 1e-15 would
     # otherwise drift by T²|r|·1e-15/2).
-    z, shift = np.zeros(model.n_states), _Sum()
-    actions = _action_table(model, horizon)  # the argmaxes go straight into it
+    z, shift = np.zeros(model.n_states), CompensatedSum()
+    actions = action_table(model, horizon)  # the argmaxes go straight into it
     for t in range(horizon - 1, -1, -1):
         z, _ = _kernels.hard_backup(model, z, offset=shift.value, out_arg=actions[t])
         top = _finite_max(z)
         z -= top  # in place: the step's fresh output
         shift.add(top)
     return ValueIteration(
-        value=_kernels._masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,
-        policy=_trusted_actions(model, actions), horizon=horizon, discount=None,
+        value=_kernels.masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,
+        policy=trusted_actions(model, actions), horizon=horizon, discount=None,
         iterations=horizon, error_bound=0.0,
     )
 
@@ -160,7 +160,7 @@ def _discounted(model: SurvivalModel, discount: float, tol: float,
         )
     _, actions = _kernels.hard_backup(model, v, gamma)
     return ValueIteration(
-        value=_kernels._masked_dot(model.initial, v), state_values=v,
+        value=_kernels.masked_dot(model.initial, v), state_values=v,
         policy=deterministic_policy(model, actions), horizon=None, discount=gamma,
         iterations=it, error_bound=gamma * delta / (1 - gamma),
     )
@@ -177,10 +177,10 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     history-dependent policies, so this is the optimum of the survival problem.
     """
     require_fully_observed(model, "survival_dp")
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
-    z, shift = np.zeros(model.n_states), _Sum()
-    actions = _action_table(model, horizon)
+    z, shift = np.zeros(model.n_states), CompensatedSum()
+    actions = action_table(model, horizon)
     for t in range(horizon - 1, -1, -1):
         z, _ = _kernels.log_hard_backup(model, z, out_arg=actions[t])
         top = _finite_max(z)
@@ -189,5 +189,5 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     return SurvivalDP(
         log_survival=bk.log_total(model.log_initial + z) + shift.value,
         state_log_survival=z + shift.value,
-        policy=_trusted_actions(model, actions),
+        policy=trusted_actions(model, actions),
     )

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from survival_em.core._checks import real_array
+from survival_em.core.checks import real_array
 from survival_em.core.errors import ModelError
-from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel, _transition_matrix
+from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel, validated_transition_matrix
 
 __all__ = ["from_reward_mdp", "survival_from_rewards", "MIN_LOG_SURVIVAL"]
 
@@ -130,7 +130,7 @@ def from_reward_mdp(transitions, rewards, initial, *, observations=None, state_l
         subnormal or 0 (naming the index, the value and R − max R); and as
         :class:`~survival_em.core.model.SurvivalModel` for the other arrays.
     """
-    stacked, n_states, n_actions = _transition_matrix(transitions, atol)
+    stacked, n_states, n_actions = validated_transition_matrix(transitions, atol)
     r = real_array("rewards", rewards, ModelError)
     if r.shape not in ((n_states,), (n_states, n_actions)):
         raise ModelError(

@@ -22,13 +22,13 @@ The numba kernels (``@njit(nogil=True, cache=True)``, float64) run over row rang
 package's thread pool; :data:`HAVE_NUMBA` is False when numba is not installed and then
 :func:`forward_step` and :func:`backward_step` compute the same formulas with numpy and
 scipy (``backend="numpy"`` forces that path; the tests compare the two). ``backend="auto"``
-is the package's one selector (:mod:`survival_em.core._kernels`: ``SURVIVAL_EM_KERNELS``,
+is the package's one selector (:mod:`survival_em.core.kernels`: ``SURVIVAL_EM_KERNELS``,
 numpy for a small model), resolved per model by :func:`resolve_backend`. The products are
 taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
 in their order (relative differences ~1e-16 per step).
 
 The coefficients are read through the matrix's codebook when it has one
-(:func:`survival_em.core._kernels.codebook`: the same values, fewer bytes streamed). CSR
+(:func:`survival_em.core.kernels.codebook`: the same values, fewer bytes streamed). CSR
 indices are passed as unsigned views and the rows are walked with unsigned counters
 (``range`` over them would give a signed one): numba then skips the negative-index
 wrap-around test on every non-zero.
@@ -38,11 +38,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from survival_em.core import _kernels as _core_kernels
-from survival_em.core import _sparse
-from survival_em.core._kernels import _ranges, _run  # the row blocks, on the package's pool
-from survival_em.core._operands import matrix_operands
+from survival_em.core import kernels as _core_kernels
+from survival_em.core import sparse as _sparse
+from survival_em.core.kernels import block_ranges, run_blocks  # the row blocks, on the package's pool
 from survival_em.core.model import SurvivalModel
+from survival_em.core.operands import matrix_operands
 
 __all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step",
            "survival_backward_step"]
@@ -59,7 +59,7 @@ BACKENDS = ("auto", "numba", "numpy")
 
 
 def resolve_backend(backend: str, model: SurvivalModel | None = None) -> str:
-    """``"auto"`` → the path :func:`survival_em.core._kernels.backend` gives ``model`` (under
+    """``"auto"`` → the path :func:`survival_em.core.kernels.backend` gives ``model`` (under
     ``SURVIVAL_EM_KERNELS=auto``: numba for a large model when numba is installed, numpy
     otherwise); ``"numba"`` and ``"numpy"`` force a path for this call. Checks the name."""
     if backend not in BACKENDS:
@@ -72,7 +72,12 @@ def resolve_backend(backend: str, model: SurvivalModel | None = None) -> str:
 
 
 if HAVE_NUMBA:
-    from survival_em.core._numba_kernels import _base, _coef, _col, _span  # a row, CSR or templates
+    from survival_em.core.numba_kernels import (  # a row, CSR or templates
+        entry_coef,
+        entry_col,
+        row_base,
+        row_span,
+    )
 
     _ONE = np.uint64(1)
 
@@ -81,15 +86,15 @@ if HAVE_NUMBA:
         out[:] = 0.0
         for s in range(s0, s1):
             ds = d[s]
-            base = _base(mat, s)
+            base = row_base(mat, s)
             for a in range(n_actions):
                 w = ds * pi_s[s, a]
                 if w == 0.0:
                     continue
                 i = s * n_actions + a
-                k, hi = _span(mat, i)
+                k, hi = row_span(mat, i)
                 while k < hi:
-                    out[_col(mat, base, k)] += _coef(mat, k) * w
+                    out[entry_col(mat, base, k)] += entry_coef(mat, k) * w
                     k += _ONE
 
     @njit(nogil=True, cache=True)
@@ -107,14 +112,14 @@ if HAVE_NUMBA:
                          want_acc, u_out, s0, s1, n_actions):
         for s in range(s0, s1):
             tot = 0.0
-            base = _base(mat, s)
+            base = row_base(mat, s)
             for a in range(n_actions):
                 i = s * n_actions + a
                 y = 0.0
                 if has_u:
-                    k, hi = _span(mat, i)
+                    k, hi = row_span(mat, i)
                     while k < hi:
-                        y += _coef(mat, k) * u[_col(mat, base, k)]
+                        y += entry_coef(mat, k) * u[entry_col(mat, base, k)]
                         k += _ONE
                 q = y + reward[s, a]
                 if want_acc:
@@ -128,15 +133,15 @@ if HAVE_NUMBA:
         for s in range(s0, s1):
             tot = 0.0
             ws = weight * alpha_t[s]
-            base = _base(mat, s)
+            base = row_base(mat, s)
             for a in range(n_actions):
                 i = s * n_actions + a
                 y = 1.0
                 if has_beta:
                     y = 0.0
-                    k, hi = _span(mat, i)
+                    k, hi = row_span(mat, i)
                     while k < hi:
-                        y += _coef(mat, k) * beta[_col(mat, base, k)]
+                        y += entry_coef(mat, k) * beta[entry_col(mat, base, k)]
                         k += _ONE
                 q = surv[s, a] * y
                 acc[s, a] += ws * q
@@ -149,19 +154,19 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
     """``out = Σ_{s,a} P(·|s,a) d(s) π(s,a)`` and ``dsum += out`` (``backend``: "numba" or
     "numpy", resolved by :func:`resolve_backend`)."""
     if backend == "numpy":
-        out[:] = _sparse.matvec(model._forward_op, (d[:, None] * pi_s).reshape(-1))
+        out[:] = _sparse.matvec(model.forward_operator, (d[:, None] * pi_s).reshape(-1))
         dsum += out
         return
     mat = matrix_operands(model)
     n_actions = model.n_actions
-    ranges = _ranges(model._backward_op, n_actions)
+    ranges = block_ranges(model.backward_operator, n_actions)
     parts = np.empty((len(ranges), model.n_states))
 
     def fn(s0, s1):
         k = ranges.index((s0, s1))  # each row block scatters into its own buffer
         _forward_scatter(mat, d, pi_s, parts[k], s0, s1, n_actions)
 
-    _run(model._backward_op, n_actions, fn)
+    run_blocks(model.backward_operator, n_actions, fn)
     _sum_into(parts, out, dsum)
 
 
@@ -172,7 +177,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
     is given) and ``u_out = Σ_a π q − κ``."""
     if backend == "numpy":
         q = model.reward.copy() if u is None else _sparse.matvec(
-            model._backward_op, u).reshape(model.n_states, model.n_actions) + model.reward
+            model.backward_operator, u).reshape(model.n_states, model.n_actions) + model.reward
         if acc is not None:
             acc += d_t[:, None] * q
         u_out[:] = np.einsum("sa,sa->s", pi_s, q) - kappa
@@ -190,7 +195,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
         _backward_states(mat, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
                          want_acc, u_out, s0, s1, n_actions)
 
-    _run(model._backward_op, n_actions, fn)
+    run_blocks(model.backward_operator, n_actions, fn)
 
 
 def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: np.ndarray,
@@ -205,7 +210,7 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
     ``surv`` is p(s,a) as an (S, A) float64 array; one pass over P."""
     if backend == "numpy":
         q = surv.copy() if beta is None else _sparse.matvec(
-            model._backward_op, beta).reshape(model.n_states, model.n_actions) * surv
+            model.backward_operator, beta).reshape(model.n_states, model.n_actions) * surv
         acc += (weight * alpha_t)[:, None] * q
         beta_out[:] = np.einsum("sa,sa->s", pi_s, q)
         return
@@ -218,4 +223,4 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         _survival_backward_states(mat, beta_arg, has_beta, surv, pi_s, alpha_t,
                                   float(weight), acc, beta_out, s0, s1, n_actions)
 
-    _run(model._backward_op, n_actions, fn)
+    run_blocks(model.backward_operator, n_actions, fn)

@@ -43,8 +43,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp._planning_form import PlanningForm, face_blocks, planning_form
 from survival_em.pomdp._prune import LP_BACKENDS, PRUNE_TOL, prune, values_at
 from survival_em.pomdp.belief_space import BeliefSpaceTooLarge, _segment_logsumexp, belief_space
@@ -411,7 +411,7 @@ def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_node
 
 def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, tree_depth,
           tree_nodes: int, tol: float, lp: str, max_vectors: int, time_limit) -> AlphaPlan:
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, int | float)
                                    or not time_limit > 0):
         raise ValueError(f"`time_limit` is {time_limit!r}: expected None or seconds > 0")

@@ -16,10 +16,10 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.mdp.em import EMRecord
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp.alpha import TREE_NODES, AlphaPlan, alpha_survival_dp, alpha_value_iteration
 from survival_em.pomdp.belief_space import (
     MAX_NODES,
@@ -232,7 +232,7 @@ def belief_value_iteration(model: SurvivalModel, horizon: int, *, space: BeliefS
     vectors, exact on the whole simplex; proofs/Q9_alpha_vectors.md), or "auto" (enumerate
     unless the tree exceeds ``max_nodes`` or another of its limits, then alpha vectors).
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     space = _chosen_space(model, horizon, space, "no-death", rtol, max_nodes, method)
     if space is None:
         plan = alpha_value_iteration(model, horizon, tree_nodes=min(max_nodes, TREE_NODES))
@@ -262,7 +262,7 @@ def belief_survival_dp(model: SurvivalModel, horizon: int, *, space: BeliefSpace
     survival-conditioned tree forms −inf − (−inf) there; then alpha vectors), as in
     :func:`belief_value_iteration`.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     space = _chosen_space(model, horizon, space, "survival", rtol, max_nodes, method)
     if space is None:
         plan = alpha_survival_dp(model, horizon, tree_nodes=min(max_nodes, TREE_NODES))
@@ -484,7 +484,7 @@ def belief_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
     tree forward pass, state-space pass); C4 and C5 are measured, not assumed
     (:class:`BeliefEMResult`). ``initial_policy``: π⁰ on the nodes (default uniform).
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
     space = _space_for(model, horizon, space, "no-death", rtol, max_nodes)

@@ -61,8 +61,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 
 __all__ = [
     "MAX_NODES",
@@ -396,7 +396,7 @@ def belief_space(model: SurvivalModel, horizon: int, *, process: Process = "no-d
     -------
     BeliefSpace
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if process not in ("no-death", "survival"):
         raise ValueError(f"`process` is {process!r}: expected 'no-death' or 'survival'")
     if not (isinstance(rtol, float | int) and 0 < rtol < 1):

@@ -32,8 +32,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
 from survival_em.pomdp._sawtooth import sawtooth_upper
@@ -307,7 +307,7 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
     -------
     PomdpBounds
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if objective not in OBJECTIVES:
         raise ValueError(f"`objective` is {objective!r}: expected one of {OBJECTIVES}")
     if isinstance(n_beliefs, bool) or not isinstance(n_beliefs, int | np.integer) or n_beliefs < 1:

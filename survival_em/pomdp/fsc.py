@@ -64,11 +64,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import log_softmax
 
-from survival_em.core import _backups as bk
+from survival_em.core import backups as bk
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy
-from survival_em.mdp.inference import _check_horizon, _Sum
+from survival_em.mdp.inference import CompensatedSum
 from survival_em.pomdp.ascent import _Family, _inner_options, _lbfgs_ascent
 from survival_em.pomdp.gradient import GradientEStep, NegFreeEnergy, _observation_matrix
 
@@ -219,7 +220,7 @@ def fsc_evaluate(model: SurvivalModel, ctrl: Controller, horizon: int) -> FSCEva
 
     fₜ(s, n) = P(sₜ, nₜ | A₁ = … = Aₜ = 1), all in log space (no underflow at large T).
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     ctrl = _check_controller(model, ctrl)
     obs = _observation_matrix(model)
     probs = _state_joint(model, obs, ctrl.table)  # π(a, n'|s, n), (S, N, A, N)
@@ -232,7 +233,7 @@ def fsc_evaluate(model: SurvivalModel, ctrl: Controller, horizon: int) -> FSCEva
     n_nodes = ctrl.n_nodes
     d = model.initial[:, None] * ctrl.initial_node[None, :]
     log_f = bk.log_of(d)
-    reward_total, log_s = _Sum(), _Sum()
+    reward_total, log_s = CompensatedSum(), CompensatedSum()
     for t in range(horizon):
         live = d > 0
         reward_total.add(float(np.sum(d[live] * step_reward[live])))
@@ -273,7 +274,7 @@ def fsc_neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int,
     NegFreeEnergy
         The recursions of the module docstring.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     phi = _check_fsc_logits(model, "phi", phi)
     theta = _check_fsc_logits(model, "theta", theta, phi.shape[0])
     nu = _initial_node(phi.shape[0], initial_node)
@@ -311,7 +312,7 @@ def fsc_e_step(model: SurvivalModel, theta, horizon: int, *, initial_node=None,
                maxfun: int | None = None, precondition: bool | None = None) -> GradientEStep:
     """The parametric E-step for controllers: L-BFGS-B on :func:`fsc_neg_free_energy_and_grad`,
     warm-started at φ = θ; stopping rules as in :func:`survival_em.pomdp.gradient_em.gradient_e_step`."""
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     theta = _check_fsc_logits(model, "theta", theta)
     opts = _inner_options(None, maxiter=maxiter, gtol=gtol, ftol=ftol, maxfun=maxfun,
                           precondition=precondition)

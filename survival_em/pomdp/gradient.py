@@ -103,10 +103,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import log_softmax
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, observation_policy
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp import _kernels
 
 __all__ = [
@@ -282,7 +282,7 @@ def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
     Implements the E-step objective of the paper's eq. ``algo2_1``; the derivation of the
     forward-backward recursion and of the gradient is the module docstring.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     backend = _kernels.resolve_backend(backend, model)
     phi = _check_logits(model, "phi", phi, horizon)
     theta = _check_logits(model, "theta", theta, horizon)

@@ -16,12 +16,15 @@ from typing import Any
 import numpy as np
 from scipy.special import log_softmax
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import SurvivalModel
+from survival_em.core.progress import progress as progress_reporter
 from survival_em.mdp.em import EMRecord
-from survival_em.mdp.inference import _check_horizon, evaluate, free_energy
-from survival_em.pomdp import fsc
+from survival_em.mdp.inference import evaluate, free_energy
 from survival_em.pomdp.ascent import _Family, _inner_options, _lbfgs_ascent
+from survival_em.pomdp.fsc import _check_fsc_logits
+from survival_em.pomdp.fsc import _family as _fsc_family
 from survival_em.pomdp.gradient import (
     GradientEMResult,
     GradientEStep,
@@ -69,7 +72,7 @@ def gradient_e_step(model: SurvivalModel, theta, horizon: int, *, maxiter: int |
         search only accepts decreasing steps, but a failed line search is reported, not
         hidden. C5 (proofs/C5_monotone_bound.md) holds at every iteration where it is False.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     theta = _check_logits(model, "theta", theta, horizon)
     opts = _inner_options(None, maxiter=maxiter, gtol=gtol, ftol=ftol, maxfun=maxfun,
                           precondition=precondition)
@@ -107,13 +110,6 @@ def _memoryless_family(model, horizon, opts) -> _Family:
         probs=lambda theta: np.exp(log_softmax(theta, axis=-1)),
         policy=lambda theta: softmax_policy(model, theta),
     )
-
-
-def _progress(iterations: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(iterations, "gradient EM", "it", progress)
 
 
 def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
@@ -158,16 +154,16 @@ def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
         log P(Ā_T) − T·J_T, claim C8). ``inner[k].ended_below_start`` flags the iterations at
         which C5's chain is not certified.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
     kind, n_nodes = _parse_policy_class(policy_class)
     opts = _inner_options(inner)
     if kind == "fsc":
-        family = fsc._family(model, horizon, n_nodes, opts)
+        family = _fsc_family(model, horizon, n_nodes, opts)
         theta = (np.random.default_rng(seed).standard_normal(
             (n_nodes, model.n_observations, model.n_actions, n_nodes))
-            if initial is None else fsc._check_fsc_logits(model, "initial", initial, n_nodes))
+            if initial is None else _check_fsc_logits(model, "initial", initial, n_nodes))
     else:
         family = _memoryless_family(model, horizon, opts)
         shape = (model.n_observations, model.n_actions)
@@ -178,7 +174,7 @@ def gradient_em(model: SurvivalModel, horizon: int, iterations: int = 20, *,
             raise PolicyError(f"`initial` has shape {theta.shape}: expected {shape} for {policy_class!r}")
     history: list[EMRecord] = []
     records: list[InnerRecord] = []
-    bar = _progress(iterations, progress)
+    bar = progress_reporter(iterations, "gradient EM", "it", progress)
     converged = False
     for k in range(iterations):
         est = family.e_step(theta)

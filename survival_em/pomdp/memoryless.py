@@ -34,9 +34,10 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.special import logsumexp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, deterministic_policy
-from survival_em.mdp.inference import _check_horizon, evaluate
+from survival_em.mdp.inference import evaluate
 
 __all__ = [
     "MAX_MEMORYLESS_POLICIES",
@@ -90,7 +91,7 @@ def n_memoryless_policies(model: SurvivalModel, horizon: int | None = None, *,
     """
     exponent = model.n_observations
     if time_varying:
-        exponent *= _check_horizon(horizon)
+        exponent *= check_horizon(horizon)
     return model.n_actions ** exponent
 
 
@@ -187,7 +188,7 @@ def best_deterministic_memoryless(
     HorizonError
         ``horizon`` is not an integer ≥ 1.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if method not in ("batched", "evaluate"):
         raise ValueError(f"`method` is {method!r}: expected 'batched' or 'evaluate'")
     count = n_memoryless_policies(model, horizon, time_varying=time_varying)
@@ -321,7 +322,7 @@ def aliased_memoryless_values(east, horizon: int) -> tuple[np.ndarray, np.ndarra
 
     ``east`` may be an array; both results have its shape.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     x = np.asarray(east, dtype=np.float64)
     (p_x, p_y, _), (w_x, w_y, _) = _ALIASED_SURVIVAL, _ALIASED_INITIAL
     t = np.arange(horizon).reshape((-1,) + (1,) * x.ndim)
@@ -349,7 +350,7 @@ def aliased_memoryless_optimum(horizon: int, *, grid_points: int = 100_001) -> A
     Σ x^t), so its local maximum is global; for log P(Ā_T) the tests check on
     the grid that it is unimodal, which makes the refined point global too.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if grid_points < 3:
         raise ValueError(f"`grid_points` is {grid_points!r}: expected >= 3")
     grid = np.linspace(0.0, 1.0, grid_points)
@@ -403,7 +404,7 @@ def local_search_memoryless(model: SurvivalModel, horizon: int, *,
     policies cannot be enumerated; the result is exact for its own policy and
     a lower bound on :func:`best_deterministic_memoryless`.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if objective not in ("expected_log_reward", "log_survival"):
         raise ValueError(f"`objective` is {objective!r}: expected 'expected_log_reward' or 'log_survival'")
     actions = np.array(initial, dtype=np.int64)

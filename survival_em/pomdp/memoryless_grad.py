@@ -38,9 +38,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp import _kernels
 from survival_em.pomdp.gradient import _observation_matrix
 
@@ -103,7 +103,7 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
     MemorylessSurvival
         The recursions of the module docstring.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     backend = _kernels.resolve_backend(backend, model)
     pi = _check_probs(model, probs)
     obs = _observation_matrix(model)

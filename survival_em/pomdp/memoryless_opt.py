@@ -59,10 +59,10 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import log_softmax, logsumexp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
 from survival_em.core.policy import Policy
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp.memoryless_grad import MemorylessSurvival, memoryless_log_survival
 
 __all__ = [
@@ -393,7 +393,7 @@ def optimise_memoryless(model: SurvivalModel, horizon: int, method: str = "mirro
     -------
     MemorylessOptResult
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if method not in METHODS:
         raise ValueError(f"`method` is {method!r}: expected one of {', '.join(map(repr, METHODS))}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:

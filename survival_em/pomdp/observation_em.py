@@ -53,11 +53,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-from survival_em.core import _backups as bk
+from survival_em.core import backups as bk
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.model import ROW_SUM_ATOL, SurvivalModel
-from survival_em.core.policy import Policy, _x_probs_at, as_policy, check_horizon, observation_policy
-from survival_em.mdp.inference import _check_horizon, backward_messages, evaluate, forward_messages
+from survival_em.core.policy import (
+    Policy,
+    as_policy,
+    check_policy_horizon,
+    observation_policy,
+    table_probs_at,
+)
+from survival_em.mdp.inference import backward_messages, evaluate, forward_messages
 from survival_em.pomdp.fsc import Controller, _check_controller, controller_policy, product_chain
 from survival_em.pomdp.gradient import _observation_matrix
 
@@ -143,10 +150,10 @@ def _log_counts(model: SurvivalModel, pol: Policy, horizon: int) -> tuple[np.nda
         log_alpha = fwd.log_filtered[t] + fwd.log_survival_curve[t]
         log_w = log_alpha[:, None] + bk.log_q_values(model, log_beta[t + 1]) - log_total
         if pol.time_varying:
-            log_w = bk.log_of(_x_probs_at(pol, t)) + _log_obs_sum(obs, log_w)
+            log_w = bk.log_of(table_probs_at(pol, t)) + _log_obs_sum(obs, log_w)
         np.logaddexp(acc, log_w, out=acc)
     if not pol.time_varying:
-        acc = bk.log_of(_x_probs_at(pol, 0)) + _log_obs_sum(obs, acc)
+        acc = bk.log_of(table_probs_at(pol, 0)) + _log_obs_sum(obs, acc)
     return acc, log_total
 
 
@@ -168,9 +175,9 @@ def posterior_observation_counts(model: SurvivalModel, policy, horizon: int) -> 
     ndarray (O, A)
         n(o,a) ≥ 0 with Σ_{o,a} n(o,a) = T; the formula of the module docstring.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     pol = _as_observation_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     return np.exp(_log_counts(model, pol, horizon)[0])
 
 
@@ -194,7 +201,7 @@ def _check_probs(name: str, x, shape: tuple[int, ...], event_axes: int = 1) -> n
 
 
 def _check_loop_args(horizon, iterations, tol) -> int:
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if isinstance(iterations, bool) or not isinstance(iterations, int | np.integer) or iterations < 1:
         raise HorizonError(f"`iterations` is {iterations!r}: expected an integer >= 1")
     if not (isinstance(tol, float | int) and np.isfinite(tol) and tol >= 0):
@@ -266,7 +273,7 @@ def observation_posterior_em(model: SurvivalModel, horizon: int, iterations: int
         pol = _as_observation_policy(model, initial)
         if pol.time_varying:
             raise PolicyError("`initial` is time-varying: the EM is over stationary policies")
-        probs = _check_probs("initial", _x_probs_at(pol, 0), shape)
+        probs = _check_probs("initial", table_probs_at(pol, 0), shape)
     else:
         probs = _check_probs("initial", initial, shape)
     probs.flags.writeable = False

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 from survival_em.pomdp.alpha import (
     TREE_NODES,
     AlphaVectorsTooLarge,
@@ -102,7 +102,7 @@ def pomdp_optimum(model: SurvivalModel, horizon: int, objective: str = "log_surv
     -------
     PomdpOptimum
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if objective not in OBJECTIVES:
         raise ValueError(f"`objective` is {objective!r}: expected one of {OBJECTIVES}")
     if method not in METHODS:

@@ -49,10 +49,12 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core import _backups as bk
+from survival_em.core import backups as bk
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import observation_policy
-from survival_em.mdp.inference import _check_horizon, evaluate
+from survival_em.core.progress import progress as progress_reporter
+from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
 from survival_em.pomdp.belief_space import MAX_NODES, belief_space
@@ -178,13 +180,6 @@ def _node_choices(model: SurvivalModel, n_nodes: int, rng: np.random.Generator) 
     return rng.dirichlet(np.ones(n_nodes), size=(n_nodes, model.n_observations, model.n_actions))
 
 
-def _progress(stages: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(stages, "policy_class_ordering", "stages", progress)
-
-
 def _stage(bar, name: str) -> None:
     bar.set_description(f"policy_class_ordering: {name}")
 
@@ -219,9 +214,9 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
         stage is one EM run (each EM run is silent) or one of the exact levels, N = 7 + 4 ×
         len(seeds).  False: silent.  The levels do not depend on it.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     seeds = tuple(seeds)
-    with _progress(7 + 4 * len(seeds), progress) as bar:
+    with progress_reporter(7 + 4 * len(seeds), "policy_class_ordering", "stages", progress) as bar:
         return _ordering(model, horizon, n_nodes, em_iterations, seeds, max_policies, max_nodes,
                          max_sweeps, bar)
 

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em._version import __version__
-from survival_em.core._atomic import output_problem, write_atomic
-from survival_em.core._figures import legend_below
+from survival_em import __version__
+from survival_em.core.atomic import output_problem, write_atomic
+from survival_em.core.display import legend_below
 from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.resources import check_memory, estimate_run_memory
 from survival_em.rl.experiment import ExperimentResult, run_experiment

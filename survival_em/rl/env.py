@@ -6,13 +6,13 @@ A_{t+1}, s' and o' exactly as :func:`~survival_em.rl.simulate.sample_survives`,
 :func:`~survival_em.rl.simulate.sample_next` and
 :func:`~survival_em.rl.simulate.sample_observations` do: a uniform u < p(s[, a]) for
 survival, and the inverse CDF of the row (the first k with ``row_cum[k] > u·row_cum[-1]``,
-``row_cum`` the model's own per-row running sums ``_transition_cumsum`` /
-``_observation_cumsum``, no renormalised copy). For speed (a step is a few
+``row_cum`` the model's own per-row running sums ``transition_cdf`` /
+``observation_cdf``, no renormalised copy). For speed (a step is a few
 microseconds) the step does this in plain Python on ``memoryview`` s of the model's own
 flat arrays (CSR ``indptr`` / ``indices``, the running sums, ``reward`` and ``survival``:
 indexing one yields the same float64 or integer as a Python number, no copy and no
 per-row cache), uniforms come from ``np_random`` in blocks of 1024, and
-``bisect_right`` over the row's range ``[indptr[row], indptr[row + 1])`` finds k. So an
+:func:`~survival_em.rl.draws.draw_row` finds k. So an
 episode follows exactly the process whose exact values :func:`survival_em.evaluate`
 computes (the tests compare frequencies and survival curves with them).
 
@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import functools
 import operator
-from bisect import bisect_right
 from typing import Any
 
 import gymnasium
@@ -57,6 +56,7 @@ import numpy as np
 from gymnasium import spaces
 
 from survival_em.core.model import SurvivalModel
+from survival_em.rl.draws import draw_row
 from survival_em.rl.simulate import sample_initial
 
 __all__ = [
@@ -272,17 +272,12 @@ class SurvivalEnv(gymnasium.Env):
             alive = uniforms[pos] < survival_of[row if p_by_row else s]  # sample_survives
             pos += 1
             if alive:  # sample_next, then sample_observations
-                r0, r1 = indptr[row], indptr[row + 1]
-                k = bisect_right(cum, uniforms[pos] * cum[r1 - 1], r0, r1)
-                s = indices[k if k < r1 else r1 - 1]
+                s = draw_row(indptr, indices, cum, row, uniforms[pos])
                 pos += 1
                 if obs_tables is None:
                     self._obs = s
                 else:
-                    o_indptr, o_indices, o_cum = obs_tables
-                    r0, r1 = o_indptr[s], o_indptr[s + 1]
-                    k = bisect_right(o_cum, uniforms[pos] * o_cum[r1 - 1], r0, r1)
-                    self._obs = o_indices[k if k < r1 else r1 - 1]
+                    self._obs = draw_row(*obs_tables, s, uniforms[pos])
                     pos += 1
                 self._state = s
             else:
@@ -345,15 +340,13 @@ class SurvivalEnv(gymnasium.Env):
             return memoryview(np.ascontiguousarray(array).reshape(-1))
 
         obs_tables = None if obs is None else (
-            view(obs.indptr), view(obs.indices), view(model._observation_cumsum))
-        return (view(tm.indptr), view(tm.indices), view(model._transition_cumsum),
+            view(obs.indptr), view(obs.indices), view(model.observation_cdf))
+        return (view(tm.indptr), view(tm.indices), view(model.transition_cdf),
                 view(model.reward), view(surv), surv.ndim == 2, obs_tables)
 
     def _draw_row(self, indptr, indices, cum, row: int) -> int:
         """The inverse-CDF draw from CSR row ``row`` with the next uniform."""
-        r0, r1 = indptr[row], indptr[row + 1]
-        k = bisect_right(cum, self._uniform() * cum[r1 - 1], r0, r1)
-        return indices[k if k < r1 else r1 - 1]
+        return draw_row(indptr, indices, cum, row, self._uniform())
 
     def _draw_observation(self, s: int) -> int:
         """o ~ P(· | s) by the inverse CDF of the model's row (o = s when fully observed)."""

@@ -17,6 +17,7 @@ import numpy as np
 
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
+from survival_em.core.progress import progress as progress_reporter
 from survival_em.rl.lifetime import grid_lifetime_stats
 from survival_em.rl.reference import ground_truth
 from survival_em.rl.sarsa import (
@@ -166,13 +167,6 @@ def _test_agent(model, q_table, config, n: int, rng) -> list[Episode]:
     return [run_episode_frozen(model, q_table, config, rng) for _ in range(n)]
 
 
-def _progress(total: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(total, "Sarsa(λ)", "ep", progress)
-
-
 _DEFAULT_CONFIG = SarsaConfig()
 
 
@@ -291,7 +285,7 @@ def run_experiment(model: SurvivalModel, episodes: int, seed: int, *, eval_every
         stops.append(episodes)
     test_rngs = [np.random.default_rng(s) for s in test_seq.spawn(len(stops))]
 
-    bar = _progress(episodes, progress)
+    bar = progress_reporter(episodes, "Sarsa(λ)", "ep", progress)
     try:
         bar.set_description("Sarsa(λ): ground truth")
         t0 = time.perf_counter()

@@ -10,7 +10,7 @@ graph that :class:`~survival_em.pomdp.policy_graph.GraphAgent` runs from observa
 vi_*/survival_dp optima of ``FILE`` plan on the hidden state, so they bound an
 observation-based agent only from above. Progress: one line per stage (a live bar on a
 terminal, a line every 10 s otherwise; none with ``--quiet``), the convention of
-:mod:`survival_em.core._progress`.
+:mod:`survival_em.core.progress`.
 Exit status 0 on success, 2 on bad usage or bad input: a model that cannot be read, an output
 path that cannot be written (``--out`` and ``FILE.json``), a run whose memory estimate exceeds
 ``--max-memory`` (default: the memory available), all checked before any work starts.
@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em._version import __version__
-from survival_em.core._progress import progress
+from survival_em import __version__
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
+from survival_em.core.progress import progress
 from survival_em.mdp.discounted import DEFAULT_DISCOUNT
 from survival_em.pomdp.memoryless_opt import DEFAULT_GTOL
 from survival_em.pomdp.optimum import AUTO_MAX_VECTORS, AUTO_TIME_LIMIT

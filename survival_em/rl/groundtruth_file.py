@@ -120,12 +120,13 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em._version import __version__
-from survival_em.core._atomic import write_atomic_file
-from survival_em.core.errors import ModelError, ModelFileError
+from survival_em import __version__
+from survival_em.core.atomic import write_atomic_file
+from survival_em.core.checks import check_discount
+from survival_em.core.errors import HorizonError, ModelError, ModelFileError
 from survival_em.core.model import SurvivalModel
 from survival_em.formats.npz import read_npz_with_header
-from survival_em.mdp.discounted import DEFAULT_DISCOUNT, _check_discount
+from survival_em.mdp.discounted import DEFAULT_DISCOUNT
 from survival_em.rl.reference import (
     GroundTruth,
     Reference,
@@ -366,7 +367,7 @@ def write_ground_truth(model: SurvivalModel, horizon: int, path: str | os.PathLi
         ``path``.  The layout is the module docstring's.
     """
     path = Path(path)
-    gamma = _check_discount(discount)
+    gamma = check_discount(discount, HorizonError)
     if truth is None:
         truth = ground_truth(model, horizon, gamma)
     elif (truth.horizon != horizon or truth.discount != gamma

@@ -35,14 +35,15 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     as_policy,
-    check_horizon,
+    check_policy_horizon,
     state_policy_at,
 )
-from survival_em.mdp.inference import _check_horizon
+from survival_em.core.progress import progress as progress_reporter
 from survival_em.worlds.grid import GridLayout
 
 __all__ = [
@@ -208,13 +209,6 @@ def _lifetime_pass(model: SurvivalModel, pol, horizon: int, max_count: int, bar)
     return x, log_s, death_state, death_counts, expected, e_sorted
 
 
-def _progress(horizon: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(horizon, "grid_lifetime_stats", "steps", progress)
-
-
 def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
                         max_count: int = DEFAULT_MAX_COUNT,
                         progress: bool | None = None) -> GridLifetimeStats:
@@ -288,12 +282,12 @@ def grid_lifetime_stats(model: SurvivalModel, policy, horizon: int, *,
         A bad horizon, ``max_count`` or policy.
     """
     layout = GridLayout.of(model)  # raises ModelError unless paper_grid built the model
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     if isinstance(max_count, bool) or not isinstance(max_count, int | np.integer) or max_count < 1:
         raise HorizonError(f"`max_count` is {max_count!r}: expected an integer >= 1")
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
-    with _progress(horizon, progress) as bar:
+    check_policy_horizon(pol, horizon)
+    with progress_reporter(horizon, "grid_lifetime_stats", "steps", progress) as bar:
         x, log_s, death_state, death_counts, expected, e_sorted = _lifetime_pass(
             model, pol, horizon, int(max_count), bar)
     k = int(max_count) + 1

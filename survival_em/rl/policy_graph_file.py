@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em.core._atomic import write_atomic_file
+from survival_em.core.atomic import write_atomic_file
 from survival_em.core.errors import ModelFileError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.formats.npz import read_npz_with_header

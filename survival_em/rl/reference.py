@@ -14,9 +14,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from survival_em.core import _kernels
-from survival_em.core._progress import progress as _reporter
-from survival_em.core.errors import ModelError, PolicyError
+from survival_em.core import kernels as _kernels
+from survival_em.core.checks import check_discount, check_horizon
+from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
@@ -24,14 +24,14 @@ from survival_em.core.policy import (
     observation_policy,
     uniform_policy,
 )
+from survival_em.core.progress import progress as _reporter
 from survival_em.mdp.discounted import (
     DEFAULT_DISCOUNT,
-    _check_discount,
-    _state_actions,
     discounted_optimum,
     discounted_value,
+    state_actions,
 )
-from survival_em.mdp.inference import _check_horizon, evaluate
+from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
 
 __all__ = [
@@ -69,7 +69,7 @@ class Reference(NamedTuple):
     discounted_horizon: int | None
 
     def __repr__(self) -> str:
-        from survival_em.core._display import table
+        from survival_em.core.display import table
 
         disc = ("infinite horizon" if self.discounted_horizon is None
                 else f"truncated at T = {self.discounted_horizon}")
@@ -136,7 +136,7 @@ class GroundTruth(NamedTuple):
     best_memoryless_certificate: dict | None = None
 
     def __repr__(self) -> str:
-        from survival_em.core._display import table
+        from survival_em.core.display import table
 
         refs = [("value iteration", self.value_iteration), ("survival DP", self.survival_dp),
                 ("discounted VI", self.discounted_value_iteration), ("uniform", self.uniform)]
@@ -169,7 +169,7 @@ def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
     With the numba kernels, evaluate reads a deterministic policy as its actions and scatters
     only the rows it reaches, which is faster than building the sub-model (paper grid, T =
     300: 2.0–2.7 s against 6.3–9.9 s), so the sub-model is the numpy backend's path only."""
-    actions = _state_actions(model, policy)
+    actions = state_actions(model, policy)
     if actions is None or _kernels.backend(model) == "numba":
         return evaluate(model, policy, horizon)
     n_s, n_a = model.n_states, model.n_actions
@@ -355,8 +355,8 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         ``best_memoryless`` is not a stationary observation policy of this model (the
         message names `best_memoryless`), or ``best_memoryless_method`` comes without it.
     """
-    horizon = _check_horizon(horizon)
-    gamma = _check_discount(discount)
+    horizon = check_horizon(horizon)
+    gamma = check_discount(discount, HorizonError)
     if best_memoryless is None and best_memoryless_method is not None:
         raise PolicyError("`best_memoryless_method` is given without `best_memoryless`")
     memoryless = None if best_memoryless is None else _as_memoryless(model, best_memoryless,

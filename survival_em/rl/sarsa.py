@@ -54,6 +54,7 @@ import numpy as np
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.rl import simulate as sim
+from survival_em.rl.draws import draw_row
 
 __all__ = [
     "SarsaConfig",
@@ -204,23 +205,15 @@ def _arrays(model: SurvivalModel) -> _Arrays:
     out = _Arrays(
         model.n_actions, _mv(model.survival.ravel()), model.survival.ndim == 2,
         _mv(model.reward.ravel()),
-        _mv(tm.indptr), _mv(tm.indices), _mv(model._transition_cumsum),
+        _mv(tm.indptr), _mv(tm.indices), _mv(model.transition_cdf),
         None if obs is None else _mv(obs.indptr), None if obs is None else _mv(obs.indices),
-        None if obs is None else _mv(model._observation_cumsum),
+        None if obs is None else _mv(model.observation_cdf),
         _mv(support.astype(np.int64)), _mv(cdf[support]),
         _mv(labels["E"].astype(np.int64)) if "E" in fields else None,
         _mv(labels["c"].astype(np.int64)) if "c" in fields else None,
     )
     _ARRAYS[model] = out
     return out
-
-
-# -- one draw, from the model's arrays (the rule of survival_em.rl.simulate) -----------------------
-def _draw_row(indptr, indices, cum, row: int, rng) -> int:
-    """One draw from CSR row ``row``: simulate's one-row inverse CDF, scaled by the row total."""
-    r0, r1 = indptr[row], indptr[row + 1]
-    k = bisect_right(cum, rng.random() * cum[r1 - 1], r0, r1)
-    return indices[k if k < r1 else r1 - 1]
 
 
 class _Sim:
@@ -392,7 +385,7 @@ def _episode_arrays(ar: _Arrays, q, visits, config, rng) -> Episode:
     window: list = []
     eaten = [0, 0, 0, 0]
     s = ar.init_support[bisect_right(ar.init_cdf, rand())]
-    o = _draw_row(o_indptr, o_indices, o_cum, s, rng) if observed else s
+    o = draw_row(o_indptr, o_indices, o_cum, s, rand()) if observed else s
     a = _select(q, o, n_a, eps, rng)
     total, t, died = 0.0, 0, False
     while True:
@@ -407,15 +400,8 @@ def _episode_arrays(ar: _Arrays, q, visits, config, rng) -> Episode:
                 _trace_update(q, window, key, alpha * (r - q[key]), weights, replacing)
             break
         t += 1
-        r0, r1 = t_indptr[sa], t_indptr[sa + 1]
-        k = bisect_right(t_cum, rand() * t_cum[r1 - 1], r0, r1)
-        s1 = t_indices[k if k < r1 else r1 - 1]
-        if observed:
-            r0, r1 = o_indptr[s1], o_indptr[s1 + 1]
-            k = bisect_right(o_cum, rand() * o_cum[r1 - 1], r0, r1)
-            o1 = o_indices[k if k < r1 else r1 - 1]
-        else:
-            o1 = s1
+        s1 = draw_row(t_indptr, t_indices, t_cum, sa, rand())
+        o1 = draw_row(o_indptr, o_indices, o_cum, s1, rand()) if observed else s1
         a1 = _select(q, o1, n_a, eps, rng)
         if cs is not None:
             eaten[cs[s1]] += 1

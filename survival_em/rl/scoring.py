@@ -17,16 +17,18 @@ from typing import NamedTuple
 
 import numpy as np
 
+from survival_em.core.checks import check_discount, check_horizon
 from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
     as_policy,
-    check_horizon,
+    check_policy_horizon,
     observation_policy,
 )
-from survival_em.mdp.discounted import DEFAULT_DISCOUNT, _check_discount, discounted_value
-from survival_em.mdp.inference import _check_horizon, evaluate
+from survival_em.core.progress import progress as progress_reporter
+from survival_em.mdp.discounted import DEFAULT_DISCOUNT, discounted_value
+from survival_em.mdp.inference import evaluate
 from survival_em.rl.reference import GroundTruth, Reference, _ground_truth
 
 __all__ = [
@@ -148,7 +150,7 @@ class Score(NamedTuple):
     ground_truth: GroundTruth
 
     def __repr__(self) -> str:
-        from survival_em.core._display import table
+        from survival_em.core.display import table
 
         gt = self.ground_truth
         opt = (gt.max_expected_log_reward, gt.max_log_survival, gt.max_discounted_value)
@@ -198,13 +200,6 @@ def _check_ground_truth(model: SurvivalModel, gt, horizon: int, gamma: float) ->
             f"`ground_truth` is for a model with (S, A, O) = {(gt.n_states, gt.n_actions, gt.n_observations)}"
             f", this model has {sizes}")
     return gt
-
-
-def _progress(stages: int, progress: bool | None):
-    """A tqdm bar on a terminal, else a line every 10 s on stderr (False: silent)."""
-    from survival_em.core._progress import progress as _reporter
-
-    return _reporter(stages, "score_policy", "stages", progress)
 
 
 def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float = DEFAULT_DISCOUNT,
@@ -270,13 +265,13 @@ def score_policy(model: SurvivalModel, policy, horizon: int, *, discount: float 
     (``benchmarks/bench_scoring.py`` times it); without a precomputed ground truth add
     :func:`ground_truth`'s cost.
     """
-    horizon = _check_horizon(horizon)
-    gamma = _check_discount(discount)
+    horizon = check_horizon(horizon)
+    gamma = check_discount(discount, HorizonError)
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     if ground_truth is not None:
         gt = _check_ground_truth(model, ground_truth, horizon, gamma)
-    with _progress(2 if ground_truth is not None else 3, progress) as bar:
+    with progress_reporter(2 if ground_truth is not None else 3, "score_policy", "stages", progress) as bar:
         if ground_truth is None:
             bar.set_description("score_policy: ground truth")
             gt = _ground_truth(model, horizon, gamma, tol=tol, progress=False)  # a stage of ours

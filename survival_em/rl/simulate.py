@@ -13,28 +13,11 @@ from typing import NamedTuple
 import numpy as np
 
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import as_policy, check_horizon
+from survival_em.core.policy import as_policy, check_policy_horizon
+from survival_em.rl.draws import draw_rows
 
 __all__ = ["sample_initial", "sample_next", "sample_observations", "sample_survives",
            "simulate_lifetimes", "Lifetimes", "dkw_band"]
-
-
-def _categorical_rows(row_cum, indptr, indices, rows, rng) -> np.ndarray:
-    """One draw from each CSR row in ``rows`` by inverse CDF; ``row_cum`` holds each row's
-    own running sum, and the uniform is scaled by the row's total (no renormalised copy)."""
-    start, stop = indptr[rows], indptr[rows + 1]
-    target = rng.random(len(rows)) * row_cum[stop - 1]
-    if len(rows) == 1:  # one step of one episode (the Gymnasium environment)
-        r0, r1 = int(start[0]), int(stop[0])
-        k = min(r0 + int(np.searchsorted(row_cum[r0:r1], target[0], side="right")), r1 - 1)
-        return indices[k : k + 1].astype(np.int64)
-    # First k in [start, stop) with row_cum[k] > target: count the entries ≤ target.
-    k = start.astype(np.int64).copy()
-    width = int(np.max(stop - start)) if len(rows) else 0
-    for j in range(width - 1):
-        pos = np.minimum(start + j, stop - 1)
-        k += (row_cum[pos] <= target) & (start + j < stop - 1)
-    return indices[k].astype(np.int64)
 
 
 def sample_initial(model: SurvivalModel, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -47,7 +30,7 @@ def sample_next(model: SurvivalModel, states: np.ndarray, actions: np.ndarray,
     """s' ~ P(· | s, a) for each pair, from the rows ``s*A + a`` of the transition matrix."""
     tm = model.transition_matrix
     rows = np.asarray(states, dtype=np.int64) * model.n_actions + np.asarray(actions)
-    return _categorical_rows(model._transition_cumsum, tm.indptr, tm.indices, rows, rng)
+    return draw_rows(tm.indptr, tm.indices, model.transition_cdf, rows, rng.random(rows.size))
 
 
 def sample_observations(model: SurvivalModel, states: np.ndarray,
@@ -56,8 +39,8 @@ def sample_observations(model: SurvivalModel, states: np.ndarray,
     if model.observations is None:
         return np.asarray(states, dtype=np.int64)
     obs = model.observations
-    return _categorical_rows(model._observation_cumsum, obs.indptr, obs.indices,
-                             np.asarray(states, dtype=np.int64), rng)
+    rows = np.asarray(states, dtype=np.int64)
+    return draw_rows(obs.indptr, obs.indices, model.observation_cdf, rows, rng.random(rows.size))
 
 
 def sample_survives(model: SurvivalModel, states: np.ndarray, actions: np.ndarray,
@@ -90,7 +73,7 @@ def simulate_lifetimes(model: SurvivalModel, policy, horizon: int, n_episodes: i
     P(o|s), sampled), A_{t+1} ~ p(sₜ, aₜ), and if alive s_{t+1} ~ P(·|sₜ, aₜ).
     """
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     states = sample_initial(model, n_episodes, rng)
     alive = np.ones(n_episodes, dtype=bool)
     lifetimes = np.zeros(n_episodes, dtype=np.int64)

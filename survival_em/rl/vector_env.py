@@ -38,30 +38,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from survival_em.core.model import SurvivalModel
+from survival_em.rl.draws import draw_rows
 from survival_em.rl.env import InvalidActionError
 from survival_em.rl.simulate import sample_initial, sample_survives
 
 __all__ = ["SurvivalVectorEnv"]
-
-
-def _inverse_cdf(row_cum: np.ndarray, indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray,
-                 rng: np.random.Generator) -> np.ndarray:
-    """One draw from each CSR row in ``rows``: the rule of ``simulate.sample_next`` (the first
-    k in [start, stop) with ``row_cum[k] > u·row_cum[stop − 1]``, else stop − 1), found by a
-    vectorised binary search (log₂ of the widest row iterations, not its width)."""
-    lo = indptr[rows].astype(np.int64)
-    hi = indptr[rows + 1].astype(np.int64) - 1
-    target = rng.random(rows.size) * row_cum[hi]
-    while True:
-        open_ = lo < hi
-        if not open_.any():
-            break
-        mid = (lo + hi) // 2
-        right = open_ & (row_cum[mid] <= target)
-        left = open_ & ~right
-        lo[right] = mid[right] + 1
-        hi[left] = mid[left]
-    return indices[lo].astype(np.int64)
 
 
 class SurvivalVectorEnv(VectorEnv):
@@ -186,15 +167,16 @@ class SurvivalVectorEnv(VectorEnv):
     # -- helpers ----------------------------------------------------------------------------
     def _draw_next(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         tm = self.model.transition_matrix
-        return _inverse_cdf(self.model._transition_cumsum, tm.indptr, tm.indices,
-                            states * self.model.n_actions + actions, self.np_random)
+        rows = states * self.model.n_actions + actions
+        return draw_rows(tm.indptr, tm.indices, self.model.transition_cdf, rows,
+                         self.np_random.random(rows.size))
 
     def _draw_observations(self, states: np.ndarray) -> np.ndarray:
         obs = self.model.observations
         if obs is None:
             return states.copy()
-        return _inverse_cdf(self.model._observation_cumsum, obs.indptr, obs.indices, states,
-                            self.np_random)
+        return draw_rows(obs.indptr, obs.indices, self.model.observation_cdf, states,
+                         self.np_random.random(states.size))
 
     def _draw_initial(self, n: int) -> np.ndarray:
         """``n`` draws of s₀ from a block of ``sample_initial`` draws (one call costs O(S), so

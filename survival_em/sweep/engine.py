@@ -47,7 +47,7 @@ import warnings
 from pathlib import Path
 from typing import NamedTuple
 
-from survival_em.core._atomic import output_problem
+from survival_em.core.atomic import output_problem
 from survival_em.core.resources import available_memory, format_bytes
 from survival_em.sweep.tasks import SweepError, SweepSpec, as_tasks, error_rows, run_batch
 

@@ -15,11 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-from survival_em._version import __version__
-from survival_em.core._atomic import write_atomic_file
-from survival_em.core._display import terminal_width
-from survival_em.core._progress import progress
+from survival_em import __version__
+from survival_em.core.atomic import write_atomic_file
+from survival_em.core.display import terminal_width
 from survival_em.core.model import SurvivalModel
+from survival_em.core.progress import progress
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
 from survival_em.verify.report import format_table as _format_table
 from survival_em.verify.report import print_explain, print_table, verdict, wrap

@@ -36,7 +36,13 @@ from scipy.special import logsumexp
 
 from survival_em.core.errors import HorizonError
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import Policy, as_policy, check_horizon, deterministic_policy, policy_table
+from survival_em.core.policy import (
+    Policy,
+    as_policy,
+    check_policy_horizon,
+    deterministic_policy,
+    policy_table,
+)
 
 __all__ = [
     "BruteForce",
@@ -328,11 +334,11 @@ def brute_force(
     """
     horizon = _check_horizon_arg(horizon)
     pol = as_policy(model, policy)
-    check_horizon(pol, horizon)
+    check_policy_horizon(pol, horizon)
     q_pol = None
     if q_policy is not None:
         q_pol = as_policy(model, q_policy)
-        check_horizon(q_pol, horizon)
+        check_policy_horizon(q_pol, horizon)
     space = _space(model, horizon, max_trajectories)
 
     log_p_tau = _log_trajectory(model, pol, horizon, space)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from survival_em.core._atomic import write_atomic
-from survival_em.core._figures import legend_below
+from survival_em.core.atomic import write_atomic
+from survival_em.core.display import legend_below
 
 __all__ = ["plot_em_history", "plot_survival_curves"]
 

@@ -8,7 +8,7 @@ explained by a legend below the table.
 The full statement, the about, the method (what the row compares) and the detail values are
 printed by ``--explain ID`` and kept in the ``--json`` report.
 
-Width: :func:`survival_em.core._display.terminal_width` (the terminal's, else ``COLUMNS``,
+Width: :func:`survival_em.core.display.terminal_width` (the terminal's, else ``COLUMNS``,
 else 100). Styles (colour) only when the stream is a terminal and ``NO_COLOR`` is unset;
 plain text otherwise, with no trailing blanks, so that logs and tests read it line by line.
 """
@@ -22,7 +22,7 @@ import os
 import sys
 import textwrap
 
-from survival_em.core._display import terminal_width
+from survival_em.core.display import terminal_width
 from survival_em.verify.checks import CheckResult
 
 __all__ = ["verdict", "format_table", "print_table", "format_explain", "print_explain",

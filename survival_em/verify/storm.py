@@ -45,16 +45,16 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
 from survival_em.formats.drn import (
     DEAD_LABEL,
     INIT_LABEL,
     REWARD_MODEL,
-    _stormpy,
-    _survival_matrix,
+    import_stormpy,
+    survival_matrix,
     to_drn,
 )
-from survival_em.mdp.inference import _check_horizon
 
 __all__ = [
     "StormResult",
@@ -138,11 +138,11 @@ def storm_model(model: SurvivalModel, *, dead_state: bool = True):
     -------
     stormpy.models.SparseMdp
     """
-    stormpy = _stormpy()
+    stormpy = import_stormpy()
     models = stormpy.models
     n_s, n_a = model.n_states, model.n_actions
     if dead_state:
-        matrix = _sparse_matrix(stormpy, _survival_matrix(model), n_a, n_s + 1)
+        matrix = _sparse_matrix(stormpy, survival_matrix(model), n_a, n_s + 1)
         labeling = models.StateLabeling(n_s + 1)
         labeling.add_label(DEAD_LABEL)
         labeling.add_label_to_state(DEAD_LABEL, n_s)
@@ -214,7 +214,7 @@ def storm_max_survival(model: SurvivalModel, horizon: int, *, method: str = "com
     the survival underflows float64 (below ~1e-308), where the log-space DP
     still works.
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     formulas = {
         "complement": f'Pmin=? [F<={horizon} "{DEAD_LABEL}"]',
         "direct": f'Pmax=? [F[{horizon},{horizon}] !"{DEAD_LABEL}"]',
@@ -223,7 +223,7 @@ def storm_max_survival(model: SurvivalModel, horizon: int, *, method: str = "com
         raise ValueError(f"`method` is {method!r}: expected 'complement' or 'direct'")
     if via not in ("components", "drn"):
         raise ValueError(f"`via` is {via!r}: expected 'components' or 'drn'")
-    stormpy = _stormpy()
+    stormpy = import_stormpy()
     start = time.perf_counter()
     if via == "components":
         mdp = storm_model(model)
@@ -263,8 +263,8 @@ def storm_expected_log_reward(model: SurvivalModel, horizon: int) -> StormReward
     -------
     StormRewardResult
     """
-    horizon = _check_horizon(horizon)
-    stormpy = _stormpy()
+    horizon = check_horizon(horizon)
+    stormpy = import_stormpy()
     start = time.perf_counter()
     mdp = storm_model(model, dead_state=False)
     build_seconds = time.perf_counter() - start

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from survival_em.core._atomic import output_problem
+from survival_em.core.atomic import output_problem
 from survival_em.core.errors import HorizonError, ModelError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.resources import check_memory, estimate_run_memory, parse_size

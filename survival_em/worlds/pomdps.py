@@ -23,9 +23,9 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.checks import check_horizon
 from survival_em.core.errors import ModelError
 from survival_em.core.model import SurvivalModel
-from survival_em.mdp.inference import _check_horizon
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.pomdp.belief_planning import belief_survival_dp, belief_value_iteration
 from survival_em.pomdp.belief_space import MAX_NODES, belief_space
@@ -87,7 +87,7 @@ def grid_beliefs_are_point_masses(model: SurvivalModel, horizon: int, *,
     :func:`~survival_em.mdp.planning.value_iteration` / :func:`~survival_em.mdp.planning.survival_dp`
     (equal when the beliefs are point masses; the belief optimum is never above).
     """
-    horizon = _check_horizon(horizon)
+    horizon = check_horizon(horizon)
     spaces = [belief_space(model, horizon, process=p, max_nodes=max_nodes)
               for p in ("no-death", "survival")]
     max_support = max(int(np.max(np.diff(layer.indptr))) for s in spaces for layer in s.layers)

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from survival_em.core import _kernels, _progress
+from survival_em.core import kernels as _kernels
+from survival_em.core import progress as _progress
 
 
 def test_notice_shows_beside_an_open_display_and_goes_away():
@@ -56,7 +57,7 @@ def test_notice_rewrites_a_tqdm_bar_and_restores_it():
 def test_em_says_it_is_compiling_on_a_cold_cache(tmp_path):
     # a fresh interpreter, an empty numba cache, a model above auto's size: EM's progress
     # line names the compile (the kernels' compile listener) before its first iteration
-    code = ("from survival_em.core import _kernels\n"
+    code = ("from survival_em.core import kernels as _kernels\n"
             "from survival_em.worlds.random_models import random_model\n"
             "from survival_em import run_em\n"
             "m = random_model(1, 60, 3, sparse=True)\n"

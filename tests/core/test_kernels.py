@@ -1,4 +1,4 @@
-"""The numba kernels against their pure-numpy reference (survival_em.core._kernels).
+"""The numba kernels against their pure-numpy reference (survival_em.core.kernels).
 
 Sums are done in the same order on both paths, so the products and the hard backups agree
 bitwise; the E-step's exp/log and the exact underflow rows agree to ~1e-15 relative
@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose, assert_array_equal
 
 from survival_em import evaluate, survival_dp, uniform_policy, value_iteration
-from survival_em.core import _kernels
-from survival_em.core._backups import log_of
+from survival_em.core import kernels as _kernels
+from survival_em.core.backups import log_of
 from survival_em.mdp.em import run_em
 from survival_em.verify.testing import models, random_model, random_policy
 
@@ -96,7 +96,7 @@ def _same_argmax(model, z, a0, a1):
     so on a near-tie (the best two within rounding) they may choose differently. Where the
     best action leads by more than 1e-12 relative both choose it; everywhere the chosen
     action's exact log-space value is the best to 1e-13."""
-    from survival_em.core._backups import log_q_values
+    from survival_em.core.backups import log_q_values
 
     with _kernels.use_backend("numpy"):
         q = log_q_values(model, z)
@@ -324,7 +324,7 @@ def test_environment_variable_selects_the_backend(value, expected):
     import subprocess
     import sys
 
-    code = ("from survival_em.core import _kernels\n"
+    code = ("from survival_em.core import kernels as _kernels\n"
             "print(_kernels.mode(), _kernels.backend())")
     env = {k: v for k, v in os.environ.items() if k != "SURVIVAL_EM_KERNELS"}
     if value is not None:

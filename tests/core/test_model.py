@@ -181,7 +181,7 @@ def test_interleaved_rows_equal_scipy_stack_and_permute(seed):
     """_csr.interleave_rows (the stacked matrix built from the arrays) against scipy's vstack
     and row permutation, re-canonicalised: the same indptr, indices and values, bit for bit,
     with empty rows, duplicate entries summed and explicit zeros dropped."""
-    from survival_em.core._csr import canonical_csr, interleave_rows
+    from survival_em.core.csr import canonical_csr, interleave_rows
 
     rng = np.random.default_rng(seed)
     n_s, n_a = int(rng.integers(1, 30)), int(rng.integers(1, 5))

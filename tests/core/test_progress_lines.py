@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from survival_em.core import _progress
-from survival_em.core._progress import progress
+from survival_em.core import progress as _progress
+from survival_em.core.progress import progress
 
 
 class _Terminal(io.StringIO):

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import logsumexp
 
-from survival_em.core._sparse import blocked, log_matvec
+from survival_em.core.sparse import blocked, log_matvec
 
 
 def _reference(dense: np.ndarray, log_x: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_array_equal
 
-from survival_em.core import _kernels, _templates
+from survival_em.core import _templates
+from survival_em.core import kernels as _kernels
 from survival_em.verify.testing import models, random_model
 from survival_em.worlds.grid import paper_grid
 
@@ -42,8 +43,8 @@ def _assert_same_csr(a: sp.csr_array, b: sp.csr_array) -> None:
 @given(models(max_states=7, max_actions=4, observed=True, zeros=None))
 def test_templates_rebuild_the_matrix_bit_for_bit(model):
     n_s, n_a = model.n_states, model.n_actions
-    back = model._backward_op.matrix
-    fwd = model._forward_op.matrix
+    back = model.backward_operator.matrix
+    fwd = model.forward_operator.matrix
     for use_numba in (True, False):
         t = _templates.row_templates(back, n_a, 1, use_numba=use_numba)
         _assert_same_csr(_rebuild(t, n_s * n_a, n_s, n_a), back)
@@ -55,7 +56,7 @@ def test_templates_rebuild_the_matrix_bit_for_bit(model):
 def test_the_paper_grid_reads_through_templates():
     # a small battery: the grid's rows are still shifts of few templates
     model = paper_grid(**SMALL)
-    back = model._backward_op.matrix
+    back = model.backward_operator.matrix
     t = _templates.row_templates(back, model.n_actions, 1)
     assert _templates.pays(t, back.nnz)
     _assert_same_csr(_rebuild(t, back.shape[0], back.shape[1], model.n_actions), back)
@@ -67,7 +68,7 @@ def test_the_paper_grid_reads_through_templates():
 
 def test_random_rows_do_not_pay():
     model = random_model(0, 200, 3, sparse=True)
-    back = model._backward_op.matrix
+    back = model.backward_operator.matrix
     t = _templates.row_templates(back, model.n_actions, 1)
     assert t is not None and not _templates.pays(t, back.nnz)
     assert len(_kernels.matrix_operands(model)) == 3
@@ -77,16 +78,16 @@ def test_a_hash_collision_keeps_the_csr(monkeypatch):
     # every row hashes alike: the exact check after the hash finds the rows differ
     model = random_model(1, 20, 2, sparse=True)
     monkeypatch.setattr(_templates, "_mix", lambda x: np.zeros_like(x))
-    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=False) is None
+    assert _templates.row_templates(model.backward_operator.matrix, 2, 1, use_numba=False) is None
     monkeypatch.setattr(_templates, "_nb_hashes", lambda *a: a[-1].fill(7))
-    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=True) is None
+    assert _templates.row_templates(model.backward_operator.matrix, 2, 1, use_numba=True) is None
 
 
 @settings(max_examples=40)
 @given(models(max_states=7, max_actions=4, observed=True, zeros=None))
 def test_numba_and_numpy_find_the_same_templates(model):
-    for matrix, div, mul in ((model._backward_op.matrix, model.n_actions, 1),
-                             (model._forward_op.matrix, 1, model.n_actions)):
+    for matrix, div, mul in ((model.backward_operator.matrix, model.n_actions, 1),
+                             (model.forward_operator.matrix, 1, model.n_actions)):
         a = _templates.row_templates(matrix, div, mul, use_numba=True)
         b = _templates.row_templates(matrix, div, mul, use_numba=False)
         for x, y in zip(a, b, strict=True):
@@ -97,7 +98,7 @@ def test_numba_and_numpy_find_the_same_templates(model):
 def test_too_many_templates_keep_the_csr(monkeypatch, use_numba):
     model = random_model(1, 20, 2, sparse=True)
     monkeypatch.setattr(_templates, "TEMPLATES_MAX", 3)
-    assert _templates.row_templates(model._backward_op.matrix, 2, 1, use_numba=use_numba) is None
+    assert _templates.row_templates(model.backward_operator.matrix, 2, 1, use_numba=use_numba) is None
 
 
 @pytest.mark.parametrize("which", ["backward", "forward"])

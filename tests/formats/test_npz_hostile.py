@@ -15,7 +15,7 @@ import numpy.lib.format as npy_format
 import pytest
 
 from survival_em import ModelError, ModelFileError, SurvivalModel
-from survival_em.core import _atomic
+from survival_em.core import atomic as _atomic
 from survival_em.formats import _archive
 from survival_em.formats.npz import load_model, save_model
 from survival_em.worlds.random_models import random_model

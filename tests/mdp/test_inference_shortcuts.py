@@ -8,7 +8,7 @@ import pytest
 
 import survival_em.mdp._forward as forward_mod
 import survival_em.mdp.inference as inference
-from survival_em.core import _kernels
+from survival_em.core import kernels as _kernels
 from survival_em.core.policy import uniform_policy
 from survival_em.mdp.planning import survival_dp, value_iteration
 from survival_em.worlds.grid import paper_grid
@@ -42,7 +42,7 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
     policy = {"vi": lambda: value_iteration(grid.fully_observed(), horizon).policy,
               "dp": lambda: survival_dp(grid.fully_observed(), horizon).policy,
               "uniform": lambda: uniform_policy(grid)}[which]()
-    monkeypatch.setattr(forward_mod, "_SUPPORT_SHARE", share)
+    monkeypatch.setattr(forward_mod, "SUPPORT_SHARE", share)
     steps = []
     shape = (grid.n_states, grid.n_actions)
 
@@ -135,12 +135,12 @@ def test_support_path_recomputes_underflowing_rows_exactly(backend):
         with _kernels.use_backend("numba"):
             d, log_d = inference._fused_forward(model, x2, log_w.reshape(-1), top, 0.0, rows)
     else:
-        old = forward_mod._SUPPORT_SHARE
+        old = forward_mod.SUPPORT_SHARE
         try:
-            forward_mod._SUPPORT_SHARE = 1.0
+            forward_mod.SUPPORT_SHARE = 1.0
             d, log_d = inference._forward_step(model, weights, log_w, top, scaled)
         finally:
-            forward_mod._SUPPORT_SHARE = old
+            forward_mod.SUPPORT_SHARE = old
     ref_d, ref_log = _kernels.forward_step(model, weights, log_w, top, scaled)
     np.testing.assert_array_equal(d, ref_d)
     np.testing.assert_allclose(log_d, ref_log, rtol=1e-14, atol=0)
@@ -207,7 +207,7 @@ def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid
               else uniform_policy(grid))
     with _kernels.use_backend(backend):
         ours = forward_messages(grid, policy, horizon)
-        monkeypatch.setattr(forward_mod, "_SUPPORT_SHARE", 0.0)  # always the full product
+        monkeypatch.setattr(forward_mod, "SUPPORT_SHARE", 0.0)  # always the full product
         full = forward_messages(grid, policy, horizon)
     with _kernels.use_backend("numpy"):
         reference = forward_messages(grid, policy, horizon)
@@ -221,7 +221,7 @@ def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid
 
 
 def test_deterministic_policy_log_probs_are_the_log_of_its_one_hot_rows(grid):
-    from survival_em.core._backups import log_of
+    from survival_em.core.backups import log_of
 
     policy = value_iteration(grid.fully_observed(), 5).policy
     steps = list(inference._steps(grid, policy, 5))

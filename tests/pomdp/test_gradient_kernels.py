@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from survival_em.core import _kernels as _core_kernels
-from survival_em.core import _sparse
+from survival_em.core import kernels as _core_kernels
+from survival_em.core import sparse as _sparse
 from survival_em.pomdp import _kernels
 from survival_em.pomdp.gradient import neg_free_energy_and_grad
 from survival_em.verify.testing import horizons, models, random_model
@@ -50,11 +50,11 @@ def test_kernels_equal_the_numpy_path(model, seed, horizon, time_varying):
 def test_kernels_equal_the_numpy_path_on_a_larger_sparse_model(seed):
     # Enough non-zeros (> 200,000) that the matrix is split into row blocks on the thread pool;
     # so many distinct coefficients that the kernels read them as stored (the small models
-    # above are read through a codebook: both paths of core._kernels._val are compared).
+    # above are read through a codebook: both paths of core.numba_kernels._val are compared).
     model = random_model(seed, 600, 4, 30, sparse=True)
     assert _core_kernels.codebook(model.transition_matrix.data) is None
     if _sparse._n_threads() > 1:
-        assert len(model._backward_op.blocks) > 1
+        assert len(model.backward_operator.blocks) > 1
     rng = np.random.default_rng(seed)
     phi = 2.0 * rng.standard_normal((model.n_observations, model.n_actions))
     _compare(model, phi, np.zeros_like(phi), 12)

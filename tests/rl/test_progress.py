@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from survival_em.core._progress import progress
+from survival_em.core.progress import progress
 
 
 class _Terminal(io.StringIO):

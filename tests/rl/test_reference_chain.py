@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from survival_em.core import _kernels
+from survival_em.core import kernels as _kernels
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import deterministic_policy
 from survival_em.mdp.discounted import discounted_value

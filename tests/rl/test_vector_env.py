@@ -174,21 +174,3 @@ def test_bad_input_raises():
         env.step(np.zeros(2, dtype=np.int64))
     with pytest.raises(ValueError, match=r"`options\['state'\]\[2\]` is 9"):
         env.reset(options={"state": np.array([0, 1, 9])})
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_binary_search_draws_equal_simulate_draws(seed):
-    # Same uniforms in, same indices out as simulate.sample_next / sample_observations.
-    from survival_em.rl.simulate import sample_next, sample_observations
-    from survival_em.rl.vector_env import _inverse_cdf
-
-    model = random_model(seed, 40, 3, 7, sparse=seed % 2 == 0, near_deterministic=seed == 3)
-    rng = np.random.default_rng(seed)
-    states, actions = rng.integers(40, size=5000), rng.integers(3, size=5000)
-    tm, obs = model.transition_matrix, model.observations
-    ours = _inverse_cdf(model._transition_cumsum, tm.indptr, tm.indices, states * 3 + actions,
-                        np.random.default_rng(99))
-    assert_array_equal(ours, sample_next(model, states, actions, np.random.default_rng(99)))
-    ours = _inverse_cdf(model._observation_cumsum, obs.indptr, obs.indices, states,
-                        np.random.default_rng(98))
-    assert_array_equal(ours, sample_observations(model, states, np.random.default_rng(98)))

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from rich.cells import cell_len
 
-from survival_em.core._display import DEFAULT_WIDTH, MIN_WIDTH, terminal_width
+from survival_em.core.display import DEFAULT_WIDTH, MIN_WIDTH, terminal_width
 from survival_em.verify import report
 from survival_em.verify.checks import CheckResult
 from survival_em.verify.cli import main

@@ -1,9 +1,9 @@
-"""The numba kernels of :mod:`survival_em.core._kernels` (private; imported only when numba is).
+"""The numba kernels of :mod:`survival_em.core.kernels` (private; imported only when numba is).
 
 Row helpers (inlined in numba's IR) and the four step kernels, each over a range of states
 (or of the transpose's rows): the hard backup, the survival DP, the E-step with the record
 columns, ``evaluate``'s forward step. ``data`` is the stored float64 coefficient array or a
-codebook ``(codes, table)`` (:func:`survival_em.core._operands.codebook`); :func:`_val`
+codebook ``(codes, table)`` (:func:`survival_em.core.operands.codebook`); :func:`_val`
 reads either. The formulas and the extended-real rules are those of the dispatching
 module's docstring; its numpy path is the reference the tests compare with.
 """
@@ -12,7 +12,7 @@ import numba as _numba
 import numpy as np
 from numba.extending import overload as _overload
 
-from survival_em.core._sparse import _EXACT_BELOW as EXACT_BELOW
+from survival_em.core.sparse import EXACT_BELOW as EXACT_BELOW
 
 _jit = _numba.njit(nogil=True, cache=True)
 # Every helper is inlined in numba's IR: a call left to LLVM passes its arrays with
@@ -51,29 +51,29 @@ def _rew_impl(reward, s, row):
 #   templates  (tid, tptr, offsets, values, mul) (survival_em.core._templates): row i's
 #              entries are those of template tid[i]; column anchor·mul + offsets[k] (uint64,
 #              wrapping), value values[k].
-# A kernel takes a row's base once (_base(mat, anchor), the anchor being the row's state for
+# A kernel takes a row's base once (row_base(mat, anchor), the anchor being the row's state for
 # the (S·A, S) matrix and the row itself for its transpose) and then reads entry k with
-# _col(mat, base, k) and _coef(mat, k); numba compiles each form on its own.
+# entry_col(mat, base, k) and entry_coef(mat, k); numba compiles each form on its own.
 #
 # Row spans are walked with unsigned counters: with a signed one numba adds a
 # negative-index wrap-around test to every load, which slows the loop about twofold.
 
-def _span(mat, row):  # pragma: no cover - replaced by the overload below inside numba
+def row_span(mat, row):  # pragma: no cover - replaced by the overload below inside numba
     raise NotImplementedError
 
-def _base(mat, anchor):  # pragma: no cover
+def row_base(mat, anchor):  # pragma: no cover
     raise NotImplementedError
 
-def _col(mat, base, k):  # pragma: no cover
+def entry_col(mat, base, k):  # pragma: no cover
     raise NotImplementedError
 
-def _coef(mat, k):  # pragma: no cover
+def entry_coef(mat, k):  # pragma: no cover
     raise NotImplementedError
 
 def _is_csr(mat):
     return mat.count == 3
 
-@_overload(_span, inline="always")
+@_overload(row_span, inline="always")
 def _span_impl(mat, row):
     """The entries ``k, hi`` (uint64) of the row."""
     if _is_csr(mat):
@@ -84,19 +84,19 @@ def _span_impl(mat, row):
         return np.uint64(mat[1][t]), np.uint64(mat[1][t + 1])
     return span
 
-@_overload(_base, inline="always")
+@_overload(row_base, inline="always")
 def _base_impl(mat, anchor):
     if _is_csr(mat):
         return lambda mat, anchor: _ZERO
     return lambda mat, anchor: np.uint64(anchor) * np.uint64(mat[4])
 
-@_overload(_col, inline="always")
+@_overload(entry_col, inline="always")
 def _col_impl(mat, base, k):
     if _is_csr(mat):
         return lambda mat, base, k: mat[1][k]
     return lambda mat, base, k: base + mat[2][k]
 
-@_overload(_coef, inline="always")
+@_overload(entry_coef, inline="always")
 def _coef_impl(mat, k):
     if _is_csr(mat):
         return lambda mat, k: _val(mat[2], k)
@@ -104,11 +104,11 @@ def _coef_impl(mat, k):
 
 @_inline
 def _dot(mat, x, row, anchor):
-    k, hi = _span(mat, row)
-    base = _base(mat, anchor)
+    k, hi = row_span(mat, row)
+    base = row_base(mat, anchor)
     acc = 0.0
     while k < hi:
-        acc += _coef(mat, k) * x[_col(mat, base, k)]
+        acc += entry_coef(mat, k) * x[entry_col(mat, base, k)]
         k += _ONE
     return acc
 
@@ -118,14 +118,14 @@ def _dot3(mat, x3, row, anchor):
     reads the three values of a column index from one cache line (three separate vectors
     of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
     order."""
-    k, hi = _span(mat, row)
-    base = _base(mat, anchor)
+    k, hi = row_span(mat, row)
+    base = row_base(mat, anchor)
     a0 = 0.0
     a1 = 0.0
     a2 = 0.0
     while k < hi:
-        p = _coef(mat, k)
-        j = _col(mat, base, k)
+        p = entry_coef(mat, k)
+        j = entry_col(mat, base, k)
         a0 += p * x3[j, 0]
         a1 += p * x3[j, 1]
         a2 += p * x3[j, 2]
@@ -136,14 +136,14 @@ def _dot3(mat, x3, row, anchor):
 def _exact_row(mat, log_x, row, anchor):
     # terms with log_x = −inf are skipped before the log of their coefficient: a row that
     # reaches only impossible states (common in a forward pass) costs no log at all
-    lo, hi = _span(mat, row)
-    base = _base(mat, anchor)
+    lo, hi = row_span(mat, row)
+    base = row_base(mat, anchor)
     top = -np.inf
     k = lo
     while k < hi:
-        lx = log_x[_col(mat, base, k)]
+        lx = log_x[entry_col(mat, base, k)]
         if lx > -np.inf:
-            t = np.log(_coef(mat, k)) + lx
+            t = np.log(entry_coef(mat, k)) + lx
             if t > top:
                 top = t
         k += _ONE
@@ -152,9 +152,9 @@ def _exact_row(mat, log_x, row, anchor):
     acc = 0.0
     k = lo
     while k < hi:
-        lx = log_x[_col(mat, base, k)]
+        lx = log_x[entry_col(mat, base, k)]
         if lx > -np.inf:
-            acc += np.exp(np.log(_coef(mat, k)) + lx - top)
+            acc += np.exp(np.log(entry_coef(mat, k)) + lx - top)
         k += _ONE
     return np.log(acc) + top
 
@@ -325,13 +325,13 @@ def _nb_forward(mat, x2, log_w, top, zero_dead, r0, r1, out_d, out_lf):
     # to 0, so a row whose sum is exactly 0 reaches only log w = −inf: its log is −inf
     # without the exact walk (common in a forward pass: states not reached yet).
     for i in range(r0, r1):
-        k, hi = _span(mat, i)
-        base = _base(mat, i)
+        k, hi = row_span(mat, i)
+        base = row_base(mat, i)
         acc = 0.0
         y = 0.0
         while k < hi:
-            j = _col(mat, base, k)
-            p = _coef(mat, k)
+            j = entry_col(mat, base, k)
+            p = entry_coef(mat, k)
             acc += p * x2[j, 0]
             y += p * x2[j, 1]
             k += _ONE
@@ -445,11 +445,11 @@ def _nb_support(back, fwd, rows, n_a, x2, log_w, top, out_d, out_y, reached, out
         w = x2[r, 0]
         e = x2[r, 1]
         finite = log_w[r] > -np.inf
-        k, hi = _span(back, r)
-        base = _base(back, s)
+        k, hi = row_span(back, r)
+        base = row_base(back, s)
         while k < hi:
-            j = _col(back, base, k)
-            p = _coef(back, k)
+            j = entry_col(back, base, k)
+            p = entry_coef(back, k)
             out_d[j] += p * w
             out_y[j] += p * e
             if finite:

@@ -4,7 +4,7 @@
 has a ``total``, and a status line ``desc (t s)`` rewritten in place every second when it has
 none (a stage of unknown length); elsewhere, lines on stderr at least every :data:`INTERVAL`
 seconds while the run lasts (a log file or a CI job sees that the run is alive, and where it
-is), never wider than :func:`survival_em.core._display.terminal_width`. ``True`` forces the
+is), never wider than :func:`survival_em.core.display.terminal_width`. ``True`` forces the
 live display or the lines, ``False`` is silent. A run shorter than the interval prints
 nothing when not on a terminal.
 
@@ -23,7 +23,7 @@ import threading
 import time
 import weakref
 
-from survival_em.core._display import _isatty, fit, terminal_width
+from survival_em.core.display import _isatty, fit, terminal_width
 
 __all__ = ["progress", "notice", "INTERVAL", "REFRESH"]
 
@@ -35,6 +35,8 @@ REFRESH = 1.0
 
 #: The open displays (:func:`notice` writes beside them) and the note now shown.
 _OPEN: weakref.WeakSet = weakref.WeakSet()
+#: Each open display's own description, before a notice is appended to it.
+_BASE_DESC: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _NOTE = {"text": ""}
 
 
@@ -57,9 +59,9 @@ def _show(display, text: str) -> None:
         return
     if getattr(display, "disable", False):  # a closed tqdm bar
         return
-    base = getattr(display, "_se_desc", None)
+    base = _BASE_DESC.get(display)
     if base is None:
-        base = display._se_desc = display.desc
+        base = _BASE_DESC[display] = display.desc
     display.set_description_str(f"{base} ({text})" if text else base)
 
 

@@ -2,7 +2,9 @@
 
 Every result type keeps its fields and numbers; only its ``__repr__`` (and so ``str``) is the
 table built here. The arrays are summarised (shape and range), never printed in full.
-:func:`terminal_width` and :func:`fit` keep the command lines' output within the terminal.
+:func:`terminal_width` and :func:`fit` keep the command lines' output within the terminal;
+:func:`legend_below` lays out the legend of the verify and Sarsa figures (matplotlib is
+imported by their callers, never here).
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ import sys
 
 import numpy as np
 
-__all__ = ["cell", "table", "fields_table", "terminal_width", "fit", "DEFAULT_WIDTH", "MIN_WIDTH"]
+__all__ = ["cell", "table", "fields_table", "terminal_width", "fit", "legend_below", "DEFAULT_WIDTH",
+           "MIN_WIDTH"]
 
 #: Columns of output that goes to a file or a pipe (a log, CI, a test) unless ``COLUMNS`` says.
 DEFAULT_WIDTH = 100
@@ -113,3 +116,15 @@ def fields_table(result, skip: tuple = (), title: str | None = None) -> str:
     """Every field of a NamedTuple, one row each (arrays summarised)."""
     name = title or type(result).__name__
     return table(name, [(f, getattr(result, f)) for f in result._fields if f not in skip])
+
+
+def legend_below(fig, axes, ncol: int = 2) -> None:
+    """One legend for ``axes``, under the figure, so that it covers no data (labels once each)."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
+               fontsize=8, frameon=False)

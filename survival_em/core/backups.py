@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from survival_em.core import _sparse
+from survival_em.core import sparse as _sparse
 from survival_em.core.model import SurvivalModel
 
 
@@ -31,7 +31,7 @@ def q_values(model: SurvivalModel, v_tp1: np.ndarray) -> np.ndarray:
         s = _states(model, r0, r1)
         np.add(y.reshape(-1, model.n_actions), model.reward[s], out=out[s])
 
-    _sparse.map_blocks(model._backward_op, v_tp1, fn)
+    _sparse.map_blocks(model.backward_operator, v_tp1, fn)
     return out
 
 
@@ -52,7 +52,7 @@ def greedy_backup(model: SurvivalModel, v_tp1: np.ndarray, discount: float = 1.0
         q += model.reward[s]
         v[s], actions[s] = max_actions(q)
 
-    _sparse.map_blocks(model._backward_op, v_tp1, fn)
+    _sparse.map_blocks(model.backward_operator, v_tp1, fn)
     return v, actions
 
 
@@ -74,7 +74,7 @@ def soft_backup(model: SurvivalModel, v_tp1: np.ndarray, log_prior: np.ndarray,
         q += log_prior[s]
         v[s] = logsumexp_actions(q)
 
-    _sparse.map_blocks(model._backward_op, v_tp1, fn)
+    _sparse.map_blocks(model.backward_operator, v_tp1, fn)
     return v, psi
 
 
@@ -94,13 +94,13 @@ def max_actions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def expected_next(model: SurvivalModel, v_tp1: np.ndarray) -> np.ndarray:
     """``Σ_{s'} P(s'|s,a) v(s')`` as an ``(S, A)`` array (no reward); for ``v`` of shape
     ``(S, k)``, the k columns from one read of the matrix, as ``(S, A, k)``."""
-    return _sparse.matvec(model._backward_op, v_tp1).reshape(model.n_states, model.n_actions,
+    return _sparse.matvec(model.backward_operator, v_tp1).reshape(model.n_states, model.n_actions,
                                                               *v_tp1.shape[1:])
 
 
 def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
     """``r + log P exp(log_w)`` as an ``(S, A)`` array, exact in log space."""
-    out = _sparse.log_matvec(model._backward_op, log_w_tp1)
+    out = _sparse.log_matvec(model.backward_operator, log_w_tp1)
     out = out.reshape(model.n_states, model.n_actions)
     out += model.reward
     return out
@@ -109,14 +109,14 @@ def log_q_values(model: SurvivalModel, log_w_tp1: np.ndarray) -> np.ndarray:
 def push_forward(model: SurvivalModel, weights: np.ndarray) -> np.ndarray:
     """``d'(s') = Σ_{s,a} P(s'|s,a) w(s,a)`` for ``weights`` of shape ``(S, A)``; for
     ``(S, A, k)``, the k columns from one read of the matrix, as ``(S, k)``."""
-    return _sparse.matvec(model._forward_op, weights.reshape(-1, *weights.shape[2:]))
+    return _sparse.matvec(model.forward_operator, weights.reshape(-1, *weights.shape[2:]))
 
 
 def log_push_forward(model: SurvivalModel, log_weights: np.ndarray, top: float | None = None,
                      scaled: np.ndarray | None = None) -> np.ndarray:
     """``log Σ_{s,a} P(s'|s,a) exp lw(s,a)``, exact in log space (``top``, ``scaled``:
-    see :func:`survival_em.core._sparse.log_matvec`)."""
-    return _sparse.log_matvec(model._forward_op, log_weights.reshape(-1), top,
+    see :func:`survival_em.core.sparse.log_matvec`)."""
+    return _sparse.log_matvec(model.forward_operator, log_weights.reshape(-1), top,
                               None if scaled is None else scaled.reshape(-1))
 
 

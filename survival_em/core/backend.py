@@ -1,6 +1,6 @@
-"""The one kernel selector of the package (private; re-exported by :mod:`survival_em.core._kernels`).
+"""The one kernel selector of the package (re-exported by :mod:`survival_em.core.kernels`).
 
-The backend, one selector for every kernel of the package (:mod:`survival_em.core._kernels`
+The backend, one selector for every kernel of the package (:mod:`survival_em.core.kernels`
 and :mod:`survival_em.pomdp._kernels`, whose ``backend="auto"`` defers to it):
 ``SURVIVAL_EM_KERNELS=auto|numba|numpy`` in the environment (read at import; default
 ``auto``), or :func:`use_backend` (a context manager, not thread-safe: for tests and
@@ -100,7 +100,7 @@ COMPILING = "compiling kernels, once per install"
 
 
 def _watch_compiles() -> None:
-    """Tell the progress displays (:func:`survival_em.core._progress.notice`) while numba
+    """Tell the progress displays (:func:`survival_em.core.progress.notice`) while numba
     compiles a kernel of this package: the first run after an install compiles each kernel
     it calls (numba's cache keeps them on disk after), and without a word the display would
     sit at its first count meanwhile."""
@@ -108,7 +108,7 @@ def _watch_compiles() -> None:
 
     from numba.core import event
 
-    from survival_em.core import _progress
+    from survival_em.core import progress as _progress
 
     depth = {"n": 0}
     lock = threading.Lock()

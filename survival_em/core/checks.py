@@ -14,6 +14,8 @@ from numbers import Real
 
 import numpy as np
 
+from survival_em.core.errors import HorizonError
+
 __all__ = ["real_array", "check_real_dtype", "check_tolerance", "check_discount"]
 
 _REAL_KINDS = "iuf"
@@ -57,3 +59,10 @@ def check_discount(value, error: type[ValueError], name: str = "discount") -> fl
     if not (_is_real_scalar(value) and 0 < float(value) < 1):
         raise error(f"`{name}` is {value!r}: expected a real number with 0 < γ < 1")
     return float(value)
+
+
+def check_horizon(horizon) -> int:
+    """A horizon T: an integer >= 1 (``bool`` refused), as an int."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+        raise HorizonError(f"`horizon` is {horizon!r}: expected an integer >= 1")
+    return int(horizon)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core._checks import check_real_dtype
+from survival_em.core.checks import check_real_dtype
 from survival_em.core.errors import ModelError
 
 __all__ = ["adopt_canonical", "canonical_csr", "check_compressed", "interleave_rows",

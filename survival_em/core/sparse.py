@@ -7,7 +7,7 @@ Two operations carry every recursion of the package:
   two cores read the matrix at once).
 * ``log_matvec(op, log_x)``: ``log(M exp(log_x))`` exactly in log space.  The
   fast path shifts by ``max(log_x)`` and uses ``matvec``; rows whose shifted
-  result falls below ``_EXACT_BELOW`` (so that underflowed or subnormal terms
+  result falls below ``EXACT_BELOW`` (so that underflowed or subnormal terms
   could matter) are recomputed by a per-row logsumexp over their non-zeros.
   No value is clamped: a row whose every successor has ``log_x = -inf`` is
   ``-inf``.
@@ -28,7 +28,7 @@ __all__ = ["BlockedCSR", "blocked", "map_blocks", "map_ranges", "matvec", "log_m
 # Rows whose shifted sum is below this are recomputed exactly: every term that
 # underflowed is < 2.3e-308, so above the threshold their total relative weight
 # is < 1e-50 and the fast result is exact to double precision.
-_EXACT_BELOW = 1e-250
+EXACT_BELOW = 1e-250
 # Below this many non-zeros a single scipy call beats the thread hand-off.
 _PARALLEL_MIN_NNZ = 200_000
 
@@ -42,7 +42,7 @@ def _n_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _pool() -> ThreadPoolExecutor:
+def thread_pool() -> ThreadPoolExecutor:
     global _POOL
     if _POOL is None:
         _POOL = ThreadPoolExecutor(max_workers=_n_threads(), thread_name_prefix="survival_em")
@@ -105,7 +105,7 @@ def map_blocks(op: BlockedCSR, x: np.ndarray, fn) -> list:
         r0, r1 = pairs[k]
         return fn(r0, r1, op.blocks[k] @ x)
 
-    return [f.result() for f in [_pool().submit(work, k) for k in range(len(op.blocks))]]
+    return [f.result() for f in [thread_pool().submit(work, k) for k in range(len(op.blocks))]]
 
 
 def map_ranges(n: int, fn, min_size: int = 50_000) -> list:
@@ -115,7 +115,7 @@ def map_ranges(n: int, fn, min_size: int = 50_000) -> list:
     edges = np.linspace(0, n, k + 1).astype(np.int64)
     if k == 1:
         return [fn(0, n)]
-    futures = [_pool().submit(fn, int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:],
+    futures = [thread_pool().submit(fn, int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:],
                                                                        strict=True)]
     return [f.result() for f in futures]
 
@@ -174,12 +174,12 @@ def log_matvec(op: BlockedCSR, log_x: np.ndarray, top: float | None = None,
 
 
 def log_finish(op: BlockedCSR, y: np.ndarray, log_x: np.ndarray, top: float) -> np.ndarray:
-    """``log y + top`` for ``y = M exp(log_x − top)``, the rows below ``_EXACT_BELOW``
+    """``log y + top`` for ``y = M exp(log_x − top)``, the rows below ``EXACT_BELOW``
     recomputed exactly (the second half of :func:`log_matvec`; ``top`` finite)."""
     with np.errstate(divide="ignore"):
         out = np.log(y)
     out += top
-    low = np.flatnonzero(y < _EXACT_BELOW)
+    low = np.flatnonzero(y < EXACT_BELOW)
     if low.size:
         finite = np.isfinite(log_x)
         if finite.all():

@@ -5,20 +5,20 @@ does all the per-state work of a step while the row is in cache:
 
 * :func:`hard_backup`  Vₜ = max_a [r + γ P z] and the first argmax (value iteration);
 * :func:`log_hard_backup`  log Wₜ = max_a [r + log P e^z] and its argmax (survival DP),
-  with the exact underflow rule of :func:`survival_em.core._sparse.log_matvec`;
+  with the exact underflow rule of :func:`survival_em.core.sparse.log_matvec`;
 * :func:`em_backup`  one backward step of an E-step (soft-Bellman: Ψ = r + P z; posterior:
   Ψ = r + log P e^z) in the fast form (log π in; π_Q = e/Σe and log π_Q out), and, when
   asked, the same step of the new policy's log βₜ and Jₜ (its survival and T·J_T), all
   from one read of the matrix (a product with two or three columns);
 * :func:`forward_step`  d' = Pᵀ w and log f' = log Pᵀ e^{log w} in one pass (``evaluate``).
 
-The numba kernels (:mod:`survival_em.core._numba_kernels`) read the coefficients through
-a codebook (:func:`survival_em.core._operands.codebook`: one byte per non-zero
+The numba kernels (:mod:`survival_em.core.numba_kernels`) read the coefficients through
+a codebook (:func:`survival_em.core.operands.codebook`: one byte per non-zero
 instead of eight when the matrix has at most 256 distinct values, two up to 65,536; the
 same values bit for bit), with unsigned counters (no wrap-around test per load); the
 E-step's three columns and the forward step's two are gathered from one interleaved array.
 
-The backend: one selector for every kernel of the package, :mod:`survival_em.core._backend`
+The backend: one selector for every kernel of the package, :mod:`survival_em.core.backend`
 (re-exported here); the numpy path is the reference, and tests/core/test_kernels.py checks that
 the two agree (bitwise for the sums, ~1e-15 relative for exp/log), forcing each.
 
@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from survival_em.core import _sparse
-from survival_em.core._backend import (  # noqa: F401 - the selector, re-exported
+from survival_em.core import sparse as _sparse
+from survival_em.core.backend import (  # noqa: F401 - the selector, re-exported
     AUTO_MIN_NNZ,
     COMPILING,
     HAVE_NUMBA,
@@ -44,7 +44,7 @@ from survival_em.core._backend import (  # noqa: F401 - the selector, re-exporte
     mode,
     use_backend,
 )
-from survival_em.core._operands import (  # noqa: F401 - re-exported for the kernels' users
+from survival_em.core.operands import (  # noqa: F401 - re-exported for the kernels' users
     _VALUES,
     CODEBOOK_MAX,
     codebook,
@@ -70,7 +70,7 @@ __all__ = ["backend", "mode", "use_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING
 # numba kernels (compiled on first use, cached on disk)
 # ---------------------------------------------------------------------------------------
 if HAVE_NUMBA:
-    from survival_em.core._numba_kernels import (
+    from survival_em.core.numba_kernels import (
         _nb_em,
         _nb_forward,
         _nb_hard,
@@ -86,20 +86,20 @@ if HAVE_NUMBA:
 
 
 
-def _ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
+def block_ranges(op: _sparse.BlockedCSR, align: int) -> list[tuple[int, int]]:
     return [(a // align, b // align) for a, b in zip(op.starts[:-1], op.starts[1:], strict=True)]
 
 
-def _run(op: _sparse.BlockedCSR, align: int, fn) -> list:
+def run_blocks(op: _sparse.BlockedCSR, align: int, fn) -> list:
     """``[fn(lo, hi)]`` over the row blocks of ``op`` (in units of ``align`` rows), on the pool."""
-    ranges = _ranges(op, align)
+    ranges = block_ranges(op, align)
     if len(ranges) == 1:
         return [fn(*ranges[0])]
-    pool = _sparse._pool()
+    pool = _sparse.thread_pool()
     return [f.result() for f in [pool.submit(fn, lo, hi) for lo, hi in ranges]]
 
 
-def _masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
+def masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
     """Σ weights·values over weights > 0 (0·(−inf) = 0)."""
     pos = weights > 0
     if pos.all():
@@ -128,19 +128,19 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     excess = row_excess(model)
     corr = excess if offset != 0.0 else None
     if _numpy(model):
-        y = _sparse.matvec(model._backward_op, z)
+        y = _sparse.matvec(model.backward_operator, z)
         if discount != 1.0:
             y *= discount
         if corr is not None:
             y += offset * corr
-        from survival_em.core._backups import max_actions
+        from survival_em.core.backups import max_actions
 
         return _into(max_actions(y.reshape(n_s, n_a) + model.reward), out_arg)
     v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
     reward = reward_operand(model)
     c = _corr_operand(model, excess)
-    _run(model._backward_op, n_a, lambda lo, hi: _nb_hard(
+    run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_hard(
         mat, z, reward, float(discount), c, float(offset), corr is not None,
         n_a, lo, hi, v, arg))
     return v, arg
@@ -155,7 +155,7 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     if top == -np.inf:
         return _into((np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)), out_arg)
     if _numpy(model):
-        from survival_em.core import _backups as bk
+        from survival_em.core import backups as bk
 
         return _into(bk.max_actions(bk.log_q_values(model, z)), out_arg)
     scaled = np.exp(z - top)
@@ -163,7 +163,7 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     mat = matrix_operands(model)
     reward = reward_operand(model)
     surv = survival_operand(model)
-    _run(model._backward_op, n_a, lambda lo, hi: _nb_log_hard(
+    run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_log_hard(
         mat, scaled, z, top, reward, surv, n_a, lo, hi, v, arg))
     return v, arg
 
@@ -260,7 +260,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     write_log = out_log is not None
     args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1),
             out_log.reshape(-1) if write_log else _NO_OUT, write_log)
-    changes = _run(model._backward_op, n_a, lambda lo, hi: _nb_em(
+    changes = run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_em(
         mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
         zb, x3, topb, _corr_operand(model, excess), float(offsets[0]),
         float(offsets[1]), corr is not None, reward, survival_operand(model), *args, v, out_b,
@@ -272,7 +272,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
 
 def _log_column(model, y: np.ndarray, z: np.ndarray, top: float) -> np.ndarray:
     """log of the column ``y = P e^{z − top}`` with the exact rule for low rows."""
-    return _sparse.log_finish(model._backward_op, y, z, top)
+    return _sparse.log_finish(model.backward_operator, y, z, top)
 
 
 def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, out_b, out_j,
@@ -289,7 +289,7 @@ def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, 
         zb, zj = record
         sb, topb = _scaled(zb)
         cols += [sb, zj]
-    y = _sparse.matvec(model._backward_op, np.stack(cols, axis=1) if len(cols) > 1 else cols[0])
+    y = _sparse.matvec(model.backward_operator, np.stack(cols, axis=1) if len(cols) > 1 else cols[0])
     y = y.reshape(n_s * n_a, -1)
     if log_space:
         psi = _log_column(model, np.ascontiguousarray(y[:, 0]), z, top)
@@ -342,7 +342,7 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
     if _numpy(model):
-        from survival_em.core import _backups as bk
+        from survival_em.core import backups as bk
 
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
     x2 = np.empty((weights.size, 2))
@@ -367,7 +367,7 @@ def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dea
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
     mat = matrix_operands(model, "forward")
-    _run(model._forward_op, 1, lambda lo, hi: _nb_forward(mat, x2, log_w, top, bool(zero_dead),
+    run_blocks(model.forward_operator, 1, lambda lo, hi: _nb_forward(mat, x2, log_w, top, bool(zero_dead),
                                                           lo, hi, d, lf))
     return d, lf
 
@@ -385,8 +385,8 @@ def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
     reward = reward_operand(model)
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
-    ranges = _ranges(model._backward_op, n_a)
-    res = _run(model._backward_op, n_a, lambda lo, hi: _nb_prepare(
+    ranges = block_ranges(model.backward_operator, n_a)
+    res = run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_prepare(
         d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w, live_rows,
         min(cap, (hi - lo) * n_a)))
     counts = [r[2] for r in res]
@@ -411,7 +411,7 @@ def support_forward(model, rows: np.ndarray, x2: np.ndarray, log_w: np.ndarray, 
 
 def evaluate_scale(model, log_w: np.ndarray, top: float, x2: np.ndarray) -> tuple[float, float]:
     """``x2[:, 1] = e^{log w − top}``; returns (Σ, the smallest over finite log w, +inf if none)."""
-    res = _run(model._backward_op, 1, lambda lo, hi: _nb_scale(log_w, top, x2, lo, hi))
+    res = run_blocks(model.backward_operator, 1, lambda lo, hi: _nb_scale(log_w, top, x2, lo, hi))
     return sum(r[0] for r in res), min(r[1] for r in res)
 
 
@@ -419,14 +419,14 @@ def matvec(model, x: np.ndarray, which: str = "backward") -> np.ndarray:
     """``P x`` (``"backward"``: (S·A,) from x (S,)) or ``Pᵀ x`` (``"forward"``: (S,) from x
     (S·A,)), bitwise scipy's product (each row summed from 0 in storage order); numba reads the
     matrix through its codebook. Other shapes and dtypes, and the numpy backend, take scipy."""
-    op = model._backward_op if which == "backward" else model._forward_op
+    op = model.backward_operator if which == "backward" else model.forward_operator
     if (_numpy(model) or x.ndim != 1 or x.dtype != np.float64
             or not x.flags.c_contiguous):
         return _sparse.matvec(op, x)
     out = np.empty(op.matrix.shape[0])
     div = model.n_actions if which == "backward" else 1
     mat = matrix_operands(model, which)
-    _run(op, div, lambda lo, hi: _nb_matvec(mat, x, div, lo, hi, out))
+    run_blocks(op, div, lambda lo, hi: _nb_matvec(mat, x, div, lo, hi, out))
     return out
 
 
@@ -440,7 +440,7 @@ def matvec_chosen(model, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
     out = np.empty(n_s)
     acts = np.ascontiguousarray(actions)
     mat = matrix_operands(model)
-    _run(model._backward_op, n_a, lambda lo, hi: _nb_matvec_chosen(mat, x, acts, n_a, lo, hi, out))
+    run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_matvec_chosen(mat, x, acts, n_a, lo, hi, out))
     return out
 
 
@@ -457,6 +457,6 @@ def policy_backward(model, zb: np.ndarray, probs: np.ndarray, log_probs: np.ndar
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
     reward, surv = reward_operand(model), survival_operand(model)
-    _run(model._backward_op, n_a, lambda lo, hi: _nb_policy_backward(
+    run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_policy_backward(
         mat, probs, lp, sb, zb, topb, reward, surv, n_a, lo, hi, out))
     return out

@@ -108,7 +108,7 @@ def matrix_operands(model, which: str = "backward"):
     them (:mod:`survival_em.core._templates`) and they are in use, else the CSR
     ``(indptr, indices, values)`` with the indices as an unsigned view and the values through
     the codebook when there is one and the codebook is in use."""
-    op = model._backward_op if which == "backward" else model._forward_op
+    op = model.backward_operator if which == "backward" else model.forward_operator
     m = op.matrix
     if _USE_TEMPLATES:
         t = _templates(model, which, m)
