@@ -29,7 +29,8 @@ def detect_format(path: str | os.PathLike) -> str:
         if suffix in suffixes:
             return name
     try:
-        head = path.read_bytes()[:4096]
+        with path.open("rb") as fh:  # the first bytes only, not a whole large file
+            head = fh.read(4096)
     except OSError as err:
         raise FormatError(f"`path` {str(path)!r}: cannot be read ({err.strerror})") from None
     if head.startswith(b"PK"):

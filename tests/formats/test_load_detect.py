@@ -155,3 +155,16 @@ def test_load_reads_by_the_detected_or_forced_format(tmp_path):
     path = save_model(model, tmp_path / "m.bin")
     for back in (load(path), load(path, format="npz"), load(path, max_bytes=1e9)):
         assert np.array_equal(back.dense_transitions(), model.dense_transitions())
+
+
+def test_a_large_file_is_not_read_whole_to_detect_it(tmp_path, monkeypatch):
+    path = tmp_path / "big"
+    with path.open("wb") as fh:
+        fh.write(b"states: 2\nobservations: 1\n")
+        fh.truncate(2**31)  # 2 GiB, sparse: only its first 4096 bytes may be read
+
+    def whole(self):
+        raise AssertionError(f"{self} read whole")
+
+    monkeypatch.setattr(type(path), "read_bytes", whole)
+    assert detect_format(path) == "cassandra"
