@@ -362,3 +362,15 @@ def test_taxi_states_are_what_decode_gives():
 def test_other_environments_have_no_state_labels():
     assert state_labels(_Env(spec=_spec("Blackjack"), shape=(2, 3)), 6) is None
     assert state_labels(_Env(shape=(2, 3)), 6) is None
+
+
+def test_a_state_no_transition_enters_keeps_the_shape():
+    table = {0: {0: [(1.0, 0, 0, False)]}, 1: {0: [(1.0, 0, 0, False)]}}
+    model = from_transition_table(table, 2, 1, death=())
+    assert model.transition_matrix.shape == (2, 2)
+    assert model.dense_transitions()[0].tolist() == [[1.0, 0.0], [1.0, 0.0]]
+
+
+def test_the_environments_action_labels_come_before_its_meanings():
+    env = _Env(action_labels=["a", "b"], get_action_meanings=lambda: ["N", "S"])
+    assert action_labels(env, 2) == ["a", "b"]
