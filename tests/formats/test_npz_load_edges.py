@@ -239,3 +239,31 @@ def test_the_arrays_read_are_adopted_not_copied(files, monkeypatch):
     model = load_model(files["pomdp"])
     assert np.shares_memory(model.transition_matrix.data, read["tm_data"])
     assert np.shares_memory(model.transition_matrix.indices, read["tm_indices"])
+
+
+def test_save_writes_the_members_of_the_layout_and_a_sorted_header(tmp_path):
+    path = save_model(random_model(0, 4, 2, 3), tmp_path / "m.npz")
+    with np.load(path) as z:
+        names = sorted(z.files)
+        raw = z["header"].tobytes().decode("utf-8")
+    assert names == [
+        "header",
+        "initial",
+        "obs_data",
+        "obs_indices",
+        "obs_indptr",
+        "obs_shape",
+        "survival",
+        "tm_data",
+        "tm_indices",
+        "tm_indptr",
+        "tm_shape",
+    ]
+    fields = json.loads(raw)
+    assert list(fields) == sorted(fields) and raw == json.dumps(fields, sort_keys=True)
+
+
+def test_save_does_not_create_a_missing_folder(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        save_model(random_model(0, 3, 2), tmp_path / "absent" / "m.npz")
+    assert list(tmp_path.iterdir()) == []
