@@ -27,6 +27,7 @@ PRISM = "mdp\nmodule m\n  x : [0..1] init 0;\n  [] x=0 -> 1 : (x'=1);\nendmodule
         ("actions: 2 // observations: // states: //\n", None),  # ... and at its first //
         ("# states: 3\n" + PRISM, "prism"),
         (PRISM, "prism"),
+        ("mdp\n", "prism"),
         ("dtmc\n", "prism"),
         ("ctmc\n", "prism"),
         ("pomdp\n", "prism"),
