@@ -152,16 +152,17 @@ def main() -> None:
         rows["[numba, CSR codebook] hard step"] = stored(lambda: _kernels.hard_backup(model, z),
                                                          codebook=True)
         rows["[numba, CSR stored f64] soft step + record"] = stored(lambda: _kernels.em_backup(
-            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)))
+            model, z, False, prior, log_prior, out_p, out_log, record=rec, offsets=(-5.0, -3.0)))
         rows["[numba, CSR codebook] soft step + record"] = stored(lambda: _kernels.em_backup(
-            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)), codebook=True)
+            model, z, False, prior, log_prior, out_p, out_log, record=rec, offsets=(-5.0, -3.0)),
+            codebook=True)
     for b in backends:
         rows[f"[{b}] hard step (VI)"] = with_backend(b, lambda: _kernels.hard_backup(model, z))
         rows[f"[{b}] survival-DP step"] = with_backend(b, lambda: _kernels.log_hard_backup(model, z))
         rows[f"[{b}] soft step (E-step)"] = with_backend(b, lambda: _kernels.em_backup(
             model, z, False, prior, log_prior, out_p, out_log))
         rows[f"[{b}] soft step + record (EM)"] = with_backend(b, lambda: _kernels.em_backup(
-            model, z, False, prior, log_prior, out_p, out_log, rec, (-5.0, -3.0)))
+            model, z, False, prior, log_prior, out_p, out_log, record=rec, offsets=(-5.0, -3.0)))
         rows[f"[{b}] evaluate forward step"] = with_backend(b, lambda: _kernels.forward_step(
             model, weights, log_w, 0.0, scaled))
     per_step = list(rows)

@@ -66,6 +66,17 @@ __all__ = ["backend", "mode", "use_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING
 
 
 
+from survival_em.core.operands import (
+    Correction,
+    EStepOut,
+    Message,
+    PerRow,
+    Policy,
+    Record,
+    Rows,
+    Weights,
+)
+
 # ---------------------------------------------------------------------------------------
 # numba kernels (compiled on first use, cached on disk)
 # ---------------------------------------------------------------------------------------
@@ -139,10 +150,9 @@ def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0
     v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
     reward = reward_operand(model)
-    c = _corr_operand(model, excess)
+    correction = Correction(_corr_operand(model, excess), float(offset), 0.0, corr is not None)
     run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_hard(
-        mat, z, reward, float(discount), c, float(offset), corr is not None,
-        n_a, lo, hi, v, arg))
+        Rows(mat, n_a, lo, hi), z, reward, float(discount), correction, v, arg))
     return v, arg
 
 
@@ -161,10 +171,10 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
     mat = matrix_operands(model)
-    reward = reward_operand(model)
-    surv = survival_operand(model)
+    message = Message(z, scaled, top)
+    per_row = PerRow(reward_operand(model), survival_operand(model))
     run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_log_hard(
-        mat, scaled, z, top, reward, surv, n_a, lo, hi, v, arg))
+        Rows(mat, n_a, lo, hi), message, per_row, v, arg))
     return v, arg
 
 
@@ -216,7 +226,7 @@ def _scaled(z: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prior: np.ndarray,
-              out_p: np.ndarray, out_log: np.ndarray, record: tuple | None = None,
+              out_p: np.ndarray, out_log: np.ndarray, *, record: tuple | None = None,
               offsets: tuple[float, float] = (0.0, 0.0), columns: np.ndarray | None = None):
     """One backward E-step: ``x = Ψ + log π``, ``V = log Σ_a e^x``, ``π_Q = e^{x−max}/Σ``.
 
@@ -240,8 +250,8 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     excess = row_excess(model)
     corr = excess if any(o != 0.0 for o in offsets) else None
     if _numpy(model):
-        change = _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v,
-                           out_b, out_j, corr, offsets)
+        change = _em_numpy(model, z, log_space, (prior, log_prior), record,
+                           (out_p, out_log, v, out_b, out_j), (corr, offsets))
         return v, change, out_b, out_j
     scaled, top = _scaled(z) if log_space else (z, 0.0)
     if record is not None:
@@ -256,15 +266,18 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         topb = 0.0
         out_b = out_j = v  # not written
     mat = matrix_operands(model)
-    reward = reward_operand(model)
     write_log = out_log is not None
-    args = (prior.reshape(-1), log_prior.reshape(-1), out_p.reshape(-1),
-            out_log.reshape(-1) if write_log else _NO_OUT, write_log)
+    message = Message(z, scaled, top)
+    rec = Record(record is not None, zb, topb, x3)
+    correction = Correction(_corr_operand(model, excess), float(offsets[0]), float(offsets[1]),
+                            corr is not None)
+    per_row = PerRow(reward_operand(model), survival_operand(model))
+    prior_policy = Policy(prior.reshape(-1), log_prior.reshape(-1))
+    out = EStepOut(out_p.reshape(-1), out_log.reshape(-1) if write_log else _NO_OUT, write_log,
+                   v, out_b, out_j)
     changes = run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_em(
-        mat, n_a, lo, hi, log_space, z, scaled, top, record is not None,
-        zb, x3, topb, _corr_operand(model, excess), float(offsets[0]),
-        float(offsets[1]), corr is not None, reward, survival_operand(model), *args, v, out_b,
-        out_j))
+        Rows(mat, n_a, lo, hi), message, log_space, rec, correction, per_row, prior_policy,
+        out))
     if record is None:
         out_b = out_j = None
     return v, max(changes), out_b, out_j
@@ -275,9 +288,13 @@ def _log_column(model, y: np.ndarray, z: np.ndarray, top: float) -> np.ndarray:
     return _sparse.log_finish(model.backward_operator, y, z, top)
 
 
-def _em_numpy(model, z, log_space, prior, log_prior, out_p, out_log, record, v, out_b, out_j,
-              corr, offsets):
-    """The reference of :func:`em_backup`: scipy products (2-3 columns at once), numpy rows."""
+def _em_numpy(model, z, log_space, prior_policy, record, out, correction):
+    """The reference of :func:`em_backup`: scipy products (2-3 columns at once), numpy rows.
+    ``prior_policy`` = (π^k, log π^k), ``out`` = (π_Q, log π_Q or None, V, log β, J),
+    ``correction`` = (the row excess or None, the two offsets)."""
+    prior, log_prior = prior_policy
+    out_p, out_log, v, out_b, out_j = out
+    corr, offsets = correction
     n_s, n_a = model.n_states, model.n_actions
     cols = []
     if log_space:
@@ -367,27 +384,32 @@ def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dea
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
     mat = matrix_operands(model, "forward")
-    run_blocks(model.forward_operator, 1, lambda lo, hi: _nb_forward(mat, x2, log_w, top, bool(zero_dead),
-                                                          lo, hi, d, lf))
+    weights = Weights(x2, log_w, top)
+    run_blocks(model.forward_operator, 1, lambda lo, hi: _nb_forward(
+        Rows(mat, 1, lo, hi), weights, bool(zero_dead), d, lf))
     return d, lf
 
 
-def evaluate_prepare(model, d: np.ndarray, log_f: np.ndarray, probs: np.ndarray,
-                     log_probs: np.ndarray | None, sure_death: bool, x2: np.ndarray,
-                     log_w: np.ndarray, live_rows: np.ndarray, cap: int
+def evaluate_prepare(model, forward: tuple[np.ndarray, np.ndarray],
+                     policy: tuple[np.ndarray, np.ndarray | None], sure_death: bool,
+                     written: tuple[np.ndarray, np.ndarray], live_rows: np.ndarray, cap: int
                      ) -> tuple[list[float], float, np.ndarray | None]:
     """w = d·π into ``x2[:, 0]`` and log w = (log f + log π) + r into ``log_w`` (S·A,), in one
-    pass. ``probs``: π as (S, A) with ``log_probs``, or a deterministic policy's actions (S,)
-    (``log_probs`` None). Returns the blocks' Σ w·r (over w > 0 when ``sure_death``: 0·log 0
-    = 0), max log w, and the live rows (log w finite or w > 0), increasing, when they are at
-    most ``cap`` (else None); ``live_rows`` (S·A,) int64 is the buffer they are written to."""
+    pass, for ``forward`` = (d, log f), ``written`` = (x2, log w). ``policy`` = (π as (S, A),
+    log π), or a deterministic policy's (actions (S,), None). Returns the blocks' Σ w·r
+    (over w > 0 when ``sure_death``: 0·log 0 = 0), max log w, and the live rows (log w finite
+    or w > 0), increasing, when they are at most ``cap`` (else None); ``live_rows`` (S·A,)
+    int64 is the buffer they are written to."""
     n_a = model.n_actions
+    d, log_f = forward
+    probs, log_probs = policy
     reward = reward_operand(model)
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
     ranges = block_ranges(model.backward_operator, n_a)
+    policy = Policy(probs, lp)
     res = run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_prepare(
-        d, log_f, probs, lp, reward, bool(sure_death), n_a, lo, hi, x2, log_w, live_rows,
+        (n_a, lo, hi), (d, log_f), policy, reward, bool(sure_death), written, live_rows,
         min(cap, (hi - lo) * n_a)))
     counts = [r[2] for r in res]
     rows = None
@@ -405,7 +427,7 @@ def support_forward(model, rows: np.ndarray, x2: np.ndarray, log_w: np.ndarray, 
     d, y, lf = np.empty(n_s), np.empty(n_s), np.empty(n_s)
     reached = np.empty(n_s, dtype=np.uint8)
     _nb_support(matrix_operands(model), matrix_operands(model, "forward"), rows,
-                model.n_actions, x2, log_w, top, d, y, reached, lf)
+                model.n_actions, Weights(x2, log_w, top), (d, y, reached, lf))
     return d, lf
 
 
@@ -456,7 +478,9 @@ def policy_backward(model, zb: np.ndarray, probs: np.ndarray, log_probs: np.ndar
     mat = matrix_operands(model)
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
-    reward, surv = reward_operand(model), survival_operand(model)
+    policy = Policy(probs, lp)
+    message = Message(zb, sb, topb)
+    per_row = PerRow(reward_operand(model), survival_operand(model))
     run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_policy_backward(
-        mat, probs, lp, sb, zb, topb, reward, surv, n_a, lo, hi, out))
+        Rows(mat, n_a, lo, hi), policy, message, per_row, out))
     return out

@@ -1,11 +1,14 @@
-"""The numba kernels of :mod:`survival_em.core.kernels` (private; imported only when numba is).
+"""The numba kernels behind :mod:`survival_em.core.kernels` (imported only when numba is).
 
 Row helpers (inlined in numba's IR) and the four step kernels, each over a range of states
 (or of the transpose's rows): the hard backup, the survival DP, the E-step with the record
 columns, ``evaluate``'s forward step. ``data`` is the stored float64 coefficient array or a
 codebook ``(codes, table)`` (:func:`survival_em.core.operands.codebook`); :func:`_val`
 reads either. The formulas and the extended-real rules are those of the dispatching
-module's docstring; its numpy path is the reference the tests compare with.
+module's docstring; its numpy path is the reference the tests compare with. The other
+subpackages call :mod:`survival_em.core.kernels`; the POMDP kernels alone import the row
+helpers from here, to inline them in their own loops. The kernels take their operands in the
+named bundles of :mod:`survival_em.core.operands` (``Rows``, ``PerRow``, ``Message``, …).
 """
 
 import numba as _numba
@@ -22,6 +25,7 @@ _inline = _numba.njit(nogil=True, cache=True, inline="always")
 _ONE = np.uint64(1)
 _ZERO = np.uint64(0)
 
+
 def _val(data, k):  # pragma: no cover - replaced by the overload below inside numba
     raise NotImplementedError
 
@@ -32,11 +36,11 @@ def _val_impl(data, k):
         return lambda data, k: data[k]
     return lambda data, k: data[1][data[0][k]]
 
-def _rew(reward, s, row):  # pragma: no cover - replaced by the overload below inside numba
+def _at_row(reward, s, row):  # pragma: no cover - replaced by the overload below inside numba
     raise NotImplementedError
 
-@_overload(_rew, inline="always")
-def _rew_impl(reward, s, row):
+@_overload(_at_row, inline="always")
+def _at_row_impl(reward, s, row):
     """A per-(s, a) quantity (the reward, the survival) at row s·A + a: ``reward[row]`` of the
     (S·A,) table, or ``reward[0][s]`` of a 1-tuple holding the (S,) array when it depends on
     the state only (survival per state: the table's A columns are equal bit for bit, and a
@@ -170,8 +174,9 @@ def _log_dot(mat, scaled, log_x, top, row, anchor):
     return _log_of_sum(mat, _dot(mat, scaled, row, anchor), log_x, top, row, anchor)
 
 @_jit
-def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
-             out_v, out_arg):
+def _nb_hard(rows, z, reward, discount, correction, out_v, out_arg):
+    mat, n_a, s0, s1 = rows
+    corr, offset, _, has_corr = correction
     for s in range(s0, s1):
         best = -np.inf
         arg = 0
@@ -182,7 +187,7 @@ def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
                 y *= discount
             if has_corr:
                 y += offset * _val(corr, row)
-            q = y + _rew(reward, s, row)
+            q = y + _at_row(reward, s, row)
             if a == 0 or q > best:
                 best = q
                 arg = a
@@ -190,7 +195,10 @@ def _nb_hard(mat, z, reward, discount, corr, offset, has_corr, n_a, s0, s1,
         out_arg[s] = arg
 
 @_jit
-def _nb_log_hard(mat, scaled, z, top, reward, surv, n_a, s0, s1, out_v, out_arg):
+def _nb_log_hard(rows, message, per_row, out_v, out_arg):
+    mat, n_a, s0, s1 = rows
+    z, scaled, top = message
+    reward, surv = per_row
     # In linear scale first: u_a = p(s,a)·(P e^{z − top})(s,a), the first argmax, one log per
     # state. Exact when every sum is ≥ EXACT_BELOW (no term of it underflowed) and the best
     # u is too (a u that underflowed is then far below the best); else the state is redone
@@ -206,7 +214,7 @@ def _nb_log_hard(mat, scaled, z, top, reward, surv, n_a, s0, s1, out_v, out_arg)
             if y < EXACT_BELOW:
                 linear = False
                 break
-            u = y * _rew(surv, s, row)
+            u = y * _at_row(surv, s, row)
             if a == 0 or u > best_u:
                 best_u = u
                 arg = a
@@ -218,7 +226,7 @@ def _nb_log_hard(mat, scaled, z, top, reward, surv, n_a, s0, s1, out_v, out_arg)
         arg = 0
         for a in range(n_a):
             row = s * n_a + a
-            q = _log_dot(mat, scaled, z, top, row, s) + _rew(reward, s, row)
+            q = _log_dot(mat, scaled, z, top, row, s) + _at_row(reward, s, row)
             if a == 0 or q > best:
                 best = q
                 arg = a
@@ -226,9 +234,14 @@ def _nb_log_hard(mat, scaled, z, top, reward, surv, n_a, s0, s1, out_v, out_arg)
         out_arg[s] = arg
 
 @_jit
-def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
-           zb, x3, topb, corr, off_v, off_j, has_corr, reward, surv, prior, log_prior,
-           out_p, out_log, write_log, out_v, out_b, out_j):
+def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out):
+    mat, n_a, s0, s1 = rows
+    z, scaled, top = message
+    record, zb, topb, x3 = rec
+    corr, off_v, off_j, has_corr = correction
+    reward, surv = per_row
+    prior, log_prior = prior_policy
+    out_p, out_log, write_log, out_v, out_b, out_j = out
     # write_log: log π_Q goes to out_log (else it is kept for the state only, in lq: the
     # record's exact path reads it)
     x = np.empty(n_a)
@@ -253,7 +266,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                 psi = y0
                 if has_corr:
                     psi += off_v * _val(corr, row)
-            xa = (psi + _rew(reward, s, row)) + log_prior[row]
+            xa = (psi + _at_row(reward, s, row)) + log_prior[row]
             x[a] = xa
             if xa > m:
                 m = xa
@@ -293,8 +306,8 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
             for a in range(n_a):
                 if x[a] > 0:
                     row = s * n_a + a
-                    acc_b += x[a] * _rew(surv, s, row) * yb[a]
-                    acc_j += x[a] * (_rew(reward, s, row) + pj[a])
+                    acc_b += x[a] * _at_row(surv, s, row) * yb[a]
+                    acc_j += x[a] * (_at_row(reward, s, row) + pj[a])
             out_j[s] = acc_j
             if acc_b >= EXACT_BELOW:
                 out_b[s] = np.log(acc_b) + topb
@@ -304,7 +317,7 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     row = s * n_a + a
                     if x[a] > 0:
                         yb[a] = _log_of_sum(mat, yb[a], zb, topb, row, s)
-                        u = lq[a] + _rew(reward, s, row) + yb[a]
+                        u = lq[a] + _at_row(reward, s, row) + yb[a]
                         if u > bt:
                             bt = u
                 acc_b = 0.0
@@ -312,14 +325,16 @@ def _nb_em(mat, n_a, s0, s1, log_space, z, scaled, top, record,
                     for a in range(n_a):
                         row = s * n_a + a
                         if x[a] > 0:
-                            acc_b += np.exp(lq[a] + _rew(reward, s, row) + yb[a] - bt)
+                            acc_b += np.exp(lq[a] + _at_row(reward, s, row) + yb[a] - bt)
                     out_b[s] = np.log(acc_b) + bt
                 else:
                     out_b[s] = -np.inf
     return change
 
 @_jit
-def _nb_forward(mat, x2, log_w, top, zero_dead, r0, r1, out_d, out_lf):
+def _nb_forward(rows, weights, zero_dead, out_d, out_lf):
+    mat, _, r0, r1 = rows
+    x2, log_w, top = weights
     # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather.
     # zero_dead: no product of a coefficient and a finite input's e^{log w − top} underflows
     # to 0, so a row whose sum is exactly 0 reaches only log w = −inf: its log is −inf
@@ -380,12 +395,15 @@ def _policy_at_impl(probs, log_probs, s, a):
     return one_hot
 
 @_jit
-def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2, log_w,
-                live_rows, cap):
+def _nb_prepare(states, forward, policy, reward, sure_death, written, live_rows, cap):
     """w = d·π into x2[:, 0], log w = (log f + log π) + r, over the states s0..s1; returns
     (Σ w·r over w > 0 when ``sure_death``, else over all; max log w; #(s, a) with log w
     finite or w > 0: the live rows, the first ``cap`` of them written to live_rows from
-    s0·A on)."""
+    s0·A on). ``states`` = (A, s0, s1), ``forward`` = (d, log f), ``written`` = (x2, log w)."""
+    n_a, s0, s1 = states
+    d, log_f = forward
+    probs, log_probs = policy
+    x2, log_w = written
     part = 0.0
     top = -np.inf
     n_live = 0
@@ -397,7 +415,7 @@ def _nb_prepare(d, log_f, probs, log_probs, reward, sure_death, n_a, s0, s1, x2,
             row = s * n_a + a
             p, lp = _policy_at(probs, log_probs, s, a)
             w = ds * p
-            r = _rew(reward, s, row)
+            r = _at_row(reward, s, row)
             lw = (lf + lp) + r
             x2[row, 0] = w
             log_w[row] = lw
@@ -431,12 +449,15 @@ def _nb_scale(log_w, top, x2, r0, r1):
 
 
 @_jit
-def _nb_support(back, fwd, rows, n_a, x2, log_w, top, out_d, out_y, reached, out_lf):
+def _nb_support(back, fwd, rows, n_a, weights, out):
     """evaluate's forward step from its live rows (s, a) only, increasing: each row of P
     scattered into d' and y = Σ P e^{log w − top}, so every output adds its terms in the
     order of its row of Pᵀ (the other terms are exact zeros: the same sums bit for bit as
     _nb_forward's); then log f' = log y + top, exactly for a low y that a finite input
-    reaches (the row of Pᵀ, ``fwd``), −inf for one that none reaches."""
+    reaches (the row of Pᵀ, ``fwd``), −inf for one that none reaches. ``out`` = (d', y,
+    reached, log f')."""
+    x2, log_w, top = weights
+    out_d, out_y, reached, out_lf = out
     out_d[:] = 0.0
     out_y[:] = 0.0
     reached[:] = 0
@@ -466,14 +487,17 @@ def _nb_support(back, fwd, rows, n_a, x2, log_w, top, out_d, out_y, reached, out
 
 
 @_jit
-def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n_a, s0, s1,
-                        out_b):
+def _nb_policy_backward(rows, policy, message, per_row, out_b):
     """A policy's log βₜ(s) = log Σ_a π(a|s) p(s,a) (P βₜ₊₁)(s,a) over the states s0..s1, in
     linear scale from ``scaled`` = e^{zb − topb} (one log per state), the actions with
     π(a|s) = 0 left out (0·(−inf) = 0); a sum below EXACT_BELOW is redone in log space
     with each action's exact row, as in _nb_em's record. Each action's term of the exact
     path is taken once and kept (``u``): the same numbers as taking it in each of the two
     loops, and one inlined copy of the exact row instead of two (compile time)."""
+    mat, n_a, s0, s1 = rows
+    probs, log_probs = policy
+    zb, scaled, topb = message
+    reward, surv = per_row
     u = np.empty(n_a)
     for s in range(s0, s1):
         acc = 0.0
@@ -481,7 +505,7 @@ def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n
             p, lp = _policy_at(probs, log_probs, s, a)
             if p > 0.0:
                 row = s * n_a + a
-                acc += p * _rew(surv, s, row) * _dot(mat, scaled, row, s)
+                acc += p * _at_row(surv, s, row) * _dot(mat, scaled, row, s)
         if acc >= EXACT_BELOW:
             out_b[s] = np.log(acc) + topb
             continue
@@ -491,7 +515,7 @@ def _nb_policy_backward(mat, probs, log_probs, scaled, zb, topb, reward, surv, n
             u[a] = -np.inf
             if p > 0.0:
                 row = s * n_a + a
-                u[a] = lp + _rew(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
+                u[a] = lp + _at_row(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
                 if u[a] > bt:
                     bt = u[a]
         if bt == -np.inf:

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import contextlib
 import weakref
+from typing import NamedTuple
 
 import numpy as np
 
 from survival_em.core._templates import MIN_SHRINK, pays, row_templates
 
-__all__ = ["CODEBOOK_MAX", "codebook", "use_codebook", "use_templates", "matrix_operands",
+__all__ = ["Rows", "PerRow", "Message", "Correction", "Record", "Policy", "EStepOut", "Weights",
+           "CODEBOOK_MAX", "codebook", "use_codebook", "use_templates", "matrix_operands",
            "row_excess", "row_excess_operand", "survival_table", "reward_operand",
            "survival_operand"]
 
@@ -180,3 +182,72 @@ def survival_operand(model):
     """P(A = 1 | s, a) as the numba kernels read it, like :func:`reward_operand`."""
     return _per_state(model, "survival", survival_table(model).reshape(model.n_states,
                                                                       model.n_actions))
+
+
+# --- the argument bundles: what a kernel reads, in small named groups ------------------------
+class Rows(NamedTuple):
+    """The rows one call walks: the matrix operands (``mat`` below), A, and the states
+    ``[lo, hi)`` (rows s·A + a; A = 1 for the transpose's rows)."""
+    matrix: tuple
+    n_actions: int
+    lo: int
+    hi: int
+
+
+class PerRow(NamedTuple):
+    """The per-(s, a) operands: the reward log p and the survival p (each an (S·A,) array,
+    or a 1-tuple of the (S,) array when it depends on the state only)."""
+    reward: object
+    survival: object
+
+
+class Message(NamedTuple):
+    """A log-space message z with ``scaled`` = e^{z − top} and ``top`` = max z (in linear
+    scale: z, z and 0)."""
+    log: np.ndarray
+    scaled: np.ndarray
+    top: float
+
+
+class Correction(NamedTuple):
+    """The row-sum correction (``survival_em.core.kernels.row_excess``): the rows' excess δ
+    (a placeholder when there is none), the shifts of the value and the J column, and
+    whether this call applies it."""
+    excess: object
+    offset: float
+    offset_j: float
+    applied: bool
+
+
+class Record(NamedTuple):
+    """The E-step's record of the new policy: whether it is kept, its shifted log βₜ₊₁
+    with that shift, and the (S, 3) columns (the message, e^{log β − top}, Jₜ₊₁) packed
+    for one walk of each row."""
+    kept: bool
+    log_beta: np.ndarray
+    top: float
+    columns: np.ndarray
+
+
+class Policy(NamedTuple):
+    """π as (S, A) with log π, or a deterministic policy's actions (S,) with a placeholder."""
+    probs: np.ndarray
+    log_probs: np.ndarray
+
+
+class EStepOut(NamedTuple):
+    """Where the E-step writes: π_Q and log π_Q (flat (S·A,), the latter only when
+    ``write_log``), V, and the record's log β and J (S,)."""
+    probs: np.ndarray
+    log_probs: np.ndarray
+    write_log: bool
+    value: np.ndarray
+    log_beta: np.ndarray
+    j: np.ndarray
+
+
+class Weights(NamedTuple):
+    """evaluate's forward weights: (S·A, 2) columns w and e^{log w − top}, log w, top."""
+    pair: np.ndarray
+    log: np.ndarray
+    top: float

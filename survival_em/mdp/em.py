@@ -145,8 +145,8 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
         out_log = None if log_table is None else log_table[t]  # None: log π_Q not kept
         v, change, b, j = _kernels.em_backup(
             model, z, log_space, probs, log_probs, table[t], out_log,
-            (zb, zj) if record else None, (0.0 if log_space else shift.value, shift_j.value),
-            columns)
+            record=(zb, zj) if record else None,
+            offsets=(0.0 if log_space else shift.value, shift_j.value), columns=columns)
         # shifted in place (the kernel's fresh outputs; no array of this step is kept)
         top = _shift(v)
         z = v

@@ -222,7 +222,7 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     shape = (model.n_states, model.n_actions)
     sure_death = _has_sure_death(model)
     if _kernels.backend(model) == "numba":
-        return _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s,
+        return _evaluate_fused(model, pol, horizon, (d, log_f), (log_curve, reward_total, log_s),
                                sure_death)
     weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
     for t, probs, log_probs in _steps(model, pol, horizon):
@@ -259,20 +259,23 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     return _evaluation(log_curve, reward_total)
 
 
-def _evaluate_fused(model, pol, horizon, d, log_f, log_curve, reward_total, log_s, sure_death,
+def _evaluate_fused(model, pol, horizon, start, totals, sure_death,
                     filtered: np.ndarray | None = None):
     """:func:`evaluate`'s loop on the numba kernels: per step one pass over (S, A) for the
     weights, one for their scaled exponentials (their sum is cₜ), and the forward step
     (:func:`_fused_forward`); a deterministic policy is read as its actions.
 
     ``filtered`` (T + 1, S): receives log fₜ for every t (:func:`forward_messages`); −inf
-    from the step where S(t) = 0 on."""
+    from the step where S(t) = 0 on. ``start`` = (d₀, log f₀); ``totals`` = (the log
+    survival curve to fill, the reward's and the log survival's compensated sums)."""
+    d, log_f = start
+    log_curve, reward_total, log_s = totals
     n = model.n_states * model.n_actions
     x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
     cap = int(_forward.SUPPORT_SHARE * n)
     for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
-        parts, top, rows = _kernels.evaluate_prepare(model, d, log_f, probs, log_probs,
-                                                     sure_death, x2, log_w, live_rows, cap)
+        parts, top, rows = _kernels.evaluate_prepare(model, (d, log_f), (probs, log_probs),
+                                                     sure_death, (x2, log_w), live_rows, cap)
         for part in parts:
             reward_total.add(part)
         if top == -np.inf:  # S(t+1) = 0, as in evaluate
@@ -322,8 +325,8 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     log_f[0] = model.log_initial
     log_s = CompensatedSum()
     if _kernels.backend(model) == "numba":  # evaluate's fused loop, keeping its filter
-        _evaluate_fused(model, pol, horizon, model.initial.copy(), model.log_initial.copy(),
-                        log_curve, CompensatedSum(), log_s, _has_sure_death(model), filtered=log_f)
+        _evaluate_fused(model, pol, horizon, (model.initial.copy(), model.log_initial.copy()),
+                        (log_curve, CompensatedSum(), log_s), _has_sure_death(model), filtered=log_f)
         return ForwardMessages(log_f, log_curve)
     for t, _, log_probs in _steps(model, pol, horizon):
         log_w = log_f[t][:, None] + log_probs + model.reward

@@ -42,7 +42,7 @@ from survival_em.core import kernels as _core_kernels
 from survival_em.core import sparse as _sparse
 from survival_em.core.kernels import block_ranges, run_blocks  # the row blocks, on the package's pool
 from survival_em.core.model import SurvivalModel
-from survival_em.core.operands import matrix_operands
+from survival_em.core.operands import Rows, matrix_operands
 
 __all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step",
            "survival_backward_step"]
@@ -108,8 +108,14 @@ if HAVE_NUMBA:
             dsum[i] += x
 
     @njit(nogil=True, cache=True)
-    def _backward_states(mat, u, has_u, reward, pi_s, kappa, d_t, acc,
-                         want_acc, u_out, s0, s1, n_actions):
+    def _backward_states(rows, message, reward, policy, accumulate, u_out):
+        """u_out(s) = Σ_a π(s,a)·(r + P u)(s,a) − κ(s) over the states of ``rows``;
+        ``message`` = (u, whether there is one), ``policy`` = (π, κ), ``accumulate`` =
+        (whether, dₜ, acc): acc += dₜ·q."""
+        mat, n_actions, s0, s1 = rows
+        u, has_u = message
+        pi_s, kappa = policy
+        want_acc, d_t, acc = accumulate
         for s in range(s0, s1):
             tot = 0.0
             base = row_base(mat, s)
@@ -128,8 +134,12 @@ if HAVE_NUMBA:
             u_out[s] = tot - kappa[s]
 
     @njit(nogil=True, cache=True)
-    def _survival_backward_states(mat, beta, has_beta, surv, pi_s, alpha_t,
-                                  weight, acc, beta_out, s0, s1, n_actions):
+    def _survival_backward_states(rows, message, surv, pi_s, accumulate, beta_out):
+        """β_out(s) = Σ_a π(s,a)·p(s,a)·(P β)(s,a) over the states of ``rows``; ``message``
+        = (β, whether there is one), ``accumulate`` = (weight, αₜ, acc): acc += weight·αₜ·q."""
+        mat, n_actions, s0, s1 = rows
+        beta, has_beta = message
+        weight, alpha_t, acc = accumulate
         for s in range(s0, s1):
             tot = 0.0
             ws = weight * alpha_t[s]
@@ -192,15 +202,15 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
     reward = model.reward
 
     def fn(s0, s1):
-        _backward_states(mat, u_arg, has_u, reward, pi_s, kappa, d_arg, acc_arg,
-                         want_acc, u_out, s0, s1, n_actions)
+        _backward_states(Rows(mat, n_actions, s0, s1), (u_arg, has_u), reward, (pi_s, kappa),
+                         (want_acc, d_arg, acc_arg), u_out)
 
     run_blocks(model.backward_operator, n_actions, fn)
 
 
 def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: np.ndarray,
                            pi_s: np.ndarray, alpha_t: np.ndarray, weight: float, acc: np.ndarray,
-                           beta_out: np.ndarray, backend: str) -> None:
+                           beta_out: np.ndarray, *, backend: str) -> None:
     """The multiplicative step of the survival gradient (:mod:`survival_em.pomdp.memoryless_grad`)::
 
         q(s,a)       = p(s,a) · Σ_{s'} P[s·A + a, s'] β(s')     (q = p when ``beta`` is None)
@@ -220,7 +230,7 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
     beta_arg = beta if has_beta else beta_out  # never read when has_beta is False
 
     def fn(s0, s1):
-        _survival_backward_states(mat, beta_arg, has_beta, surv, pi_s, alpha_t,
-                                  float(weight), acc, beta_out, s0, s1, n_actions)
+        _survival_backward_states(Rows(mat, n_actions, s0, s1), (beta_arg, has_beta), surv, pi_s,
+                                  (float(weight), alpha_t, acc), beta_out)
 
     run_blocks(model.backward_operator, n_actions, fn)

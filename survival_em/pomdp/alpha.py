@@ -409,7 +409,7 @@ def _tree(model: SurvivalModel, horizon: int, process: str, tree_depth, max_node
     return best
 
 
-def _plan(model: SurvivalModel, horizon: int, objective: Objective, form: str, tree_depth,
+def _plan(model: SurvivalModel, horizon: int, objective: Objective, *, form: str, tree_depth,
           tree_nodes: int, tol: float, lp: str, max_vectors: int, time_limit) -> AlphaPlan:
     horizon = check_horizon(horizon)
     if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, int | float)
@@ -486,8 +486,9 @@ def alpha_value_iteration(model: SurvivalModel, horizon: int, *, form: str = "lu
     -------
     AlphaPlan
     """
-    return _plan(model, horizon, "expected_log_reward", form, tree_depth, tree_nodes, tol, lp, max_vectors,
-                 time_limit)
+    return _plan(model, horizon, "expected_log_reward", form=form, tree_depth=tree_depth,
+                 tree_nodes=tree_nodes, tol=tol, lp=lp, max_vectors=max_vectors,
+                 time_limit=time_limit)
 
 
 def alpha_survival_dp(model: SurvivalModel, horizon: int, *, form: str = "lumped",
@@ -504,6 +505,7 @@ def alpha_survival_dp(model: SurvivalModel, horizon: int, *, form: str = "lumped
     (p = 0) is exact: the entry is 0 and the value −inf when every policy dies surely. The
     parameters and the result are those of :func:`alpha_value_iteration`.
     """
-    return _plan(model, horizon, "log_survival", form, tree_depth, tree_nodes, tol, lp, max_vectors,
-                 time_limit)
+    return _plan(model, horizon, "log_survival", form=form, tree_depth=tree_depth,
+                 tree_nodes=tree_nodes, tol=tol, lp=lp, max_vectors=max_vectors,
+                 time_limit=time_limit)
 

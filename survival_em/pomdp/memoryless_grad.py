@@ -141,7 +141,7 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
             raise FloatingPointError(f"memoryless_log_survival: weight exp(A_t + B_t+1 − log P) "
                                      f"overflows at t = {t}")
         _kernels.survival_backward_step(model, beta, surv, pi_s, alpha[t], weight, acc, beta_out,
-                                        backend)
+                                        backend=backend)
         top = float(beta_out.max())
         beta_out /= top
         log_beta_scale += float(np.log(top))

@@ -217,12 +217,13 @@ def policy_class_ordering(model: SurvivalModel, horizon: int, *, n_nodes: int = 
     horizon = check_horizon(horizon)
     seeds = tuple(seeds)
     with progress_reporter(7 + 4 * len(seeds), "policy_class_ordering", "stages", progress) as bar:
-        return _ordering(model, horizon, n_nodes, em_iterations, seeds, max_policies, max_nodes,
-                         max_sweeps, bar)
+        return _ordering(model, horizon, bar, n_nodes=n_nodes, em_iterations=em_iterations,
+                         seeds=seeds, max_policies=max_policies, max_nodes=max_nodes,
+                         max_sweeps=max_sweeps)
 
 
-def _ordering(model, horizon, n_nodes, em_iterations, seeds, max_policies, max_nodes, max_sweeps,
-              bar) -> Ordering:
+def _ordering(model, horizon, bar, *, n_nodes, em_iterations, seeds, max_policies, max_nodes,
+              max_sweeps) -> Ordering:
     """:func:`policy_class_ordering`'s levels, one ``bar`` step per stage."""
     n_a = model.n_actions
     _stage(bar, "belief space and MDP optima")

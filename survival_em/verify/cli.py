@@ -23,6 +23,7 @@ from survival_em.core.progress import progress
 from survival_em.verify.checks import CheckResult, model_checks, random_model_checks, run_model
 from survival_em.verify.report import format_table as _format_table
 from survival_em.verify.report import print_explain, print_table, verdict, wrap
+from survival_em.verify.rows import ROWS
 from survival_em.verify.timing import Timings, format_timings
 from survival_em.verify.worker import WorldsRows, default_jobs
 from survival_em.worlds.catalog import (
@@ -46,9 +47,8 @@ E_STEPS = {"soft-bellman": ("soft-bellman",), "posterior": ("posterior",),
            "both": ("soft-bellman", "posterior")}
 
 
-KNOWN_IDS = ({"F1", "F2", "F3", "P1", "P2", "P3", "P4", "P5", "R1", "R2", "R3", "R4", "R5", "R6",
-              "R7", "S1", "D1", "G1"} | {f"C{i}" for i in range(1, 14)}
-             | {f"Q{i}" for i in range(1, 12)} | {f"X{i}" for i in range(1, 6)})
+#: Every row id, from the one registry of rows (:data:`survival_em.verify.rows.ROWS`).
+KNOWN_IDS = frozenset(ROWS)
 
 
 def _policy_class(text: str) -> str:

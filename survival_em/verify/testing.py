@@ -68,6 +68,7 @@ def horizons(max_horizon: int = 4, min_horizon: int = 1):
 @st.composite
 def models(
     draw,
+    *,
     min_states: int = 1,
     max_states: int = 4,
     max_actions: int = 3,

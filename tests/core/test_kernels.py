@@ -163,8 +163,8 @@ def test_em_backup_agrees(model, seed, log_space, record, spread, read, keep_log
     def run(keep=True):  # keep=False: log π_Q not written (out_log None)
         out_p, out_log = np.empty_like(pol), np.empty_like(pol)
         v, change, b, j = _kernels.em_backup(model, z, log_space, pol, log_pol, out_p,
-                                             out_log if keep else None, rec,
-                                             (0.0 if log_space else -7.0, -3.0))
+                                             out_log if keep else None, record=rec,
+                                             offsets=(0.0 if log_space else -7.0, -3.0))
         return v, change, b, j, out_p, out_log
 
     ref, got = _both(run, read)
