@@ -37,6 +37,31 @@ def _refusal(text, max_bytes=float("inf")):
             "digits, '_' or '-' (a count is alone: `states: 3`) (column 11)",
         ),
         ("states: a b a\n", "line 1: `states:` repeats the name 'a' (column 13)"),
+        (
+            "states: 3 a\n",
+            "line 1: `states:` lists '3': a name is an ASCII letter followed by letters, "
+            "digits, '_' or '-' (a count is alone: `states: 3`) (column 9)",
+        ),
+        (
+            "discount: x\n",
+            "line 1: `discount`: 'x' is not a number (expected e.g. 1, 0.25, .5, 1e-3, -2) (column 11)",
+        ),
+        (
+            "states: 2\nobservations: 1\n",
+            "line 2: `actions:` must come before the first T:/O:/R: entry (column 15)",
+        ),
+        (
+            "states: 2\nactions: 1\n",
+            "line 2: `observations:` must come before the first T:/O:/R: entry (column 10)",
+        ),
+        (
+            SIZES + "R: 0 : 0 : z : 0 1\n",
+            "line 4: unknown state 'z' (the end state of `R: 0 : 0 :`; known: 0, 1) (column 12)",
+        ),
+        (
+            SIZES + "R: 0 : 0 : 1 : z 1\n",
+            "line 4: unknown observation 'z' (in `R: 0 : 0 : 1 :`; known: 0) (column 16)",
+        ),
         ("discount: 1.5\n", "line 1: `discount` is 1.5: expected 0 <= γ <= 1 (column 11)"),
         ("discount: -0.25\n", "line 1: `discount` is -0.25: expected 0 <= γ <= 1 (column 11)"),
         ("values: pain\n", "line 1: `values` is 'pain': expected reward or cost (column 9)"),
@@ -250,3 +275,7 @@ O: 1 : 2
     assert entries["O"].nonzeros_written() == 13.0
     assert entries["R"].nonzeros_written() == 0.0
     assert (len(entries["T"]), len(entries["O"]), len(entries["R"])) == (8, 3, 0)
+
+
+def test_values_are_rewards_unless_the_file_says_cost():
+    assert parse_entries(SIZES + "T: * identity\n", "f", None).values == "reward"
