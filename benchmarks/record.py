@@ -12,8 +12,8 @@ headed ``## Recorded: bench_kernels.py --no-storm --repeats 3`` with:
 * the script's output, verbatim.
 
 So every figure in RESULTS.md under such a heading can be regenerated with the command it
-names, rather than trusted. ``--results PATH`` (before the script's name) writes another file (the tests use one).
-A run that fails records nothing and exits with the script's status.
+names, rather than trusted. ``--results PATH`` (before the script's name) writes another
+file (the tests use one). A run that fails records nothing and exits with the script's status.
 """
 
 from __future__ import annotations
