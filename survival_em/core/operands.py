@@ -131,11 +131,27 @@ def row_excess(model) -> np.ndarray | None:
     return _cached(model, "excess", lambda: _row_excess(model))
 
 
+#: Non-zeros whose extended-precision copy :func:`row_excess` holds at once (64 MiB of long
+#: doubles): a copy of the whole ``data`` would be 1.3 times the matrix, at the peak of a run.
+EXCESS_CHUNK = 1 << 22
+
+
 def _row_excess(model) -> np.ndarray | None:
     m = model.transition_matrix
     if np.finfo(np.longdouble).eps < 1e-18:
-        rho = np.add.reduceat(m.data.astype(np.longdouble), m.indptr[:-1].astype(np.intp))
-        excess = (rho - 1).astype(np.float64)
+        # each row reduced alone, in its own order: the rows of one chunk at a time give the
+        # same sums as the whole matrix at once
+        indptr, n_rows = m.indptr, m.shape[0]
+        excess = np.empty(n_rows)
+        start = 0
+        while start < n_rows:
+            stop = int(np.searchsorted(indptr, indptr[start] + EXCESS_CHUNK, side="right")) - 1
+            stop = min(max(stop, start + 1), n_rows)
+            lo, hi = int(indptr[start]), int(indptr[stop])
+            rho = np.add.reduceat(m.data[lo:hi].astype(np.longdouble),
+                                  (indptr[start:stop] - lo).astype(np.intp))
+            excess[start:stop] = rho - 1
+            start = stop
     else:  # pragma: no cover - platforms whose long double is a double
         import math
 
