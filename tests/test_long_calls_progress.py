@@ -21,7 +21,7 @@ import pytest
 
 from survival_em.core import progress as _progress
 from survival_em.core.policy import uniform_policy
-from survival_em.pomdp import ordering
+from survival_em.pomdp import bounds, ordering
 from survival_em.rl import lifetime, reference, scoring
 from survival_em.rl.reference import ground_truth
 from survival_em.worlds.grid import paper_grid
@@ -87,11 +87,16 @@ def calls(small_grid):
             r"policy_class_ordering: memoryless posterior EM, uniform start: 3/11 stages \(27 %\),"
             r" \d+ s",
             r"policy_class_ordering(: [^:]+)?: \d+/11 stages \(\d+ %\), \d+ s"),
+        "pomdp_bounds": (
+            lambda p: bounds.pomdp_bounds(pomdp, 4, n_beliefs=8, progress=p),
+            (bounds, "evaluate_plan"),
+            r"pomdp_bounds: exact value of the plan: 2/5 stages \(40 %\), \d+ s",
+            r"pomdp_bounds(: [^:]+)?: [0-5]/5 stages \(\d+ %\), \d+ s"),
     }
 
 
 NAMES = ["score_policy", "score_policy with a ground truth", "ground_truth",
-         "grid_lifetime_stats", "policy_class_ordering"]
+         "grid_lifetime_stats", "policy_class_ordering", "pomdp_bounds"]
 
 
 @pytest.fixture

@@ -34,6 +34,7 @@ import scipy.sparse as sp
 
 from survival_em.core.checks import check_horizon
 from survival_em.core.model import SurvivalModel
+from survival_em.core.progress import progress as progress_reporter
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
 from survival_em.pomdp._sawtooth import sawtooth_upper
@@ -287,7 +288,7 @@ def _point_based_plan(model, form, roots, root_obs, horizon, objective, beliefs)
 
 
 def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survival", *,
-                 n_beliefs: int = 64, seed: int = 0) -> PomdpBounds:
+                 n_beliefs: int = 64, seed: int = 0, progress: bool | None = None) -> PomdpBounds:
     """Certified lower and upper bounds on max log P(Ā_T) or max T·J_T (module docstring).
 
     Parameters
@@ -302,6 +303,10 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         Beliefs backed up per depth (children of the previous depth's, drawn by weight).
     seed : int
         The draw of the beliefs.
+    progress : bool, optional
+        None (default): a bar on a terminal, else a line every 10 s on stderr, over its 5
+        stages (belief samples, point-based backups, the plan's exact value, the fast informed
+        bound, the sawtooth).  False: silent.  The bounds do not depend on it.
 
     Returns
     -------
@@ -312,15 +317,29 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         raise ValueError(f"`objective` is {objective!r}: expected one of {OBJECTIVES}")
     if isinstance(n_beliefs, bool) or not isinstance(n_beliefs, int | np.integer) or n_beliefs < 1:
         raise ValueError(f"`n_beliefs` is {n_beliefs!r}: expected an integer >= 1")
-    form = planning_form(model)
-    root_obs, roots = _roots(model, form)
-    beliefs = _sample_beliefs(form, roots, horizon, objective == "log_survival", int(n_beliefs),
-                              np.random.default_rng(seed))
-    plan, backup_value, sizes = _point_based_plan(model, form, roots, root_obs, horizon, objective,
-                                                  beliefs)
-    exact = evaluate_plan(model, plan)
-    lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
-    qs = _informed_vectors(form, horizon, objective)
-    informed = _informed_bound(form, roots, horizon, objective, qs)
-    upper = min(informed, sawtooth_upper(form, roots, beliefs, qs, objective))
+    with progress_reporter(5, "pomdp_bounds", "stages", progress) as bar:
+        def stage(name: str) -> None:
+            bar.set_description(f"pomdp_bounds: {name}")
+
+        stage("belief samples")
+        form = planning_form(model)
+        root_obs, roots = _roots(model, form)
+        beliefs = _sample_beliefs(form, roots, horizon, objective == "log_survival",
+                                  int(n_beliefs), np.random.default_rng(seed))
+        bar.update(1)
+        stage("point-based backups")
+        plan, backup_value, sizes = _point_based_plan(model, form, roots, root_obs, horizon,
+                                                      objective, beliefs)
+        bar.update(1)
+        stage("exact value of the plan")
+        exact = evaluate_plan(model, plan)
+        lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
+        bar.update(1)
+        stage("fast informed bound")
+        qs = _informed_vectors(form, horizon, objective)
+        informed = _informed_bound(form, roots, horizon, objective, qs)
+        bar.update(1)
+        stage("sawtooth upper bound")
+        upper = min(informed, sawtooth_upper(form, roots, beliefs, qs, objective))
+        bar.update(1)
     return PomdpBounds(lower, upper, plan, objective, backup_value, sizes, informed)
