@@ -184,8 +184,10 @@ def _defined_here(tree: ast.AST) -> set[str]:
             names.add(node.id)
         elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
             names.add(node.attr)
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.isidentifier():
-            names.add(node.value)  # __slots__ entries
+        elif (isinstance(node, ast.Assign) and any(isinstance(x, ast.Name) and x.id == "__slots__"
+                                                   for x in node.targets)):
+            names.update(c.value for c in ast.walk(node.value)
+                         if isinstance(c, ast.Constant) and isinstance(c.value, str))
     return {n for n in names if _private(n)}
 
 
@@ -228,3 +230,8 @@ def test_the_privacy_checks_catch_a_planted_crossing():
     assert foreign_private_reads(reads) == ["3: model._backward_op"]
     own = "class A:\n    def __init__(self):\n        self._x = 1\n\ndef g(a):\n    return a._x\n"
     assert foreign_private_reads(own) == []
+    slots = "class B:\n    __slots__ = ('_y',)\n\ndef h(b):\n    return b._y\n"
+    assert foreign_private_reads(slots) == []
+    # a string that happens to spell the name does not excuse the read
+    spelled = "KEY = '_backward_op'\ndef f(model):\n    return model._backward_op\n"
+    assert foreign_private_reads(spelled) == ["3: model._backward_op"]

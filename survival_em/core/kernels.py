@@ -401,15 +401,14 @@ def evaluate_prepare(model, forward: tuple[np.ndarray, np.ndarray],
     or w > 0), increasing, when they are at most ``cap`` (else None); ``live_rows`` (S·A,)
     int64 is the buffer they are written to."""
     n_a = model.n_actions
-    d, log_f = forward
     probs, log_probs = policy
     reward = reward_operand(model)
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
     ranges = block_ranges(model.backward_operator, n_a)
-    policy = Policy(probs, lp)
+    read = Policy(probs, lp)
     res = run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_prepare(
-        (n_a, lo, hi), (d, log_f), policy, reward, bool(sure_death), written, live_rows,
+        (n_a, lo, hi), forward, read, reward, bool(sure_death), written, live_rows,
         min(cap, (hi - lo) * n_a)))
     counts = [r[2] for r in res]
     rows = None
