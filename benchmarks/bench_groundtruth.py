@@ -12,10 +12,9 @@ current code runs it and, where the code changed, as the previous code ran it:
 * the finite discounted sums of the two time-varying deterministic policies: before, the full
   pass Σ_a π(a|s)(PV)(s, a) with one-hot π (replicated here as the previous code ran it); now
   the chosen rows only;
-* ``evaluate`` of the three deterministic policies: before on the whole model, now on the
-  sub-model of the actions each uses (one action for the stationary greedy policy);
-* the parts the change does not touch (finite VI, survival DP, the four ``evaluate`` calls, the
-  uniform policy's discounted solve), timed once and counted in both totals;
+* the parts the change does not touch (finite VI, survival DP, the four ``evaluate`` calls:
+  the uniform policy and the three deterministic ones, read as their actions; the uniform
+  policy's discounted solve), timed once and counted in both totals;
 * then (unless ``--no-whole``) the whole ``ground_truth(grid, T)`` call as it runs now.
 
 The machine may be shared: compare the ratio column, and read the load averages printed.
@@ -34,7 +33,7 @@ from survival_em.core.policy import state_policy_at, uniform_policy
 from survival_em.mdp.discounted import discounted_optimum, discounted_value
 from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
-from survival_em.rl.reference import _evaluate, ground_truth
+from survival_em.rl.reference import ground_truth
 from survival_em.worlds.grid import paper_grid
 
 GAMMA, TOL = 0.95, 1e-10
@@ -95,11 +94,7 @@ def main(argv=None) -> None:
     uniform = uniform_policy(model)
     shared("evaluate, uniform policy", lambda: evaluate(model, uniform, horizon))
     for name, pol in (("VI", vi.policy), ("DP", dp.policy), ("greedy", new.policy)):
-        full, fw, fc = timed(lambda pol=pol: evaluate(model, pol, horizon))
-        sub, sw, sc = timed(lambda pol=pol: _evaluate(model, pol, horizon))
-        rows.append((f"evaluate, {name} policy", (fw, fc), (sw, sc),
-                     f"on its actions' sub-model; |Δ log S(T)| = "
-                     f"{abs(full.log_survival - sub.log_survival):.1e}"))
+        shared(f"evaluate, {name} policy", lambda pol=pol: evaluate(model, pol, horizon))
     shared("discounted value, uniform", lambda: discounted_value(model, uniform, GAMMA, tol=TOL))
     greedy_old, gw, gc = timed(lambda: discounted_value(model, old.policy, GAMMA, tol=TOL,
                                                         guess=old.state_values))

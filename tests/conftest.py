@@ -35,3 +35,21 @@ settings.register_profile(
     print_blob=True,
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+# -- the kernel backends ------------------------------------------------------------------------
+
+import pytest  # noqa: E402
+
+from survival_em.core import kernels as _kernels  # noqa: E402
+
+#: Every backend this install can run; a kernel test takes the ``kernel_backend`` fixture
+#: to run once on each (numba is optional).
+KERNEL_BACKENDS = ("numpy", "numba") if _kernels.HAVE_NUMBA else ("numpy",)
+
+
+@pytest.fixture(params=KERNEL_BACKENDS)
+def kernel_backend(request):
+    """Run the test with the selector forced to each available backend in turn."""
+    with _kernels.use_backend(request.param):
+        yield request.param

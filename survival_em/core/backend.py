@@ -1,11 +1,12 @@
 """The one kernel selector of the package (re-exported by :mod:`survival_em.core.kernels`).
 
-The backend, one selector for every kernel of the package (:mod:`survival_em.core.kernels`
-and :mod:`survival_em.pomdp._kernels`, whose ``backend="auto"`` defers to it):
+The backend, one selector for every kernel of the package (:mod:`survival_em.core.kernels`,
+:mod:`survival_em.core.forward` and :mod:`survival_em.pomdp._kernels`):
 ``SURVIVAL_EM_KERNELS=auto|numba|numpy`` in the environment (read at import; default
-``auto``), or :func:`use_backend` (a context manager, not thread-safe: for tests and
-benchmarks). ``numba`` and ``numpy`` force one path for every model; ``auto`` takes numba
-for a model whose (S·A, S) matrix has at least :data:`AUTO_MIN_NNZ` non-zeros and numpy
+``auto``), or :func:`use_backend` (a context manager, process-wide and not thread-safe: for
+tests and benchmarks). The public calls that take ``backend="auto"|"numba"|"numpy"`` set the
+same selector for their own duration and thread (:func:`call_backend`). ``numba`` and
+``numpy`` force one path for every model; ``auto`` takes numba for a model whose (S·A, S) matrix has at least :data:`AUTO_MIN_NNZ` non-zeros and numpy
 below (and numpy for every model when numba is not installed). Why: numba compiles a kernel
 on its first call after an install (seconds per kernel, cached on disk after), while below
 that size a step of either path is mostly fixed per-call overhead and numpy's costs a
@@ -16,16 +17,18 @@ compiles one of the package's kernels, the progress displays say :data:`COMPILIN
 depends on the model alone, never on timing or on what is compiled, so a run's numbers
 are the same run to run. :func:`backend` says which path a model gets. The numpy path is
 the reference; tests/core/test_kernels.py checks that the two agree (bitwise for the
-sums, ~1e-15 relative for exp/log), forcing each.
+sums, ~1e-15 relative for exp/log), forcing each, and tests/core/test_kernel_interface.py
+runs every operation on each backend against dense arithmetic.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import threading
 
-__all__ = ["backend", "mode", "use_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING", "HAVE_NUMBA",
-           "BackendError"]
+__all__ = ["backend", "mode", "use_backend", "call_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING",
+           "HAVE_NUMBA", "BackendError"]
 
 
 class BackendError(ValueError):
@@ -69,8 +72,9 @@ def backend(model=None) -> str:
     Under ``auto`` it is numba when numba is installed and the model's matrix has at least
     :data:`AUTO_MIN_NNZ` non-zeros; without a model, the path of a large model.
     """
-    if _MODE != "auto":
-        return _MODE
+    chosen = getattr(_CALL, "mode", None) or _MODE
+    if chosen != "auto":
+        return chosen
     if not HAVE_NUMBA:
         return "numpy"
     if model is None:
@@ -93,6 +97,32 @@ def use_backend(name: str):
         yield
     finally:
         _MODE = old
+
+
+_CALL = threading.local()  # a call's own setting (call_backend), over the process's
+
+
+@contextlib.contextmanager
+def call_backend(name: str, argument: str = "backend"):
+    """Run one public call with its ``backend`` argument: ``"auto"`` leaves the selector as it
+    is, ``"numba"`` or ``"numpy"`` force that path in this thread until the call returns.
+
+    Raises :class:`BackendError` (a ``ValueError``) naming ``argument`` for any other value,
+    or ``"numba"`` without numba."""
+    if name not in MODES:
+        raise BackendError(f"`{argument}` is {name!r}: expected one of "
+                           f"{', '.join(map(repr, MODES))}")
+    if name == "numba" and not HAVE_NUMBA:
+        raise BackendError(f"`{argument}` is 'numba' but numba is not installed: use 'auto' or "
+                           "'numpy'")
+    if name == "auto":
+        yield
+        return
+    old, _CALL.mode = getattr(_CALL, "mode", None), name
+    try:
+        yield
+    finally:
+        _CALL.mode = old
 
 
 #: What the progress displays say while numba compiles one of the package's kernels.

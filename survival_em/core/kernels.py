@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from survival_em.core import backups as bk
 from survival_em.core import sparse as _sparse
 from survival_em.core.backend import (  # noqa: F401 - the selector, re-exported
     AUTO_MIN_NNZ,
@@ -41,6 +42,7 @@ from survival_em.core.backend import (  # noqa: F401 - the selector, re-exported
     BackendError,
     _numpy,
     backend,
+    call_backend,
     mode,
     use_backend,
 )
@@ -58,10 +60,10 @@ from survival_em.core.operands import (  # noqa: F401 - re-exported for the kern
     use_templates,
 )
 
-__all__ = ["backend", "mode", "use_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING",
+__all__ = ["backend", "mode", "use_backend", "call_backend", "AUTO_MIN_NNZ", "MODES", "COMPILING",
            "use_codebook", "use_templates", "codebook", "CODEBOOK_MAX",
            "hard_backup", "log_hard_backup", "em_backup", "forward_step", "matvec",
-           "matvec_chosen", "policy_backward", "HAVE_NUMBA",
+           "matvec_chosen", "policy_backward", "ChosenRows", "HAVE_NUMBA",
            "BackendError"]
 
 
@@ -165,8 +167,6 @@ def log_hard_backup(model, z: np.ndarray, out_arg: np.ndarray | None = None
     if top == -np.inf:
         return _into((np.full(n_s, -np.inf), np.zeros(n_s, dtype=np.int32)), out_arg)
     if _numpy(model):
-        from survival_em.core import backups as bk
-
         return _into(bk.max_actions(bk.log_q_values(model, z)), out_arg)
     scaled = np.exp(z - top)
     v, arg = np.empty(n_s), _arg_out(n_s, out_arg)
@@ -359,8 +359,6 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
                  scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
     if _numpy(model):
-        from survival_em.core import backups as bk
-
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
     x2 = np.empty((weights.size, 2))
     x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
@@ -368,8 +366,8 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
 
 
 # ---------------------------------------------------------------------------------------
-# evaluate's step on the numba kernels (numba only: the numpy reference is evaluate's own
-# numpy loop, survival_em.mdp.inference)
+# evaluate's step on the numba kernels (numba only: the numpy reference is
+# survival_em.core.forward.NumpySteps)
 # ---------------------------------------------------------------------------------------
 _NO_LOG = np.zeros((1, 1))
 
@@ -465,20 +463,57 @@ def matvec_chosen(model, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return out
 
 
-def policy_backward(model, zb: np.ndarray, probs: np.ndarray, log_probs: np.ndarray | None
+class ChosenRows:
+    """P_a[s, s'] = P(s'|s, a(s)) for the actions a(s) of a deterministic policy: the rows
+    s·A + a(s) of the model's own matrix, (S, S).
+
+    ``P_a @ v``: numba reads those rows in place (:func:`matvec_chosen`, through the model's
+    templates or codebook); numpy multiplies their CSR copy. Either makes scipy's sums of
+    the rows bit for bit. ``csr``: that copy, built when first asked for (ρ, the direct
+    solve, and the numpy product)."""
+
+    def __init__(self, model, actions: np.ndarray) -> None:
+        self.model, self.actions = model, np.ascontiguousarray(actions)
+        self._csr = None
+
+    @property
+    def csr(self):
+        if self._csr is None:
+            m = self.model
+            self._csr = m.transition_matrix[np.arange(m.n_states) * m.n_actions + self.actions]
+        return self._csr
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.model.n_states, self.model.n_states)
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        if _numpy(self.model):
+            return self.csr @ v
+        return matvec_chosen(self.model, np.ascontiguousarray(v, dtype=np.float64), self.actions)
+
+
+def policy_backward(model, z_next: np.ndarray, probs: np.ndarray, log_probs: np.ndarray | None
                     ) -> np.ndarray:
-    """log βₜ(s) = log Σ_a π(a|s) exp(r(s,a) + log (P e^{zb})(s,a)) for the shifted log βₜ₊₁
-    ``zb`` (numba only; the numpy reference is :func:`survival_em.mdp.inference.backward_messages`'
-    own loop). ``probs``: π (S, A) with ``log_probs``, or a deterministic policy's actions (S,)
-    (``log_probs`` None). One read of the rows π uses; one log per state."""
+    """log βₜ(s) = log Σ_a π(a|s) exp(r(s,a) + log (P e^{z_next})(s,a)) for the shifted
+    log βₜ₊₁ ``z_next``. ``probs``: π (S, A) with ``log_probs``, or a deterministic policy's
+    actions (S,) (``log_probs`` None). numba: one read of the rows π uses, one log per state;
+    numpy: the exact log-space product and a log-sum-exp over the actions (one-hot rows for
+    actions: log 1 = 0, log 0 = −inf)."""
     n_s, n_a = model.n_states, model.n_actions
-    sb, topb = _scaled(zb)
+    if _numpy(model):
+        if log_probs is None:
+            one_hot = np.zeros((n_s, n_a))
+            one_hot[np.arange(n_s), probs] = 1.0
+            log_probs = np.where(one_hot > 0, 0.0, -np.inf)
+        return bk.logsumexp_actions(log_probs + bk.log_q_values(model, z_next))
+    scaled, top = _scaled(z_next)
     out = np.empty(n_s)
     mat = matrix_operands(model)
     lp = _NO_LOG if log_probs is None else log_probs
     probs = _read_only(probs)
     policy = Policy(probs, lp)
-    message = Message(zb, sb, topb)
+    message = Message(z_next, scaled, top)
     per_row = PerRow(reward_operand(model), survival_operand(model))
     run_blocks(model.backward_operator, n_a, lambda lo, hi: _nb_policy_backward(
         Rows(mat, n_a, lo, hi), policy, message, per_row, out))

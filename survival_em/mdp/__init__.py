@@ -1,7 +1,6 @@
 """Exact inference, planning and Algorithm 1 for fully observed models (MDPs).
 
-``inference`` (evaluation, forward/backward messages, the free energy; ``_forward`` its
-forward step), ``planning`` (value
+``inference`` (evaluation, forward/backward messages, the free energy), ``planning`` (value
 iteration on log p, the survival DP), ``discounted`` (discounted values by a sparse solve;
 ``discounted_optimum`` by modified policy iteration, certified by its Bellman residual),
 ``em`` (the soft-Bellman and exact-posterior E-steps, the M-step, the MDP EM loop), ``convex``

@@ -25,6 +25,7 @@ import scipy.sparse.linalg as spla
 from survival_em.core import kernels as _kernels
 from survival_em.core.checks import check_discount, check_horizon
 from survival_em.core.errors import HorizonError, require_fully_observed
+from survival_em.core.kernels import ChosenRows
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import (
     Policy,
@@ -103,35 +104,6 @@ def state_actions(model: SurvivalModel, pol: Policy) -> np.ndarray | None:
     return None
 
 
-class _Selected:
-    """P_a[s, s'] = P(s'|s, a(s)): the rows s·A + a(s) of the model's own matrix, (S, S).
-
-    ``P_a @ v`` reads those rows in place (:func:`survival_em.core.kernels.matvec_chosen`:
-    with numba, through the model's templates or codebook; the sums of scipy's product of
-    the rows); ``csr`` is their CSR copy, built when first asked for (ρ, the direct solve)."""
-
-    def __init__(self, model: SurvivalModel, actions: np.ndarray) -> None:
-        self.model, self.actions = model, np.ascontiguousarray(actions)
-        self._csr: sp.csr_array | None = None
-
-    @property
-    def csr(self) -> sp.csr_array:
-        if self._csr is None:
-            m = self.model
-            self._csr = m.transition_matrix[np.arange(m.n_states) * m.n_actions + self.actions]
-        return self._csr
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return (self.model.n_states, self.model.n_states)
-
-    def __matmul__(self, v: np.ndarray) -> np.ndarray:
-        if _kernels.backend(self.model) == "numpy":
-            return self.csr @ v
-        return _kernels.matvec_chosen(self.model, np.ascontiguousarray(v, dtype=np.float64),
-                                      self.actions)
-
-
 def _chosen(model: SurvivalModel, table: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """table[s, a(s)] for an (S, A) table."""
     return table[np.arange(model.n_states), actions]
@@ -142,8 +114,8 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
     """V_t = Σ_a π_t(a|s) [r(s,a) + γ Σ_{s'} P(s'|s,a) V_{t+1}(s')], V_T = 0.
 
     A deterministic state policy reads only its rows: P_a V (the rows s·A + aₜ(s), selected
-    once for a run of steps with the same actions) or the chosen column of the full P V;
-    either is the same sum as Σ_a π(a|s)(P V)(s, a) with π one-hot."""
+    once for a run of steps with the same actions), the same sum as Σ_a π(a|s)(P V)(s, a)
+    with π one-hot."""
     v = np.zeros(model.n_states)
     actions = state_actions(model, pol)
     cached = selected = None
@@ -151,14 +123,8 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
         if actions is not None:
             a_t = actions[t] if pol.time_varying else actions
             same = t < horizon - 1 and (not pol.time_varying or np.array_equal(a_t, actions[t + 1]))
-            if _kernels.backend(model) == "numba":  # the kernel reads the chosen rows in place
-                selected = selected if same else _Selected(model, a_t)
-            elif same and selected is None:  # a second step with these actions: their CSR
-                selected = _Selected(model, a_t)
-            elif not same:
-                selected = None
-            y = (selected @ v if selected is not None
-                 else _chosen(model, _expected_next(model, v), a_t))
+            selected = selected if same else ChosenRows(model, a_t)
+            y = selected @ v
             y *= gamma
             y += _chosen(model, model.reward, a_t)
             v = y
@@ -174,8 +140,8 @@ def _finite_discounted(model: SurvivalModel, pol: Policy, gamma: float,
                            "backward")
 
 
-def _selected_operator(selected: _Selected, gamma: float) -> spla.LinearOperator:
-    """(I − γP_a) for the rows P_a of a deterministic policy (:class:`_Selected`)."""
+def _selected_operator(selected: ChosenRows, gamma: float) -> spla.LinearOperator:
+    """(I − γP_a) for the rows P_a of a deterministic policy (:class:`ChosenRows`)."""
     def apply(v):
         v = np.asarray(v, dtype=np.float64).reshape(-1)
         out = selected @ v
@@ -308,7 +274,7 @@ def discounted_value(model: SurvivalModel, policy, discount: float = DEFAULT_DIS
         raise HorizonError(f"`guess` has shape {np.shape(guess)}: expected ({model.n_states},)")
     actions = state_actions(model, pol)
     if actions is not None:  # deterministic: only the rows s·A + a(s) are read (same sums)
-        selected = _Selected(model, actions)
+        selected = ChosenRows(model, actions)
         r_pi = _chosen(model, model.reward, actions)
         rho = float(np.max(selected.csr.sum(axis=1)))
     else:
@@ -451,7 +417,7 @@ def discounted_optimum(model: SurvivalModel, discount: float = DEFAULT_DISCOUNT,
             break
         same = held is not None and np.array_equal(actions, held)
         if not same:
-            held, selected = actions, _Selected(model, actions)
+            held, selected = actions, ChosenRows(model, actions)
         r_a = _chosen(model, model.reward, actions)
         if method == "policy_iteration":
             if same:  # the same policy again: its last solve was not accurate enough

@@ -22,13 +22,11 @@ import numpy as np
 
 from survival_em.core import backups as bk
 from survival_em.core import kernels as _kernels
-from survival_em.core import sparse as _sparse
 from survival_em.core.checks import check_horizon
 from survival_em.core.errors import HorizonError, PolicyError
+from survival_em.core.forward import evaluation_steps
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, check_policy_horizon, state_policy_at
-from survival_em.mdp import _forward
-from survival_em.mdp._forward import _forward_step, _fused_forward, _log_forward
 
 __all__ = [
     "Evaluation",
@@ -215,80 +213,35 @@ def evaluate(model: SurvivalModel, policy, horizon: int) -> Evaluation:
     Evaluation
     """
     pol, horizon = _prepare(model, policy, horizon)
-    d = model.initial.copy()
-    log_f = model.log_initial.copy()
+    return _forward_pass(model, pol, horizon)
+
+
+def _forward_pass(model: SurvivalModel, pol: Policy, horizon: int,
+                  filtered: np.ndarray | None = None) -> Evaluation:
+    """:func:`evaluate`'s loop, the step operations on the model's backend
+    (:func:`survival_em.core.forward.evaluation_steps`); a deterministic policy is handed to
+    them as its actions.
+
+    ``filtered`` (T + 1, S): receives log fₜ for every t ≥ 1 (:func:`forward_messages`); −inf
+    from the step where S(t) = 0 on."""
+    d, log_f = model.initial.copy(), model.log_initial.copy()
     log_curve = np.zeros(horizon + 1)
     reward_total, log_s = CompensatedSum(), CompensatedSum()
-    shape = (model.n_states, model.n_actions)
-    sure_death = _has_sure_death(model)
-    if _kernels.backend(model) == "numba":
-        return _evaluate_fused(model, pol, horizon, (d, log_f), (log_curve, reward_total, log_s),
-                               sure_death)
-    weights, log_w, scaled = np.empty(shape), np.empty(shape), np.empty(shape)
-    for t, probs, log_probs in _steps(model, pol, horizon):
-        def prepare(lo, hi, probs=probs, log_probs=log_probs, d=d, log_f=log_f):
-            s = slice(lo, hi)
-            np.multiply(d[s, None], probs[s], out=weights[s])
-            np.add(log_f[s, None], log_probs[s], out=log_w[s])
-            log_w[s] += model.reward[s]
-            if sure_death:  # 0·log 0 = 0: a step of probability 0 adds nothing
-                part = _masked_sum(weights[s], model.reward[s])
-            else:
-                part = float(np.sum(weights[s] * model.reward[s]))
-            return part, float(np.max(log_w[s]))
-
-        parts = _sparse.map_ranges(model.n_states, prepare)
-        for part, _ in parts:
-            reward_total.add(part)
-        top = max(m for _, m in parts)
-        if top == -np.inf:  # S(t+1) = 0: dead for sure from here on, and T·J_T = −inf already
-            log_curve[t + 1:] = -np.inf
-            reward_total.add(-np.inf)
-            break
-
-        def scale(lo, hi, top=top):
-            np.subtract(log_w[lo:hi], top, out=scaled[lo:hi])
-            np.exp(scaled[lo:hi], out=scaled[lo:hi])
-            return float(scaled[lo:hi].sum())
-
-        log_c = float(np.log(sum(_sparse.map_ranges(model.n_states, scale)))) + top
-        log_curve[t + 1] = log_s.add(log_c)
-        if t + 1 < horizon:
-            d, log_f = _forward_step(model, weights, log_w, top, scaled)
-            log_f -= log_c
-    return _evaluation(log_curve, reward_total)
-
-
-def _evaluate_fused(model, pol, horizon, start, totals, sure_death,
-                    filtered: np.ndarray | None = None):
-    """:func:`evaluate`'s loop on the numba kernels: per step one pass over (S, A) for the
-    weights, one for their scaled exponentials (their sum is cₜ), and the forward step
-    (:func:`_fused_forward`); a deterministic policy is read as its actions.
-
-    ``filtered`` (T + 1, S): receives log fₜ for every t (:func:`forward_messages`); −inf
-    from the step where S(t) = 0 on. ``start`` = (d₀, log f₀); ``totals`` = (the log
-    survival curve to fill, the reward's and the log survival's compensated sums)."""
-    d, log_f = start
-    log_curve, reward_total, log_s = totals
-    n = model.n_states * model.n_actions
-    x2, log_w, live_rows = np.empty((n, 2)), np.empty(n), np.empty(n, dtype=np.int64)
-    cap = int(_forward.SUPPORT_SHARE * n)
+    steps = evaluation_steps(model, _has_sure_death(model))
     for t, probs, log_probs in _steps(model, pol, horizon, actions=True):
-        parts, top, rows = _kernels.evaluate_prepare(model, (d, log_f), (probs, log_probs),
-                                                     sure_death, (x2, log_w), live_rows, cap)
+        parts, top = steps.prepare((d, log_f), (probs, log_probs))
         for part in parts:
             reward_total.add(part)
-        if top == -np.inf:  # S(t+1) = 0, as in evaluate
+        if top == -np.inf:  # S(t+1) = 0: dead for sure from here on, and T·J_T = −inf already
             log_curve[t + 1:] = -np.inf
             reward_total.add(-np.inf)
             if filtered is not None:
                 filtered[t + 1:] = -np.inf
             break
-        total, low = _kernels.evaluate_scale(model, log_w, top, x2)
-        log_c = float(np.log(total)) + top
+        log_c = float(np.log(steps.scale(top))) + top
         log_curve[t + 1] = log_s.add(log_c)
         if t + 1 < horizon or filtered is not None:
-            d, log_f = _fused_forward(model, x2, log_w, top, low, rows)
+            d, log_f = steps.forward(top)
             log_f -= log_c
             if filtered is not None:
                 filtered[t + 1] = log_f
@@ -321,23 +274,9 @@ def forward_messages(model: SurvivalModel, policy, horizon: int) -> ForwardMessa
     """Scaled forward messages of the process with death (see :func:`evaluate`)."""
     pol, horizon = _prepare(model, policy, horizon)
     log_f = np.empty((horizon + 1, model.n_states))
-    log_curve = np.zeros(horizon + 1)
     log_f[0] = model.log_initial
-    log_s = CompensatedSum()
-    if _kernels.backend(model) == "numba":  # evaluate's fused loop, keeping its filter
-        _evaluate_fused(model, pol, horizon, (model.initial.copy(), model.log_initial.copy()),
-                        (log_curve, CompensatedSum(), log_s), _has_sure_death(model), filtered=log_f)
-        return ForwardMessages(log_f, log_curve)
-    for t, _, log_probs in _steps(model, pol, horizon):
-        log_w = log_f[t][:, None] + log_probs + model.reward
-        log_c = bk.log_total(log_w)
-        if log_c == -np.inf:  # S(t+1) = 0: the filter conditions on a null event; −inf by convention
-            log_curve[t + 1:] = -np.inf
-            log_f[t + 1:] = -np.inf
-            break
-        log_curve[t + 1] = log_s.add(log_c)
-        log_f[t + 1] = _log_forward(model, log_w) - log_c
-    return ForwardMessages(log_f, log_curve)
+    ev = _forward_pass(model, pol, horizon, filtered=log_f)
+    return ForwardMessages(log_f, ev.log_survival_curve)
 
 
 def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
@@ -351,12 +290,8 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     # Scaled messages: z = log βₜ₊₁ − mₜ₊₁ with O(1) entries near the top, and the
     # shifts mₜ summed with compensation, so 10⁵ steps add no drift.
     z, shift = np.zeros(model.n_states), CompensatedSum()
-    fused = _kernels.backend(model) == "numba"  # one kernel a step: linear scale, exact when low
-    for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=fused):
-        if fused:
-            z = _kernels.policy_backward(model, z, probs, log_probs)
-        else:
-            z = bk.logsumexp_actions(log_probs + bk.log_q_values(model, z))
+    for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=True):
+        z = _kernels.policy_backward(model, z, probs, log_probs)
         top = float(np.max(z))
         top = top if np.isfinite(top) else 0.0  # every βₜ = 0: nothing to shift
         z -= top

@@ -21,9 +21,10 @@ matrix once per direction and touches each (S, A) array once:
 The numba kernels (``@njit(nogil=True, cache=True)``, float64) run over row ranges on the
 package's thread pool; :data:`HAVE_NUMBA` is False when numba is not installed and then
 :func:`forward_step` and :func:`backward_step` compute the same formulas with numpy and
-scipy (``backend="numpy"`` forces that path; the tests compare the two). ``backend="auto"``
-is the package's one selector (:mod:`survival_em.core.kernels`: ``SURVIVAL_EM_KERNELS``,
-numpy for a small model), resolved per model by :func:`resolve_backend`. The products are
+scipy. Which path runs is the package's one selector's choice for the model
+(:func:`survival_em.core.kernels.backend`: ``SURVIVAL_EM_KERNELS``, numpy for a small model,
+a public call's ``backend=`` argument through :func:`survival_em.core.kernels.call_backend`);
+the tests compare the two. The products are
 taken as in the numpy path (``data·(d·π)``); the sums differ from scipy's and numpy's only
 in their order (relative differences ~1e-16 per step).
 
@@ -44,7 +45,7 @@ from survival_em.core.kernels import block_ranges, run_blocks  # the row blocks,
 from survival_em.core.model import SurvivalModel
 from survival_em.core.operands import Rows, matrix_operands
 
-__all__ = ["HAVE_NUMBA", "BACKENDS", "resolve_backend", "forward_step", "backward_step",
+__all__ = ["HAVE_NUMBA", "forward_step", "backward_step",
            "survival_backward_step"]
 
 try:  # numba is optional: the numpy path below computes the same numbers
@@ -54,21 +55,8 @@ except ImportError:  # pragma: no cover - exercised only without numba
 else:
     HAVE_NUMBA = True
 
-#: The values of ``backend``: "auto" (the package's one selector decides), "numba", "numpy".
-BACKENDS = ("auto", "numba", "numpy")
-
-
-def resolve_backend(backend: str, model: SurvivalModel | None = None) -> str:
-    """``"auto"`` → the path :func:`survival_em.core.kernels.backend` gives ``model`` (under
-    ``SURVIVAL_EM_KERNELS=auto``: numba for a large model when numba is installed, numpy
-    otherwise); ``"numba"`` and ``"numpy"`` force a path for this call. Checks the name."""
-    if backend not in BACKENDS:
-        raise ValueError(f"`backend` is {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
-    if backend == "auto":
-        return _core_kernels.backend(model)
-    if backend == "numba" and not HAVE_NUMBA:
-        raise ValueError("`backend` is 'numba' but numba is not installed: use 'auto' or 'numpy'")
-    return backend
+def _numpy_path(model: SurvivalModel) -> bool:
+    return _core_kernels.backend(model) == "numpy"
 
 
 if HAVE_NUMBA:
@@ -160,10 +148,9 @@ if HAVE_NUMBA:
 
 
 def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.ndarray,
-                 dsum: np.ndarray, backend: str) -> None:
-    """``out = Σ_{s,a} P(·|s,a) d(s) π(s,a)`` and ``dsum += out`` (``backend``: "numba" or
-    "numpy", resolved by :func:`resolve_backend`)."""
-    if backend == "numpy":
+                 dsum: np.ndarray) -> None:
+    """``out = Σ_{s,a} P(·|s,a) d(s) π(s,a)`` and ``dsum += out``."""
+    if _numpy_path(model):
         out[:] = _sparse.matvec(model.forward_operator, (d[:, None] * pi_s).reshape(-1))
         dsum += out
         return
@@ -181,11 +168,10 @@ def forward_step(model: SurvivalModel, d: np.ndarray, pi_s: np.ndarray, out: np.
 
 
 def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, kappa: np.ndarray,
-                  d_t: np.ndarray | None, acc: np.ndarray | None, u_out: np.ndarray,
-                  backend: str) -> None:
+                  d_t: np.ndarray | None, acc: np.ndarray | None, u_out: np.ndarray) -> None:
     """``q = r + P u`` (``q = r`` when ``u`` is None), ``acc += d_t[:, None]·q`` (when ``acc``
     is given) and ``u_out = Σ_a π q − κ``."""
-    if backend == "numpy":
+    if _numpy_path(model):
         q = model.reward.copy() if u is None else _sparse.matvec(
             model.backward_operator, u).reshape(model.n_states, model.n_actions) + model.reward
         if acc is not None:
@@ -210,7 +196,7 @@ def backward_step(model: SurvivalModel, u: np.ndarray | None, pi_s: np.ndarray, 
 
 def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: np.ndarray,
                            pi_s: np.ndarray, alpha_t: np.ndarray, weight: float, acc: np.ndarray,
-                           beta_out: np.ndarray, *, backend: str) -> None:
+                           beta_out: np.ndarray) -> None:
     """The multiplicative step of the survival gradient (:mod:`survival_em.pomdp.memoryless_grad`)::
 
         q(s,a)       = p(s,a) · Σ_{s'} P[s·A + a, s'] β(s')     (q = p when ``beta`` is None)
@@ -218,7 +204,7 @@ def survival_backward_step(model: SurvivalModel, beta: np.ndarray | None, surv: 
         β_out(s)     = Σ_a π(s,a) q(s,a)
 
     ``surv`` is p(s,a) as an (S, A) float64 array; one pass over P."""
-    if backend == "numpy":
+    if _numpy_path(model):
         q = surv.copy() if beta is None else _sparse.matvec(
             model.backward_operator, beta).reshape(model.n_states, model.n_actions) * surv
         acc += (weight * alpha_t)[:, None] * q

@@ -105,6 +105,7 @@ from scipy.special import log_softmax
 
 from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
+from survival_em.core.kernels import call_backend
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, observation_policy
 from survival_em.pomdp import _kernels
@@ -282,8 +283,13 @@ def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
     Implements the E-step objective of the paper's eq. ``algo2_1``; the derivation of the
     forward-backward recursion and of the gradient is the module docstring.
     """
-    horizon = check_horizon(horizon)
-    backend = _kernels.resolve_backend(backend, model)
+    with call_backend(backend):
+        return _neg_free_energy(model, phi, theta, check_horizon(horizon), want_grad)
+
+
+def _neg_free_energy(model: SurvivalModel, phi, theta, horizon: int, want_grad: bool
+                     ) -> NegFreeEnergy:
+    """:func:`neg_free_energy_and_grad` on the backend its call chose."""
     phi = _check_logits(model, "phi", phi, horizon)
     theta = _check_logits(model, "theta", theta, horizon)
     if phi.ndim == 2 and theta.ndim == 3:
@@ -313,7 +319,7 @@ def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
         d = np.empty((horizon, n_s))
         d[0] = model.initial
         for t in range(horizon - 1):
-            _kernels.forward_step(model, d[t], at(t)[0], d[t + 1], d_sum, backend)
+            _kernels.forward_step(model, d[t], at(t)[0], d[t + 1], d_sum)
     u, u_next = None, np.empty(n_s)
     acc = np.zeros((n_s, n_a)) if want_grad else None
     grad = np.empty_like(phi) if want_grad else None
@@ -322,8 +328,7 @@ def neg_free_energy_and_grad(model: SurvivalModel, phi, theta, horizon: int, *,
         probs, k_t = at(t)
         if want_grad and not stationary:
             acc[:] = 0.0
-        _kernels.backward_step(model, u, probs, k_t, None if d is None else d[t], acc, u_next,
-                               backend)
+        _kernels.backward_step(model, u, probs, k_t, None if d is None else d[t], acc, u_next)
         if want_grad and not stationary:  # acc = dₜ qₜ at this t
             visits[t] = np.asarray(obs.T @ d[t])
             m = np.asarray(obs.T @ acc) - visits[t][:, None] * log_ratio[t]

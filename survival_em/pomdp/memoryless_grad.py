@@ -40,6 +40,7 @@ import numpy as np
 
 from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
+from survival_em.core.kernels import call_backend
 from survival_em.core.model import SurvivalModel
 from survival_em.pomdp import _kernels
 from survival_em.pomdp.gradient import _observation_matrix
@@ -103,8 +104,13 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
     MemorylessSurvival
         The recursions of the module docstring.
     """
-    horizon = check_horizon(horizon)
-    backend = _kernels.resolve_backend(backend, model)
+    with call_backend(backend):
+        return _log_survival(model, probs, check_horizon(horizon), want_grad)
+
+
+def _log_survival(model: SurvivalModel, probs, horizon: int, want_grad: bool
+                  ) -> MemorylessSurvival:
+    """:func:`memoryless_log_survival` on the backend its call chose."""
     pi = _check_probs(model, probs)
     obs = _observation_matrix(model)
     n_s = model.n_states
@@ -124,7 +130,7 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
         if want_grad:
             alpha[t] = cur
         if t < horizon - 1:
-            _kernels.forward_step(model, cur, weights, nxt, scratch, backend)
+            _kernels.forward_step(model, cur, weights, nxt, scratch)
             cur, nxt = nxt, cur
     last = float(np.einsum("s,sa->", cur, weights))
     if last == 0.0:
@@ -140,8 +146,7 @@ def memoryless_log_survival(model: SurvivalModel, probs, horizon: int, *, want_g
         if not np.isfinite(weight):
             raise FloatingPointError(f"memoryless_log_survival: weight exp(A_t + B_t+1 − log P) "
                                      f"overflows at t = {t}")
-        _kernels.survival_backward_step(model, beta, surv, pi_s, alpha[t], weight, acc, beta_out,
-                                        backend=backend)
+        _kernels.survival_backward_step(model, beta, surv, pi_s, alpha[t], weight, acc, beta_out)
         top = float(beta_out.max())
         beta_out /= top
         log_beta_scale += float(np.log(top))

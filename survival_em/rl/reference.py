@@ -14,7 +14,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from survival_em.core import kernels as _kernels
 from survival_em.core.checks import check_discount, check_horizon
 from survival_em.core.errors import HorizonError, ModelError, PolicyError
 from survival_em.core.model import SurvivalModel
@@ -29,7 +28,6 @@ from survival_em.mdp.discounted import (
     DEFAULT_DISCOUNT,
     discounted_optimum,
     discounted_value,
-    state_actions,
 )
 from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import survival_dp, value_iteration
@@ -158,48 +156,9 @@ class GroundTruth(NamedTuple):
                                           "sum over"))
 
 
-def _evaluate(model: SurvivalModel, policy: Policy, horizon: int):
-    """``evaluate(model, policy, horizon)``; a deterministic state policy aₜ(s) is evaluated on
-    the sub-model of the actions it uses: at each s its K(s) distinct actions (sorted, padded
-    to K = max K(s) by repeating one), the rows s·A + a of the model's own matrix and p(s, a),
-    the actions renumbered. The same recursion without terms of weight 0 (unused actions), so
-    K/A of the matrix a step (K = 1 for a stationary policy); the (S, K) sums group
-    differently from the (S, A) ones: equal to rounding, ~1e-16 relative.
-
-    With the numba kernels, evaluate reads a deterministic policy as its actions and scatters
-    only the rows it reaches, which is faster than building the sub-model (paper grid, T =
-    300: 2.0–2.7 s against 6.3–9.9 s), so the sub-model is the numpy backend's path only."""
-    actions = state_actions(model, policy)
-    if actions is None or _kernels.backend(model) == "numba":
-        return evaluate(model, policy, horizon)
-    n_s, n_a = model.n_states, model.n_actions
-    table = actions.reshape(-1, n_s)
-    used = np.zeros((n_s, n_a), dtype=bool)
-    for a in range(n_a):
-        used[:, a] = (table == a).any(axis=0)
-    width = int(used.sum(axis=1).max())
-    if width == n_a:
-        return evaluate(model, policy, horizon)
-    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # used actions first, sorted
-    counts = used.sum(axis=1)
-    pad = np.arange(width)[None, :] >= counts[:, None]
-    order[pad] = np.broadcast_to(order[:, :1], order.shape)[pad]  # repeat a used action
-    rows = (np.arange(n_s)[:, None] * n_a + order).reshape(-1)
-    survival = model.survival
-    sub = SurvivalModel(model.transition_matrix[rows],
-                        np.take_along_axis(survival, order, axis=1) if survival.ndim == 2
-                        else survival, model.initial)
-    # renumber: aₜ(s) -> its position k in order[s] (the first, so never a padded copy)
-    rank = np.zeros((n_s, n_a), dtype=np.intp)
-    for k in range(width - 1, -1, -1):
-        rank[np.arange(n_s), order[:, k]] = k
-    renumbered = np.take_along_axis(rank, table.T.astype(np.intp), axis=1).T
-    return evaluate(sub, renumbered.reshape(actions.shape), horizon)
-
-
 def _reference(model: SurvivalModel, policy: Policy, horizon: int, gamma: float, tol: float,
-               guess: np.ndarray | None = None, own_actions: bool = False) -> Reference:
-    ev = _evaluate(model, policy, horizon) if own_actions else evaluate(model, policy, horizon)
+               guess: np.ndarray | None = None) -> Reference:
+    ev = evaluate(model, policy, horizon)
     dv = discounted_value(model, policy, gamma, horizon=horizon if policy.time_varying else None,
                           tol=tol, guess=guess)
     return Reference(policy, ev.expected_log_reward, ev.log_survival,
@@ -320,9 +279,8 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
       :func:`with_best_memoryless`; not an optimum: a lower bound on the class's).
 
     Each policy is evaluated exactly (:func:`~survival_em.mdp.inference.evaluate` and
-    :func:`discounted_value`; with the numba kernels a deterministic policy is read as its
-    actions and only the rows it reaches are scattered; with numpy, on the sub-model of the
-    actions it uses, the same sums without the terms of weight 0).  Cost: 2T backward sweeps,
+    :func:`discounted_value`; a deterministic policy is read as its actions, and when it
+    reaches few states only their rows are read).  Cost: 2T backward sweeps,
     the discounted optimum (a few dozen hard backups and some hundreds of sweeps over the
     chosen rows), four forward passes of T steps, two finite discounted sums over the chosen
     rows and one iterative solve (the uniform policy); ``benchmarks/bench_groundtruth.py``
@@ -377,11 +335,11 @@ def ground_truth(model: SurvivalModel, horizon: int, discount: float = DEFAULT_D
         vd = stage("discounted optimum", lambda: discounted_optimum(observed, gamma, tol=tol))
         refs = {
             "value_iteration": stage("VI policy", lambda: _reference(
-                model, vi.policy, horizon, gamma, tol, own_actions=True)),
+                model, vi.policy, horizon, gamma, tol)),
             "survival_dp": stage("DP policy", lambda: _reference(
-                model, dp.policy, horizon, gamma, tol, own_actions=True)),
+                model, dp.policy, horizon, gamma, tol)),
             "discounted_value_iteration": stage("discounted policy", lambda: _reference(
-                model, vd.policy, horizon, gamma, tol, guess=vd.state_values, own_actions=True)),
+                model, vd.policy, horizon, gamma, tol, guess=vd.state_values)),
             "uniform": stage("uniform policy", lambda: _reference(
                 model, uniform_policy(model), horizon, gamma, tol)),
             "best_memoryless": None if memoryless is None else stage(

@@ -255,20 +255,46 @@ def _sized(nnz_rows: int):
 
 
 def test_auto_takes_numpy_below_the_size_and_numba_from_it():
-    from survival_em.pomdp._kernels import resolve_backend
-
     small, large = _sized(_kernels.AUTO_MIN_NNZ - 16), _sized(_kernels.AUTO_MIN_NNZ)
     assert small.transition_matrix.nnz < _kernels.AUTO_MIN_NNZ <= large.transition_matrix.nnz
     with _kernels.use_backend("auto"):
         assert _kernels.backend(small) == "numpy"
         assert _kernels.backend(large) == "numba"
-        assert resolve_backend("auto", small) == "numpy"   # the POMDP kernels: the same rule
-        assert resolve_backend("auto", large) == "numba"
-        assert resolve_backend("numba", small) == "numba"  # a call may still force a path
+        with _kernels.call_backend("auto"):  # a public call's backend="auto": the same rule
+            assert _kernels.backend(small) == "numpy" and _kernels.backend(large) == "numba"
+        with _kernels.call_backend("numba"):  # a call may still force a path, for itself
+            assert _kernels.backend(small) == _kernels.backend(large) == "numba"
+            with _kernels.call_backend("numpy"):  # nested: the innermost call's
+                assert _kernels.backend(large) == "numpy"
+            assert _kernels.backend(large) == "numba"
+        assert _kernels.backend(small) == "numpy"  # restored when the call returns
     for forced in ("numba", "numpy"):
         with _kernels.use_backend(forced):
             assert _kernels.backend(small) == _kernels.backend(large) == forced
-            assert resolve_backend("auto", small) == forced
+            with _kernels.call_backend("auto"):
+                assert _kernels.backend(small) == forced
+
+
+def test_a_calls_backend_is_its_own_thread_s():
+    """call_backend sets the selector for the calling thread only: a thread running beside it
+    keeps the process's setting."""
+    import threading
+
+    large = _sized(_kernels.AUTO_MIN_NNZ)
+    seen = []
+    with _kernels.use_backend("auto"), _kernels.call_backend("numpy"):
+        worker = threading.Thread(target=lambda: seen.append(_kernels.backend(large)))
+        worker.start()
+        worker.join()
+        assert _kernels.backend(large) == "numpy"
+    assert seen == ["numba"]
+
+
+@pytest.mark.parametrize("bad", ["gpu", "NUMBA", "", None])
+def test_call_backend_names_the_argument(bad):
+    with pytest.raises(_kernels.BackendError, match=f"`backend` is {bad!r}"):
+        with _kernels.call_backend(bad):
+            pass
 
 
 def test_auto_runs_each_model_on_its_path():
@@ -380,17 +406,14 @@ def test_backward_messages_agree(model, seed, spread, read, kind):
     _same(ref, got, rtol=1e-13, atol=1e-13)
 
 
-@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize("dead", [False, True])
-def test_backups_write_the_argmax_into_out_arg(backend, dead):
+def test_backups_write_the_argmax_into_out_arg(kernel_backend, dead):
     """hard_backup and log_hard_backup with ``out_arg`` (the planners pass a row of their int8
     action table): the same values, and the argmax they return without it, written into
     ``out_arg`` and returned as it; ``dead``: z = −inf everywhere (the DP's early return)."""
-    if backend == "numba" and not _kernels.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
     model = random_model(5, 40, 3, sparse=True)
     z = np.full(model.n_states, -np.inf) if dead else -np.random.default_rng(5).random(40) * 3
-    with _kernels.use_backend(backend):
+    with _kernels.use_backend(kernel_backend):
         for fn in (lambda o: _kernels.hard_backup(model, np.where(np.isinf(z), -9.0, z),
                                                   offset=2.0, out_arg=o),
                    lambda o: _kernels.log_hard_backup(model, z, out_arg=o)):

@@ -6,7 +6,7 @@ local KL computed once."""
 import numpy as np
 import pytest
 
-import survival_em.mdp._forward as forward_mod
+import survival_em.core.forward as forward_mod
 import survival_em.mdp.inference as inference
 from survival_em.core import kernels as _kernels
 from survival_em.core.policy import uniform_policy
@@ -20,9 +20,6 @@ def grid():
     return paper_grid(width=3, height=1)
 
 
-BACKENDS = ["numpy", "numba"] if _kernels.HAVE_NUMBA else ["numpy"]
-
-
 def _kernel_only(model, weights, log_w, top, scaled):
     return _kernels.forward_step(model, weights, log_w, top, scaled)
 
@@ -31,10 +28,9 @@ def _fused_kernel_only(model, x2, log_w, top, low, rows):
     return _kernels.forward_fused(model, x2, log_w, top, False)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the other one
 @pytest.mark.parametrize("which", ["vi", "dp", "uniform"])
-def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, backend):
+def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, kernel_backend):
     # numpy: the support path and the scipy products with log_finish; numba: the scatter of
     # the live rows and the fused kernel with its shortcut for rows summing to 0 (zero_dead).
     # Each step against the plain fused kernel (every row's exact walk).
@@ -54,15 +50,15 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
         np.testing.assert_allclose(out[1], ref[1], rtol=1e-14, atol=0)
         assert np.array_equal(np.isneginf(out[1]), np.isneginf(ref[1]))
 
-    if backend == "numpy":
-        real, name, plain = inference._forward_step, "_forward_step", _kernel_only
+    if kernel_backend == "numpy":
+        real, name, plain = forward_mod._forward_step, "_forward_step", _kernel_only
 
         def spy(model, weights, log_w, top, scaled):
             out = real(model, weights, log_w, top, scaled)
             compare(out, weights, log_w, top, scaled)
             return out
     else:
-        real, name, plain = inference._fused_forward, "_fused_forward", _fused_kernel_only
+        real, name, plain = forward_mod._fused_forward, "_fused_forward", _fused_kernel_only
 
         def spy(model, x2, log_w, top, low, rows):
             out = real(model, x2, log_w, top, low, rows)
@@ -70,11 +66,11 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
                     x2[:, 1].reshape(shape))
             return out
 
-    with _kernels.use_backend(backend):
-        monkeypatch.setattr(inference, name, spy)
+    with _kernels.use_backend(kernel_backend):
+        monkeypatch.setattr(forward_mod, name, spy)
         ours = inference.evaluate(grid, policy, horizon)
         assert any(steps)  # the grid's starts leave states unreached: a shortcut ran
-        monkeypatch.setattr(inference, name, plain)
+        monkeypatch.setattr(forward_mod, name, plain)
         kernel = inference.evaluate(grid, policy, horizon)
     np.testing.assert_allclose(ours.log_survival_curve, kernel.log_survival_curve, rtol=1e-13, atol=0)
     assert abs(ours.expected_log_reward - kernel.expected_log_reward) <= 1e-13 * abs(
@@ -105,7 +101,7 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(monkeypatch, gap):
         total, low = _kernels.evaluate_scale(model, log_w, 0.0, x2)
         assert total == np.sum(np.exp(log_w)) and (low == 0.0) == (gap == 800.0)
         monkeypatch.setattr(_kernels, "forward_fused", spy)
-        d, log_d = inference._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
+        d, log_d = forward_mod._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
         monkeypatch.undo()
         ref_d, ref_log = _kernels.forward_fused(model, x2, log_w, 0.0, False)
     assert calls == [gap != 800.0]
@@ -118,8 +114,7 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(monkeypatch, gap):
         assert only_low.any() and np.all(np.isfinite(log_d[only_low]))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_support_path_recomputes_underflowing_rows_exactly(backend):
+def test_support_path_recomputes_underflowing_rows_exactly(kernel_backend):
     """Weights 1e-300 apart: rows below EXACT_BELOW that a finite input reaches are exact
     (numpy: the support path; numba: the scatter of the live rows)."""
     model = random_model(6, 8, 2, sparse=True)  # successors that only one (s, a) reaches
@@ -129,16 +124,16 @@ def test_support_path_recomputes_underflowing_rows_exactly(backend):
     weights = np.where(np.isfinite(log_w), 1.0, 0.0)
     top = 0.0
     scaled = np.exp(log_w - top)
-    if backend == "numba":
+    if kernel_backend == "numba":
         x2 = np.stack([weights.reshape(-1), scaled.reshape(-1)], axis=1)
         rows = np.flatnonzero(np.isfinite(log_w))
         with _kernels.use_backend("numba"):
-            d, log_d = inference._fused_forward(model, x2, log_w.reshape(-1), top, 0.0, rows)
+            d, log_d = forward_mod._fused_forward(model, x2, log_w.reshape(-1), top, 0.0, rows)
     else:
         old = forward_mod.SUPPORT_SHARE
         try:
             forward_mod.SUPPORT_SHARE = 1.0
-            d, log_d = inference._forward_step(model, weights, log_w, top, scaled)
+            d, log_d = forward_mod._forward_step(model, weights, log_w, top, scaled)
         finally:
             forward_mod.SUPPORT_SHARE = old
     ref_d, ref_log = _kernels.forward_step(model, weights, log_w, top, scaled)
@@ -151,14 +146,13 @@ def test_support_path_recomputes_underflowing_rows_exactly(backend):
     np.testing.assert_allclose(log_d[only_b], np.log(dense[1, 1, only_b]) - 800.0, rtol=1e-14)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_full_support_takes_the_kernel(monkeypatch, backend):
+def test_full_support_takes_the_kernel(monkeypatch, kernel_backend):
     model = random_model(2, 6, 3)  # every initial weight and transition positive
     calls = []
-    name = "forward_fused" if backend == "numba" else "forward_step"
+    name = "forward_fused" if kernel_backend == "numba" else "forward_step"
     real = getattr(_kernels, name)
     monkeypatch.setattr(_kernels, name, lambda *a: calls.append(1) or real(*a))
-    with _kernels.use_backend(backend):
+    with _kernels.use_backend(kernel_backend):
         inference.evaluate(model, uniform_policy(model), 4)
     assert calls
 
@@ -195,17 +189,16 @@ def test_stationary_pair_local_kl_once_equals_every_step(monkeypatch):
     assert len(calls) == 1
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("which", ["dp", "uniform"])
-def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid, which, backend):
-    # numpy: its own loop (log_total, the support path or the scipy product); numba:
-    # evaluate's fused loop (the scatter of the live rows or the fused kernel)
+def test_forward_messages_support_path_equals_the_full_product(monkeypatch, grid, which, kernel_backend):
+    # evaluate's loop on either backend: numpy, the support path or the scipy product; numba,
+    # the scatter of the live rows or the fused kernel
     from survival_em.mdp.inference import forward_messages
 
     horizon = 12
     policy = (survival_dp(grid.fully_observed(), horizon).policy if which == "dp"
               else uniform_policy(grid))
-    with _kernels.use_backend(backend):
+    with _kernels.use_backend(kernel_backend):
         ours = forward_messages(grid, policy, horizon)
         monkeypatch.setattr(forward_mod, "SUPPORT_SHARE", 0.0)  # always the full product
         full = forward_messages(grid, policy, horizon)

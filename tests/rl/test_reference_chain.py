@@ -1,20 +1,18 @@
-"""``ground_truth`` evaluates its stationary greedy policy on the policy's own chain (the rows
-s·A + a(s) alone): the same values as ``evaluate`` on the whole model, to rounding; and its
-discounted optimum is certified to ``tol`` (within the bound of value iteration's)."""
-
+"""``ground_truth``'s references are ``evaluate`` of their policies, and its discounted optimum
+is certified to ``tol`` (within the bound of value iteration's); a deterministic policy read
+as its actions gives the values of the same policy as one-hot probability rows."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from survival_em.core import kernels as _kernels
 from survival_em.core.model import SurvivalModel
-from survival_em.core.policy import deterministic_policy
+from survival_em.core.policy import deterministic_policy, markov_policy
 from survival_em.mdp.discounted import discounted_value
 from survival_em.mdp.inference import evaluate
 from survival_em.mdp.planning import value_iteration
-from survival_em.rl.reference import _evaluate, ground_truth
+from survival_em.rl.reference import ground_truth
 from survival_em.worlds.random_models import random_model
 
 
@@ -66,10 +64,10 @@ def test_the_planners_references_are_evaluate_of_their_policies():
 
 @pytest.mark.parametrize("width", [1, 2, 3, 4])
 @pytest.mark.parametrize("seed", range(3))
-def test_a_deterministic_policy_on_the_actions_it_uses(seed, width):
-    """Time-varying aₜ(s) drawn from ``width`` of the 4 actions per state (different subsets
-    per state, so the sub-model pads some states), against ``evaluate`` on the whole model
-    (which, with numba, reads the actions in its own kernel)."""
+def test_a_deterministic_policy_read_as_its_actions(kernel_backend, seed, width):
+    """Time-varying aₜ(s) drawn from ``width`` of the 4 actions per state: evaluate reads the
+    actions themselves (both backends); the same policy as a Markov table of one-hot float
+    rows goes through π and log π instead."""
     model = _sure_death(seed) if seed == 2 else random_model(seed, 12, 4, 3,
                                                                survival_per_action=seed == 1)
     n_a = model.n_actions
@@ -78,11 +76,9 @@ def test_a_deterministic_policy_on_the_actions_it_uses(seed, width):
     allowed = np.array([rng.permutation(n_a)[:rng.integers(1, width + 1)] for _ in range(12)],
                        dtype=object)
     actions = np.array([[rng.choice(allowed[s]) for s in range(12)] for _ in range(horizon)])
-    policy = deterministic_policy(model, actions)
-    for pol in (policy, deterministic_policy(model, actions[0])):
-        with _kernels.use_backend("numpy"):  # the sub-model is the numpy backend's path
-            ev = _evaluate(model, pol, horizon)
-        direct = evaluate(model, pol, horizon)  # numba when installed: the actions read directly
+    for acts in (actions, actions[0]):
+        ev = evaluate(model, deterministic_policy(model, acts), horizon)
+        direct = evaluate(model, markov_policy(model, np.eye(n_a)[acts]), horizon)
         assert_allclose(ev.log_survival_curve, direct.log_survival_curve, rtol=1e-13, atol=0)
         assert_array_equal(np.isneginf(ev.log_survival_curve),
                            np.isneginf(direct.log_survival_curve))
