@@ -27,19 +27,21 @@ survival vectors are kept in logs (the plan's backups with a per-state log scale
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 
-from survival_em.core.checks import check_horizon
+from survival_em.core.checks import check_horizon, check_tolerance
 from survival_em.core.model import SurvivalModel
 from survival_em.core.progress import progress as progress_reporter
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
 from survival_em.pomdp._sawtooth import sawtooth_upper
+from survival_em.pomdp._search import Search
 from survival_em.pomdp.belief_space import _segment_logsumexp
-from survival_em.pomdp.policy_graph import LayeredPlan, PlanEvaluation, evaluate_plan
+from survival_em.pomdp.policy_graph import LayeredPlan, PlanEvaluation, evaluate_plan, trim_plan
 
 __all__ = ["LayeredPlan", "PomdpBounds", "PlanEvaluation", "pomdp_bounds", "evaluate_plan"]
 
@@ -55,6 +57,7 @@ class PomdpBounds(NamedTuple):
     backup_value: the plan's value by its own backups (= lower up to rounding).
     n_beliefs: the beliefs backed up at each depth.
     informed_upper: the fast informed bound alone (≥ upper).
+    trials: the anytime search's trials (0 without one).
     """
 
     lower: float
@@ -64,6 +67,7 @@ class PomdpBounds(NamedTuple):
     backup_value: float
     n_beliefs: tuple
     informed_upper: float = np.inf
+    trials: int = 0
 
 
 def _logsumexp(x: np.ndarray, axis: int = 0):
@@ -104,9 +108,10 @@ def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
 # -- the upper bound -----------------------------------------------------------------------
 
 
-def _informed_vectors(form: PlanningForm, horizon: int, objective: str) -> list:
+def _informed_vectors(form: PlanningForm, horizon: int, objective: str, first: int = 1) -> list:
     """The fast informed bound's vectors α_a^t as ``(A, n)`` arrays (logs for log P), per depth
-    t = 1 … T − 1 (entry 0 is None: the roots take the tighter step of _informed_bound)."""
+    t = ``first`` … T − 1 (entry 0 is None when first = 1: the roots take the tighter step of
+    _informed_bound; the anytime search asks for depth 0 as well)."""
     survival = objective == "log_survival"
     with np.errstate(divide="ignore"):
         log_p = np.log(form.survival)
@@ -114,7 +119,7 @@ def _informed_vectors(form: PlanningForm, horizon: int, objective: str) -> list:
     out = [None] * horizon
     if horizon > 1:
         out[horizon - 1] = q
-    for t in range(horizon - 2, 0, -1):
+    for t in range(horizon - 2, first - 1, -1):
         nxt = np.empty_like(q)
         for a, per_o in enumerate(form.blocks):
             terms = []
@@ -287,8 +292,38 @@ def _point_based_plan(model, form, roots, root_obs, horizon, objective, beliefs)
     return plan, value, tuple(len(b) for b in beliefs)
 
 
+def _anytime(model, form, root_obs, roots, horizon, objective, beliefs, progress, start,
+             time_budget, gap, max_trials) -> PomdpBounds:
+    """The anytime search of :mod:`survival_em.pomdp._search` from the sampled beliefs."""
+    qs = _informed_vectors(form, horizon, objective, first=0)
+    informed = _informed_bound(form, roots, horizon, objective, qs)
+    search = Search(form, roots, horizon, objective, qs)
+    with (np.errstate(divide="ignore", invalid="ignore", over="ignore"),
+          progress_reporter(max_trials, "pomdp_bounds", "trials", progress) as bar):
+        for t in range(horizon - 2, -1, -1):  # the sampled beliefs first, depth by depth
+            search.backup(t, beliefs[t])
+        while True:
+            up, lo = search.root_bounds()[:2]
+            up = min(up, informed)
+            width = 0.0 if up == lo else up - lo
+            bar.set_postfix(refresh=False, lower=f"{lo:.6f}", upper=f"{up:.6f}", gap=f"{width:.3g}")
+            if (width <= 0 or (gap is not None and width <= gap)
+                    or (max_trials is not None and search.trials >= max_trials)
+                    or (time_budget is not None and time.perf_counter() - start >= time_budget)):
+                break
+            search.trial()
+            bar.update(1)
+    plan = trim_plan(LayeredPlan(root_obs, *search.plan()))
+    exact = evaluate_plan(model, plan)
+    lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
+    return PomdpBounds(lower, min(search.root_upper, informed), plan, objective, lo,
+                       tuple(len(b) for b in beliefs), informed, search.trials)
+
+
 def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survival", *,
-                 n_beliefs: int = 64, seed: int = 0, progress: bool | None = None) -> PomdpBounds:
+                 n_beliefs: int = 64, seed: int = 0, progress: bool | None = None,
+                 time_budget: float | None = None, gap: float | None = None,
+                 max_trials: int | None = None) -> PomdpBounds:
     """Certified lower and upper bounds on max log P(Ā_T) or max T·J_T (module docstring).
 
     Parameters
@@ -306,7 +341,16 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
     progress : bool, optional
         None (default): a bar on a terminal, else a line every 10 s on stderr, over its 5
         stages (belief samples, point-based backups, the plan's exact value, the fast informed
-        bound, the sawtooth).  False: silent.  The bounds do not depend on it.
+        bound, the sawtooth); with a search, over its trials, showing lower, upper and gap.
+        False: silent.  The bounds do not depend on it.
+    time_budget, gap, max_trials : optional
+        Any of them runs the anytime search (:mod:`survival_em.pomdp._search`) after the
+        backups at the sampled beliefs, until ``time_budget`` seconds from the call's start
+        (checked between trials), upper − lower ≤ ``gap`` (nats for log P; by the backed-up
+        lower, within rounding of the certified one) or ``max_trials`` trials, whichever comes
+        first (or the gap closes). ``gap`` alone may run long. The result is deterministic
+        unless ``time_budget`` stops it. ``upper`` is then min(the search's, the fast informed
+        bound) and ``lower`` the exact value of the plan its vectors form.
 
     Returns
     -------
@@ -317,6 +361,21 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         raise ValueError(f"`objective` is {objective!r}: expected one of {OBJECTIVES}")
     if isinstance(n_beliefs, bool) or not isinstance(n_beliefs, int | np.integer) or n_beliefs < 1:
         raise ValueError(f"`n_beliefs` is {n_beliefs!r}: expected an integer >= 1")
+    start = time.perf_counter()
+    if time_budget is not None:
+        time_budget = check_tolerance("time_budget", time_budget, ValueError, allow_zero=False)
+    if gap is not None:
+        gap = check_tolerance("gap", gap, ValueError)
+    if max_trials is not None and (isinstance(max_trials, bool) or max_trials < 0
+                                   or not isinstance(max_trials, int | np.integer)):
+        raise ValueError(f"`max_trials` is {max_trials!r}: expected an integer >= 0 or None")
+    if horizon > 1 and (time_budget is not None or gap is not None or max_trials is not None):
+        form = planning_form(model)
+        root_obs, roots = _roots(model, form)
+        beliefs = _sample_beliefs(form, roots, horizon, objective == "log_survival",
+                                  int(n_beliefs), np.random.default_rng(seed))
+        return _anytime(model, form, root_obs, roots, horizon, objective, beliefs, progress,
+                        start, time_budget, gap, None if max_trials is None else int(max_trials))
     with progress_reporter(5, "pomdp_bounds", "stages", progress) as bar:
         def stage(name: str) -> None:
             bar.set_description(f"pomdp_bounds: {name}")

@@ -1,0 +1,344 @@
+"""The anytime refinement of :func:`survival_em.pomdp.bounds.pomdp_bounds` (Q9 §8).
+
+Finite-horizon heuristic search in the spirit of HSVI2 (Smith & Simmons 2005) and SARSOP
+(Kurniawati, Hsu & Lee 2008), with both bounds kept per depth t = 0 … T − 1 on the planning
+states:
+
+* **lower** — a growing set Γ_t of alpha vectors, each the exact value of a conditional plan (an
+  action, then for each o' a vector of Γ_{t+1}: ``succ``); Γ_{T−1} = one vector per action. A
+  point-based backup at b appends the best backed-up vector when it beats Γ_t at b. The sets
+  are append-only, so the successor indices stay valid and they *are* a layered plan;
+  :meth:`Search.plan` extracts it (the caller evaluates it with ``evaluate_plan``).
+* **upper** — the fast informed vectors q_a^t and a growing set of points (b_i, v_i) with
+  v_i ≥ V_t(b_i): Ū_t(b) = min(max_a b·q_a^t, min_i [κ_i v_i + (b − κ_i b_i)·c_t]) with
+  c_t = max_a q_a^t and κ_i = min_{s ∈ supp b_i} b(s)/b_i(s) (the sawtooth of
+  :mod:`survival_em.pomdp._sawtooth`: b − κ_i b_i ≥ 0 and V_t is convex). A backup at b adds
+  (b, max_a [R(b,a) + Σ_{o'} P(o'|b,a) Ū_{t+1}(b')]) when it improves Ū_t(b); depth T − 1 is
+  exact (max_a b·r_a). Every value is an upper bound by induction (the backup is monotone).
+  Both bounds are positively homogeneous, so they are evaluated on the unnormalised successors
+  b G_{a,o'} (times p(·,a) for log P) directly.
+* **trials** — from the root with the largest weighted gap, descend by the action of the
+  largest upper Q and the observation of the largest weighted excess gap P(o')(gap(b') − ε_{t+1})
+  (log P: the share of the upper value times the gap in nats), with ε_t = ζ·gap(root)·(T − t)/T;
+  stop where gap(b) ≤ ε_t or at depth T − 2 (its successors are exact); back up on the way
+  down and again on the way back.
+
+The caller runs it under ``np.errstate(divide=, invalid=, over="ignore")`` (logs of 0, masked
+0·inf). The survival objective keeps every number in logs or on a fixed per-depth, per-state log scale
+c_t(s) = max_a log q_a^t(s) (the fast informed corner, ≥ any policy's value at δ_s): vectors
+α = e^{c_t} α̂ with α̂ ∈ [0, 1], and each query row is rescaled by its support's largest c_t
+before a product, so nothing underflows at T = 50 (a term below 2^-1074 of its row's largest
+is lost). Sure death is exact: p = 0 gives α̂(s) = 0 (log P) or −inf entries (T·J_T, with
+0·(−inf) = 0 as in :func:`survival_em.pomdp._prune.values_at`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from survival_em.pomdp._prune import values_at
+
+__all__ = ["Search"]
+
+ZETA = 0.9  # the share of the root's gap a trial aims below (ε_t above)
+_CHUNK = 2_000_000  # entries of one (pairs, states) block of the sawtooth
+
+
+def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
+    dead = np.isneginf(v)
+    out = g @ np.where(dead, 0.0, v)
+    if dead.any():
+        out[g @ dead.astype(np.float64) > 0] = -np.inf
+    return out
+
+
+def _seg_max(x: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    return np.maximum.reduceat(x, starts, axis=1)
+
+
+def _seg_logsumexp(x: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    top = _seg_max(x, starts)
+    shift = np.where(np.isfinite(top), top, 0.0)
+    rep = np.repeat(shift, np.diff(np.r_[starts, x.shape[1]]), axis=1)
+    return np.log(np.add.reduceat(np.exp(x - rep), starts, axis=1)) + shift
+
+
+class _Rows:
+    """An append-only 2-D array."""
+
+    def __init__(self, width: int, dtype=np.float64):
+        self.data, self.n = np.empty((8, width), dtype=dtype), 0
+
+    def add(self, row) -> int:
+        if self.n == len(self.data):
+            self.data = np.concatenate([self.data, np.empty_like(self.data)])
+        self.data[self.n] = row
+        self.n += 1
+        return self.n - 1
+
+    @property
+    def view(self) -> np.ndarray:
+        return self.data[:self.n]
+
+
+class Search:
+    """Both bounds per depth and the trials (module docstring)."""
+
+    def __init__(self, form, roots: np.ndarray, horizon: int, objective: str, qs: list):
+        self.form, self.T, self.survival = form, horizon, objective == "log_survival"
+        n, n_a, n_o = form.n_states, form.n_actions, len(form.blocks[0])
+        pairs = [(a, o) for a in range(n_a) for o in range(n_o) if form.blocks[a][o].nnz]
+        self.pair_a = np.array([a for a, _ in pairs])
+        self.pair_o = np.array([o for _, o in pairs])
+        self.starts = np.flatnonzero(np.r_[True, np.diff(self.pair_a) != 0])
+        self.gs = [form.blocks[a][o] for a, o in pairs]
+        mats = [sp.csr_array(sp.diags(form.survival[:, a]) @ form.blocks[a][o]) if self.survival
+                else form.blocks[a][o] for a, o in pairs]
+        self.h_t = sp.csr_array(sp.hstack(mats, format="csr").T)  # (P·n, n)
+        self.roots = roots
+        self.n, self.n_o = n, n_o
+        self.corner = [q.max(axis=0) for q in qs]  # c_t (logs for log P)
+        if self.survival:
+            self.fib = [np.where(np.isfinite(c), np.exp(q - np.where(np.isfinite(c), c, 0.0)), 0.0)
+                        for q, c in zip(qs, self.corner, strict=True)]
+        else:
+            self.fib = list(qs)
+        self.gamma = [_Rows(n) for _ in range(horizon - 1)] + [None]
+        self.act = [[] for _ in range(horizon - 1)]
+        self.succ = [[] for _ in range(horizon - 1)]
+        self.keys = [dict() for _ in range(horizon - 1)]
+        self.points = [_Rows(n) for _ in range(horizon - 1)]
+        self.support = [_Rows(n) for _ in range(horizon - 1)]
+        self.inv = [_Rows(n) for _ in range(horizon - 1)]
+        self.extra = [_Rows(1) for _ in range(horizon - 1)]  # v_i (log P), b_i·c − v_i (T·J_T)
+        self.last = self.fib[horizon - 1]  # Γ_{T−1}: one vector per action (scaled for log P)
+        self.trials, self.root_upper, self._blocks = 0, np.inf, {}
+
+    # -- the two bounds at unnormalised rows ------------------------------------------------
+
+    def _scaled(self, t: int, u: np.ndarray):
+        """(rows on depth t's scale, their log shift): u ∘ e^{c_t − m} with m the support's max."""
+        c = self.corner[t]
+        m = np.where(u > 0, c[None, :], -np.inf).max(axis=1)
+        shift = np.where(np.isfinite(m), m, 0.0)
+        fin = np.isfinite(c)
+        f = np.exp(np.minimum(np.where(fin, c, 0.0)[None, :] - shift[:, None], 0.0))
+        return np.where((u > 0) & fin[None, :], u * f, 0.0), np.where(np.isfinite(m), m, -np.inf)
+
+    def _vectors(self, t: int) -> np.ndarray:
+        return self.last if t == self.T - 1 else self.gamma[t].view
+
+    def lower_at(self, t: int, u: np.ndarray, scaled=None) -> np.ndarray:
+        """``(m, K_t)``: each vector's value at each row (logs for log P)."""
+        g = self._vectors(t)
+        if not self.survival:
+            return values_at(u, g)
+        s, m = scaled or self._scaled(t, u)
+        return np.log(s @ g.T) + m[:, None]
+
+    def bounds_at(self, t: int, u: np.ndarray):
+        """(the upper bound, every vector's value) at each row of ``u`` (depth t)."""
+        scaled = self._scaled(t, u) if self.survival else None
+        low = self.lower_at(t, u, scaled)
+        if t == self.T - 1:
+            return low.max(axis=1), low
+        return self._upper(t, u, scaled), low
+
+    def upper_at(self, t: int, u: np.ndarray) -> np.ndarray:
+        if t == self.T - 1:
+            return self.lower_at(t, u).max(axis=1)
+        return self._upper(t, u, self._scaled(t, u) if self.survival else None)
+
+    def _upper(self, t: int, u: np.ndarray, scaled) -> np.ndarray:
+        if self.survival:
+            s, m = scaled
+            out = np.log((s @ self.fib[t].T).max(axis=1)) + m
+        else:
+            out = values_at(u, self.fib[t]).max(axis=1)
+        pts = self.points[t].view
+        if not len(pts):
+            return out
+        support, inv, extra = self.support[t].view, self.inv[t].view, self.extra[t].view[:, 0]
+        if self.survival:  # base_j − κ (b_i·ĉ_j − e^{v_i − m_j}) on the row's scale, ĉ_j = e^{c − m_j}
+            c = self.corner[t]
+            fin = np.isfinite(c)
+            hat = np.where(fin[None, :], np.exp(np.minimum(
+                np.where(fin, c, 0.0)[None, :] - np.where(np.isfinite(m), m, 0.0)[:, None], 0.0)), 0.0)
+            base = s.sum(axis=1)
+        else:
+            base = values_at(u, self.corner[t][None, :])[:, 0]
+        step = max(1, _CHUNK // max(1, len(pts) * self.n))
+        for lo in range(0, len(u), step):
+            chunk = u[lo:lo + step]
+            q, i = np.nonzero(((chunk == 0).astype(np.float64) @ support.T) == 0)
+            if self.survival:  # rows with no finite corner are 0 (−inf) by the informed bound
+                keep = np.isfinite(m[lo + q])
+                q, i = q[keep], i[keep]
+            if not q.size:
+                continue
+            kappa = np.where(support[i] > 0, chunk[q] * inv[i], np.inf).min(axis=1)
+            if self.survival:
+                mq = m[lo + q]
+                dot = np.einsum("ij,ij->i", pts[i], hat[lo + q])
+                point = kappa * np.exp(extra[i] - mq)
+                # ≥ κ e^{v_i − m}, the chord's first term (the rest, (b − κ b_i)·ĉ ≥ 0, may
+                # lose its last bits to the cancellation): only ever raises the bound
+                saw = np.log(np.maximum(base[lo + q] - kappa * dot + point, point)) + mq
+            else:
+                saw = base[lo + q] - kappa * extra[i]
+            best = np.full(len(chunk), np.inf)
+            np.minimum.at(best, q, saw)
+            out[lo:lo + step] = np.minimum(out[lo:lo + step], best)
+        return out
+
+    def _add_point(self, t: int, b: np.ndarray, v: float) -> None:
+        self.points[t].add(b)
+        sup = b > 0
+        self.support[t].add(sup.astype(np.float64))
+        self.inv[t].add(np.where(sup, 1.0 / np.where(sup, b, 1.0), np.inf))
+        # log P: v; T·J_T: b·c − v ≥ 0 (v is below the upper bound there, ≤ b·c)
+        self.extra[t].add(v if self.survival else
+                          float(values_at(b[None], self.corner[t][None, :])[0, 0]) - v)
+
+    # -- backups -------------------------------------------------------------------------------
+
+    def backup(self, t: int, b: np.ndarray):
+        """Back both bounds up at the rows of ``b`` (normalised beliefs of depth t ≤ T − 2).
+
+        Returns (upper, lower) at b after the update, the action of the largest upper Q, and the
+        successors with their bounds (each row's pairs, flattened)."""
+        nb, n_p, n = len(b), len(self.gs), self.n
+        kids = np.asarray(self.h_t @ b.T).T.reshape(nb * n_p, n)
+        live = kids.sum(axis=1) > 0
+        up = np.full(nb * n_p, -np.inf if self.survival else 0.0)
+        lo = up.copy()
+        karg = np.zeros(nb * n_p, dtype=np.int64)
+        if live.any():
+            up[live], lv = self.bounds_at(t + 1, kids[live])
+            karg[live] = np.argmax(lv, axis=1)
+            lo[live] = lv[np.arange(len(lv)), karg[live]]
+        up2, lo2 = up.reshape(nb, n_p), lo.reshape(nb, n_p)
+        if self.survival:
+            q_up, q_lo = _seg_logsumexp(up2, self.starts), _seg_logsumexp(lo2, self.starts)
+        else:
+            r = values_at(b, self.form.reward.T)
+            q_up = np.add.reduceat(up2, self.starts, axis=1) + r
+            q_lo = np.add.reduceat(lo2, self.starts, axis=1) + r
+        new_up = q_up.max(axis=1)
+        cur_up, cur_lo = self.bounds_at(t, b)
+        cur_lo = cur_lo.max(axis=1, initial=-np.inf)
+        for k in np.flatnonzero(new_up < cur_up):
+            self._add_point(t, b[k], float(new_up[k]))
+        a_lo = np.argmax(q_lo, axis=1)
+        new_lo = q_lo[np.arange(nb), a_lo]
+        karg2 = karg.reshape(nb, n_p)
+        for k in range(nb):
+            if new_lo[k] > cur_lo[k] or not self.gamma[t].n:
+                self._add_vector(t, int(a_lo[k]), karg2[k])
+        return (np.minimum(new_up, cur_up), np.maximum(new_lo, cur_lo), np.argmax(q_up, axis=1),
+                (kids, up, lo, karg))
+
+    def _add_vector(self, t: int, a: int, karg: np.ndarray) -> None:
+        mine = np.flatnonzero(self.pair_a == a)
+        succ = np.full(self.n_o, -1, dtype=np.int64)
+        succ[self.pair_o[mine]] = karg[mine]
+        key = (a, succ.tobytes())
+        if key in self.keys[t]:
+            return
+        nxt = self._vectors(t + 1)
+        if self.survival:  # log α = log p + M_a + log Σ_p G̃_p α̂, α̂_t = e^{log α − c_t}
+            mats, top = self._scaled_blocks(t, a)
+            total = sum(mats[j] @ nxt[karg[p]] for j, p in enumerate(mine))
+            log_v = np.log(self.form.survival[:, a]) + top + np.log(total)
+            c = self.corner[t]
+            if np.any(np.isfinite(log_v) & ~np.isfinite(c)):
+                raise RuntimeError("a plan survives where the fast informed bound says it cannot")
+            vec = np.where(np.isfinite(c), np.exp(log_v - np.where(np.isfinite(c), c, 0.0)), 0.0)
+        else:
+            vec = self.form.reward[:, a] + sum(_ext_matvec(self.gs[p], nxt[karg[p]]) for p in mine)
+        self.keys[t][key] = self.gamma[t].add(vec)
+        self.act[t].append(a)
+        self.succ[t].append(succ)
+
+    def _scaled_blocks(self, t: int, a: int):
+        """G̃_p[s, s'] = G_p[s, s'] e^{c_{t+1}(s') − M_a(s)} for the pairs of a, and M_a (the
+        largest c_{t+1} on row s of any of them; 0 where none is finite), cached per (t, a)."""
+        key = (t, a)
+        if key not in self._blocks:
+            c = self.corner[t + 1]
+            mine = np.flatnonzero(self.pair_a == a)
+            top = np.full(self.n, -np.inf)
+            for p in mine:
+                g = self.gs[p]
+                rows = np.repeat(np.arange(self.n), np.diff(g.indptr))
+                np.maximum.at(top, rows, c[g.indices])
+            top = np.where(np.isfinite(top), top, 0.0)
+            mats = []
+            for p in mine:
+                g = self.gs[p]
+                rows = np.repeat(np.arange(self.n), np.diff(g.indptr))
+                cc = c[g.indices]
+                fin = np.isfinite(cc)
+                data = np.where(fin, g.data * np.exp(np.where(fin, cc, 0.0) - top[rows]), 0.0)
+                mats.append(sp.csr_array((data, g.indices, g.indptr), shape=g.shape))
+            self._blocks[key] = (mats, top)
+        return self._blocks[key]
+
+    # -- the roots, a trial, the plan ----------------------------------------------------------
+
+    def root_bounds(self) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """(upper, lower) over all roots (running minimum of the upper) and per root."""
+        up, lo = self.upper_at(0, self.roots), self.lower_at(0, self.roots).max(axis=1)
+        total = (lambda x: float(np.logaddexp.reduce(x))) if self.survival else (lambda x: float(np.sum(x)))
+        self.root_upper = min(self.root_upper, total(up))
+        return self.root_upper, total(lo), up, lo
+
+    def _gap(self, up, lo):
+        return np.where(up == lo, 0.0, up - lo)
+
+    def trial(self) -> None:
+        _, _, up, lo = self.root_bounds()
+        mass = self.roots.sum(axis=1)
+        if self.survival:
+            g = self._gap(up, lo)
+            score = np.where(g > 0, np.exp(up - np.max(up)) * g, 0.0)
+        else:
+            score = self._gap(up, lo)
+        r = int(np.argmax(score))
+        b = self.roots[r] / mass[r]
+        eps0 = ZETA * (score[r] / (np.exp(up[r] - np.max(up)) if self.survival else mass[r]))
+        path, t = [], 0
+        while True:
+            u_b, l_b, a_star, kin = self.backup(t, b[None])
+            eps = eps0 * (self.T - t) / self.T
+            if t + 1 >= self.T - 1 or self._gap(u_b, l_b)[0] <= eps:
+                break
+            kids, up, lo = kin[0], kin[1], kin[2]
+            mine = np.flatnonzero(self.pair_a == a_star[0])
+            cu, cl = up[mine], lo[mine]
+            g = self._gap(cu, cl)
+            eps1 = eps0 * (self.T - t - 1) / self.T
+            w = kids[mine].sum(axis=1)
+            if self.survival:
+                share = np.exp(cu - np.logaddexp.reduce(cu)) if np.isfinite(cu).any() else 0 * cu
+                score = np.where(g > 0, share * (g - eps1), -np.inf)
+            else:
+                score = np.where(g > 0, g - w * eps1, -np.inf)
+            j = int(np.argmax(score))
+            if not score[j] > 0:
+                break
+            path.append((t, b))
+            b = kids[mine[j]] / w[j]
+            t += 1
+        for t, b in reversed(path):  # every successor anew: the new points and vectors reach
+            self.backup(t, b[None])  # the siblings of the path too
+        self.trials += 1
+
+    def plan(self):
+        """(root nodes, actions per depth, successors per depth) of the vectors' plan."""
+        node = np.argmax(self.lower_at(0, self.roots), axis=1)
+        actions = [np.asarray(a, dtype=np.int64) for a in self.act]
+        actions.append(np.arange(self.form.n_actions, dtype=np.int64))
+        succ = [np.stack(s).astype(np.int64) for s in self.succ]
+        return node, tuple(actions), tuple(succ)
