@@ -113,7 +113,10 @@ def _where(storm_model, s: int) -> str:
         valuations = storm_model.state_valuations
         parts = []
         for var in sorted(valuations.get_all_variables(), key=lambda v: v.index):
-            value = valuations.get_value(s, var)
+            try:
+                value = valuations.get_value(s, var)
+            except RuntimeError:  # a JANI real stored as a double (e.g. a transient reward)
+                value = valuations.get_double_value(s, var)
             parts.append((var.name if value else f"!{var.name}") if isinstance(value, bool)
                          else f"{var.name}={value}")
         return f"{text} [{' & '.join(parts)}]"
@@ -278,7 +281,12 @@ def _valuation_columns(storm_model, skipped: list) -> list[tuple[str, np.ndarray
                                   ("has_integer_type", "get_int64_values", np.int64),
                                   ("has_rational_type", "get_rational_values", np.float64)):
             if getattr(var, test)():
-                values = getattr(valuations, read)(var)
+                try:
+                    values = getattr(valuations, read)(var)
+                except RuntimeError:  # a JANI real stored as a double (e.g. a transient reward)
+                    if dtype is not np.float64:
+                        raise
+                    values = valuations.get_double_values(var)
                 if dtype is bool:  # a BitVector of the states where it holds
                     column = np.zeros(storm_model.nr_states, dtype=bool)
                     column[_bit_indices(values)] = True
