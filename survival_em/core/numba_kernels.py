@@ -282,7 +282,8 @@ def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out
             tot = 0.0
             for a in range(n_a):
                 xs[a] = x[a] - m
-                x[a] = np.exp(xs[a])
+                # e^0 = 1 exactly: the best action's exp is never computed
+                x[a] = 1.0 if xs[a] == 0.0 else np.exp(xs[a])
                 tot += x[a]
             lt = np.log(tot)
             out_v[s] = m + lt
