@@ -27,7 +27,10 @@ at ``--bounds-horizon`` (default 50) on ``--models`` (default hallway, 4x3.95) f
 sawtooth, or the fast informed bound where lower; the latter alone in its own column), gap,
 the gap relative to |lower| (T·J_T) and whether the issue's goal
 holds (gap ≤ 1 % of the value for T·J_T, ≤ 0.01 nats for log P, within 300 s); each call in its
-own process under ``--timeout``.
+own process under ``--timeout``. With ``--budget SECONDS`` each call runs the anytime search
+(``pomdp_bounds(..., n_beliefs=N, time_budget=SECONDS)``: the backups at the N sampled beliefs
+per depth, then trials until the budget, counted from the call's start; the table adds the
+budget and the trials run).
 
 ``--pomdp-py`` compares with pomdp-py (PyPI ``pomdp-py``, if installed): its exact belief-tree
 value ``pomdp_py.algorithms.value_function.value`` on tiger.95's own arrays (states, actions,
@@ -125,15 +128,19 @@ def _run(name: str, route: str, objective: str, horizon: int, conn) -> None:
     conn.send((f"{time.perf_counter() - t0:.3f}", size, value))
 
 
-def _run_bounds(name: str, n_beliefs: int, objective: str, horizon: int, conn) -> None:
+def _run_bounds(name: str, n_beliefs, objective: str, horizon: int, conn) -> None:
+    """``n_beliefs``: an int (the sampled beliefs alone), or (n_beliefs, budget s) for the search."""
     from survival_em.pomdp.bounds import pomdp_bounds
 
+    n, budget = n_beliefs if isinstance(n_beliefs, tuple) else (n_beliefs, None)
     pomdp_bounds(_model("tiger.95"), 3, objective)  # warm-up (imports, caches)
+    pomdp_bounds(_model("tiger.95"), 3, objective, max_trials=2)
     model = _model(name)
     conn.send("ready")
     t0 = time.perf_counter()
-    b = pomdp_bounds(model, horizon, objective, n_beliefs=n_beliefs)
-    conn.send((f"{time.perf_counter() - t0:.1f}", (b.lower, b.upper, b.informed_upper), b.lower))
+    kw = {} if budget is None else {"time_budget": budget, "progress": False}
+    b = pomdp_bounds(model, horizon, objective, n_beliefs=n, **kw)
+    conn.send((f"{time.perf_counter() - t0:.1f}", (b.lower, b.upper, b.informed_upper, b.trials), b.lower))
 
 
 def _cell(name: str, route, objective: str, horizon: int, timeout: float, target=None):
@@ -272,29 +279,33 @@ BOUND_GOALS = (0.01, 0.01, 300.0)
 
 def _bounds_table(args, argv) -> list[str]:
     names = [m for m in (args.models or "hallway,4x3.95").split(",") if m]
+    search = args.budget is not None
     lines = [f"bench_alpha.py --bounds, {datetime.date.today()}, "
              f"{platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, python {platform.python_version()}; "
              f"command: python benchmarks/bench_alpha.py {' '.join(argv or sys.argv[1:])}", "",
-             "| model | objective | T | beliefs/depth | lower | upper | fast informed | gap | "
-             "gap / abs(lower) | s | goal |",
-             "|" + " --- |" * 11]
+             "| model | objective | T | beliefs/depth | " + ("budget s | trials | " if search else "")
+             + "lower | upper | fast informed | gap | gap / abs(lower) | s | goal |",
+             "|" + " --- |" * (13 if search else 11)]
     print("\n".join(lines), flush=True)
     for name in names:
         for objective in args.objectives.split(","):
             for n in (int(x) for x in args.n_beliefs.split(",")):
-                secs, bracket, _ = _cell(name, n, objective, args.bounds_horizon, args.timeout,
+                cell = (n, args.budget) if search else n
+                timeout = args.timeout if not search else max(args.timeout, args.budget + 120.0)
+                secs, bracket, _ = _cell(name, cell, objective, args.bounds_horizon, timeout,
                                          target=_run_bounds)
+                head = f"| {name} | {objective} | {args.bounds_horizon} | {n} | "
                 if not isinstance(bracket, tuple):
-                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | — | — | — | — | — | "
-                           f"{secs} | no |")
+                    row = head + ("— | — | " if search else "") + f"— | — | — | — | — | {secs} | no |"
                 else:
-                    lo, up, fib = bracket
+                    lo, up, fib, trials = bracket
                     gap, rel = up - lo, (up - lo) / max(abs(lo), 1e-300)
                     ok = (rel <= BOUND_GOALS[0] if objective == "expected_log_reward"
                           else gap <= BOUND_GOALS[1]) and float(secs) <= BOUND_GOALS[2]
-                    row = (f"| {name} | {objective} | {args.bounds_horizon} | {n} | {lo:.6f} | {up:.6f} | "
-                           f"{fib:.6f} | {gap:.4g} | {100 * rel:.3g} % | {secs} | {'yes' if ok else 'no'} |")
+                    row = (head + (f"{args.budget:g} | {trials} | " if search else "")
+                           + f"{lo:.6f} | {up:.6f} | {fib:.6f} | {gap:.4g} | {100 * rel:.3g} % | {secs} | "
+                           + ("yes" if ok else "no") + " |")
                 print(row, flush=True)
                 lines.append(row)
     return lines
@@ -312,6 +323,9 @@ def main(argv=None) -> int:
     parser.add_argument("--bounds", action="store_true", help="the certified bounds' table instead")
     parser.add_argument("--bounds-horizon", type=int, default=50, help="T of --bounds (default 50)")
     parser.add_argument("--n-beliefs", default="64,256", help="beliefs per depth of --bounds")
+    parser.add_argument("--budget", type=float, help="--bounds: seconds of the anytime search "
+                                                     "(pomdp_bounds(time_budget=...)); the call's timeout is "
+                                                     "max(--timeout, budget + 120)")
     parser.add_argument("--pomdp-py", action="store_true", help="the pomdp-py comparison instead")
     parser.add_argument("--paper-grid", action="store_true", help="the paper grid's bracket instead")
     parser.add_argument("--memoryless-budget", type=float, help="--paper-grid: seconds of mirror ascent")

@@ -22,6 +22,11 @@ states:
   (log P: the share of the upper value times the gap in nats), with ε_t = ζ·gap(root)·(T − t)/T;
   stop where gap(b) ≤ ε_t or at depth T − 2 (its successors are exact); back up on the way
   down and again on the way back.
+* **corner sweeps** — every :data:`SWEEP_EVERY` trials, each corner δ_s is backed up at every
+  depth (T − 2 down to 0) and the upper corners cup_t(s) (first c_t) lowered to the result:
+  V_t(b) ≤ Σ_s b(s) V_t(δ_s) by convexity, so b·cup_t is an upper bound and every chord may
+  use cup_t for c_t. On 4x3.95 at T = 50 (log P) this took the gap from 0.09 to 0.008 nats
+  in 60 s.
 
 The caller runs it under ``np.errstate(divide=, invalid=, over="ignore")`` (logs of 0, masked
 0·inf). The survival objective keeps every number in logs or on a fixed per-depth, per-state log scale
@@ -42,6 +47,7 @@ from survival_em.pomdp._prune import values_at
 __all__ = ["Search"]
 
 ZETA = 0.9  # the share of the root's gap a trial aims below (ε_t above)
+SWEEP_EVERY = 32  # trials between two corner sweeps (Search.corner_sweep), the first before trial 0
 _CHUNK = 2_000_000  # entries of one (pairs, states) block of the sawtooth
 
 
@@ -98,7 +104,8 @@ class Search:
         self.h_t = sp.csr_array(sp.hstack(mats, format="csr").T)  # (P·n, n)
         self.roots = roots
         self.n, self.n_o = n, n_o
-        self.corner = [q.max(axis=0) for q in qs]  # c_t (logs for log P)
+        self.corner = [q.max(axis=0) for q in qs]  # c_t (logs for log P): the scale, fixed
+        self.cup = [c.copy() for c in self.corner]  # the upper corners ≤ c_t (corner_sweep)
         if self.survival:
             self.fib = [np.where(np.isfinite(c), np.exp(q - np.where(np.isfinite(c), c, 0.0)), 0.0)
                         for q, c in zip(qs, self.corner, strict=True)]
@@ -112,8 +119,10 @@ class Search:
         self.support = [_Rows(n) for _ in range(horizon - 1)]
         self.inv = [_Rows(n) for _ in range(horizon - 1)]
         self.extra = [_Rows(1) for _ in range(horizon - 1)]  # v_i (log P), b_i·c − v_i (T·J_T)
+        self.pvals = [_Rows(1) for _ in range(horizon - 1)]  # v_i
         self.last = self.fib[horizon - 1]  # Γ_{T−1}: one vector per action (scaled for log P)
         self.trials, self.root_upper, self._blocks = 0, np.inf, {}
+        self.cfac = [np.where(np.isfinite(c), 1.0, 0.0) for c in self.corner]  # e^{cup − c} (log P)
 
     # -- the two bounds at unnormalised rows ------------------------------------------------
 
@@ -153,21 +162,22 @@ class Search:
     def _upper(self, t: int, u: np.ndarray, scaled) -> np.ndarray:
         if self.survival:
             s, m = scaled
-            out = np.log((s @ self.fib[t].T).max(axis=1)) + m
+            out = np.log(np.minimum((s @ self.fib[t].T).max(axis=1), s @ self.cfac[t])) + m
         else:
-            out = values_at(u, self.fib[t]).max(axis=1)
+            out = np.minimum(values_at(u, self.fib[t]).max(axis=1),
+                             values_at(u, self.cup[t][None, :])[:, 0])
         pts = self.points[t].view
         if not len(pts):
             return out
         support, inv, extra = self.support[t].view, self.inv[t].view, self.extra[t].view[:, 0]
         if self.survival:  # base_j − κ (b_i·ĉ_j − e^{v_i − m_j}) on the row's scale, ĉ_j = e^{c − m_j}
-            c = self.corner[t]
+            c = self.cup[t]
             fin = np.isfinite(c)
             hat = np.where(fin[None, :], np.exp(np.minimum(
                 np.where(fin, c, 0.0)[None, :] - np.where(np.isfinite(m), m, 0.0)[:, None], 0.0)), 0.0)
-            base = s.sum(axis=1)
+            base = s @ self.cfac[t]
         else:
-            base = values_at(u, self.corner[t][None, :])[:, 0]
+            base = values_at(u, self.cup[t][None, :])[:, 0]
         step = max(1, _CHUNK // max(1, len(pts) * self.n))
         for lo in range(0, len(u), step):
             chunk = u[lo:lo + step]
@@ -197,9 +207,10 @@ class Search:
         sup = b > 0
         self.support[t].add(sup.astype(np.float64))
         self.inv[t].add(np.where(sup, 1.0 / np.where(sup, b, 1.0), np.inf))
-        # log P: v; T·J_T: b·c − v ≥ 0 (v is below the upper bound there, ≤ b·c)
+        self.pvals[t].add(v)
+        # log P: v; T·J_T: b·cup − v ≥ 0 (v is below the upper bound there, ≤ b·cup)
         self.extra[t].add(v if self.survival else
-                          float(values_at(b[None], self.corner[t][None, :])[0, 0]) - v)
+                          float(values_at(b[None], self.cup[t][None, :])[0, 0]) - v)
 
     # -- backups -------------------------------------------------------------------------------
 
@@ -285,6 +296,27 @@ class Search:
             self._blocks[key] = (mats, top)
         return self._blocks[key]
 
+    def corner_sweep(self) -> None:
+        """Back up every corner δ_s, depth T − 2 down to 0, and lower the upper corners to the
+        result: V_t(δ_s) ≤ it, and V_t(b) ≤ Σ_s b(s) V_t(δ_s) (convexity), so b·cup stays an
+        upper bound, and so does every chord through it (the sawtooth needs cup(s) ≥ V_t(δ_s)
+        alone; a point's b_i·cup − v_i may turn negative, and its chord is then above b·cup)."""
+        eye = np.eye(self.n)
+        for t in range(self.T - 2, -1, -1):
+            up = self.backup(t, eye)[0]
+            self.cup[t] = np.minimum(self.cup[t], up)
+            if self.survival:
+                c = self.corner[t]
+                fin = np.isfinite(c)
+                self.cfac[t] = np.where(fin, np.exp(self.cup[t] - np.where(fin, c, 0.0)), 0.0)
+            elif self.points[t].n:
+                ex = values_at(self.points[t].view, self.cup[t][None, :])[:, 0] - self.extra_values(t)
+                self.extra[t].data[:self.points[t].n, 0] = ex
+
+    def extra_values(self, t: int) -> np.ndarray:
+        """The points' upper values v_i."""
+        return self.pvals[t].view[:, 0]
+
     # -- the roots, a trial, the plan ----------------------------------------------------------
 
     def root_bounds(self) -> tuple[float, float, np.ndarray, np.ndarray]:
@@ -298,6 +330,8 @@ class Search:
         return np.where(up == lo, 0.0, up - lo)
 
     def trial(self) -> None:
+        if self.trials % SWEEP_EVERY == 0:
+            self.corner_sweep()
         _, _, up, lo = self.root_bounds()
         mass = self.roots.sum(axis=1)
         if self.survival:

@@ -313,7 +313,7 @@ def _anytime(model, form, root_obs, roots, horizon, objective, beliefs, progress
                 break
             search.trial()
             bar.update(1)
-    plan = trim_plan(LayeredPlan(root_obs, *search.plan()))
+        plan = trim_plan(LayeredPlan(root_obs, *search.plan()))
     exact = evaluate_plan(model, plan)
     lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
     return PomdpBounds(lower, min(search.root_upper, informed), plan, objective, lo,

@@ -55,7 +55,8 @@ def _check(model, res, exact: float) -> None:
 @pytest.mark.parametrize("objective", OBJECTIVES)
 @pytest.mark.parametrize("name, horizons", [
     ("tiger.95", (2, 7)), ("1d.noisy", (5,)), ("4x3.95", (4,)), ("random 1", (3, 6)),
-    pytest.param("4x3.95", (7,), marks=pytest.mark.slow), pytest.param("tiger world", (6,), marks=pytest.mark.slow),
+    pytest.param("4x3.95", (7,), marks=pytest.mark.slow),
+    pytest.param("tiger world", (6,), marks=pytest.mark.slow),
     pytest.param("random 2", (6,), marks=pytest.mark.slow)])
 def test_the_search_brackets_the_exact_optimum(name, horizons, objective):
     model = _model(name)
