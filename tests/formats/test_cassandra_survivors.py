@@ -12,9 +12,11 @@ import re
 import numpy as np
 import pytest
 
+from survival_em.core.resources import BYTES_PER_NONZERO, format_bytes
 from survival_em.formats import FormatError
 from survival_em.formats._errors import FileTooLargeError
 from survival_em.formats.cassandra import (
+    BYTES_PER_OUTCOME,
     _joint_rows,
     expected_rewards,
     from_cassandra,
@@ -209,3 +211,66 @@ def test_a_rounded_start_is_rescaled_within_the_rounding_atol_given():
     assert model.metadata["renormalized"]["start"] == pytest.approx(5e-4, rel=1e-9)
     start = model.state_labels["observation"] == -1
     np.testing.assert_allclose(model.initial[start], [0.5 / 1.0005, 0.5005 / 1.0005], rtol=1e-15)
+
+
+def test_with_renormalize_a_joint_row_off_one_is_refused_without_the_hint():
+    # T and O are within atol (nothing to rescale), so renormalize=True cannot mend the joint.
+    e = repr(0.5 + 0.9e-12)
+    text = (TWO + f"T: * : 0 : 0 1\nT: 0 : 1 : 1 1\nT: 1 : 1 : 0 0.5\nT: 1 : 1 : 1 {e}\n"
+            f"O: * : 0 : 0 1\nO: 0 : 1 : 1 1\nO: 1 : 1 : 0 0.5\nO: 1 : 1 : 1 {e}\n")
+    with pytest.raises(FormatError) as err:
+        from_cassandra(parse_cassandra(text), renormalize=True)
+    assert str(err.value) == ("`<pomdp>`: the joint row T(·|1, 1)·O(·|·, 1) sums to "
+                              "1.00000000000135, not 1 (|error| 1.35e-12) > atol 1e-12 (nothing is "
+                              "renormalised)")
+
+
+def test_the_model_budget_counts_transitions_outcomes_and_per_state_tables():
+    pomdp = parse_cassandra(MIXED)
+    model = from_cassandra(pomdp)
+    trans, omat = pomdp.dense_transitions(), pomdp.dense_observations()
+    outcomes = np.count_nonzero(trans[:, :, :, None] * omat[:, None, :, :])   # (a, s, s', o) > 0
+    terms = {"transitions": model.transition_matrix.nnz * BYTES_PER_NONZERO,
+             "rewards on reachable outcomes": outcomes * BYTES_PER_OUTCOME,
+             "per state tables": model.n_states * (40 * 2 + 64)}   # 40 bytes an action + 64
+    total = sum(terms.values())
+    parts = ", ".join(f"{k} {format_bytes(v)}" for k, v in terms.items())
+    with pytest.raises(FileTooLargeError) as err:
+        from_cassandra(pomdp, max_bytes=total - 1)
+    assert str(err.value) == (f"`<pomdp>`: its model ({model.n_states} states (s, k), "
+                              f"{model.transition_matrix.nnz} transitions): about "
+                              f"{format_bytes(total)} needed ({parts}), more than the "
+                              f"{format_bytes(total - 1)} allowed by `max_bytes`")
+    assert from_cassandra(pomdp, max_bytes=total).n_states == model.n_states
+
+
+def test_the_metadata_names_the_file_and_the_mapping(tmp_path):
+    path = tmp_path / "m.POMDP"
+    path.write_text("discount: 0.9\nvalues: reward\n" + MIXED)
+    model = read_cassandra(path)
+    meta = model.metadata
+    assert list(model.action_labels) == ["0", "1"]
+    assert list(model.observation_labels) == ["0", "1", "2", "start"]
+    expected = {"name": "m.POMDP", "format": "cassandra", "source": str(path), "discount": 0.9,
+                "values": "reward", "file_states": ["0", "1", "2"], "file_actions": ["0", "1"],
+                "file_observations": ["0", "1", "2"], "renormalized": None, "reward_offset": 1.0,
+                "mapping": "state (s, k): the file's state s and the observation k received on "
+                           "entering it (-1: start, t = 0); survival exp(R(s,a) - reward_offset)"}
+    assert {k: meta[k] for k in expected} == expected
+
+
+def test_an_underflowing_survival_names_its_action_then_its_state():
+    text = ("states: s0 s1 s2\nactions: go\nobservations: 1\nT: * identity\nO: * uniform\n"
+            "R: go : s2 : * : * -800\n")
+    with pytest.raises(FormatError, match=r"^`<pomdp>`: the expected reward of `go` in `s2` "
+                                          r"\(Σ T·O·R\) is -800\.0"):
+        from_cassandra(parse_cassandra(text))
+
+
+def test_atol_reaches_the_model_as_well_as_the_door():
+    text = ("states: 2\nactions: 1\nobservations: 1\nT: 0 : 0 : 0 0.5\n"
+            f"T: 0 : 0 : 1 {0.5 + 1e-9!r}\nT: 0 : 1 : 1 1\nO: * uniform\n")
+    with pytest.raises(FormatError, match=r"sums to 1\.000000001"):
+        from_cassandra(parse_cassandra(text))
+    model = from_cassandra(parse_cassandra(text), atol=1e-6)
+    np.testing.assert_array_equal(model.dense_transitions()[0][0], [0.5, 0.5 + 1e-9, 0.0, 0.0])
