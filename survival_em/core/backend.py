@@ -6,8 +6,9 @@ The backend, one selector for every kernel of the package (:mod:`survival_em.cor
 ``auto``), or :func:`use_backend` (a context manager, process-wide and not thread-safe: for
 tests and benchmarks). The public calls that take ``backend="auto"|"numba"|"numpy"`` set the
 same selector for their own duration and thread (:func:`call_backend`). ``numba`` and
-``numpy`` force one path for every model; ``auto`` takes numba for a model whose (S·A, S) matrix has at least :data:`AUTO_MIN_NNZ` non-zeros and numpy
-below (and numpy for every model when numba is not installed). Why: numba compiles a kernel
+``numpy`` force one path for every model; ``auto`` takes numba for a model whose (S·A, S)
+matrix has at least :data:`AUTO_MIN_NNZ` non-zeros and numpy below (and numpy for every
+model when numba is not installed). Why: numba compiles a kernel
 on its first call after an install (seconds per kernel, cached on disk after), while below
 that size a step of either path is mostly fixed per-call overhead and numpy's costs a
 fraction of a millisecond more (``benchmarks/bench_coldstart.py --crossover`` measures

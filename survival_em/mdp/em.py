@@ -40,7 +40,8 @@ from survival_em.core.policy import (
     uniform_policy,
 )
 from survival_em.core.progress import progress as progress_reporter
-from survival_em.mdp.inference import CompensatedSum, _steps
+from survival_em.core.scan import ShiftedMessage
+from survival_em.mdp.inference import _steps
 
 __all__ = [
     "EStep",
@@ -89,12 +90,6 @@ def _writable_table(model: SurvivalModel, prior: Policy, horizon: int,
     return out
 
 
-def _shift(x: np.ndarray) -> float:
-    """The scalar a backward message is shifted by: its largest finite entry (0 if none)."""
-    top = float(np.max(x)) if x.size else 0.0
-    return top if np.isfinite(top) else 0.0
-
-
 def _initial_value(model: SurvivalModel, z: np.ndarray, log_space: bool) -> float:
     """Σ_s P(s₀=s) zₛ (0·(−inf) = 0), or its log-space analogue log Σ_s P(s₀=s) e^{zₛ}."""
     if log_space:
@@ -126,8 +121,8 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
     check_policy_horizon(pol, horizon)
     table = _writable_table(model, pol, horizon, out)
     n_s, n_a = model.n_states, model.n_actions
-    z, shift = np.zeros(n_s), CompensatedSum()
-    zb, zj, shift_b, shift_j = np.zeros(n_s), np.zeros(n_s), CompensatedSum(), CompensatedSum()
+    # Vₜ (or log βₜ) of the E-step, and the record's log βₜ and Jₜ of the new policy
+    msg, msg_b, msg_j = ShiftedMessage(n_s), ShiftedMessage(n_s), ShiftedMessage(n_s)
     columns = np.empty((n_s, 3)) if record else None  # the record's packed columns, reused
     stationary = None
     if not pol.time_varying:
@@ -144,28 +139,21 @@ def _backward_e_step(model, prior, horizon, out, log_space: bool, log_table=None
             log_probs = bk.log_of(probs)
         out_log = None if log_table is None else log_table[t]  # None: log π_Q not kept
         v, change, b, j = _kernels.em_backup(
-            model, z, log_space, probs, log_probs, table[t], out_log,
-            record=(zb, zj) if record else None,
-            offsets=(0.0 if log_space else shift.value, shift_j.value), columns=columns)
+            model, msg.z, log_space, probs, log_probs, table[t], out_log,
+            record=(msg_b.z, msg_j.z) if record else None,
+            offsets=(0.0 if log_space else msg.shift, msg_j.shift), columns=columns)
         # shifted in place (the kernel's fresh outputs; no array of this step is kept)
-        top = _shift(v)
-        z = v
-        z -= top
-        shift.add(top)
+        msg.take(v)
         if record:
-            top_b, top_j = _shift(b), _shift(j)
-            zb, zj = b, j
-            zb -= top_b
-            zj -= top_j
-            shift_b.add(top_b)
-            shift_j.add(top_j)
+            msg_b.take(b)
+            msg_j.take(j)
         max_change = max(max_change, change)
-    state_values = z + shift.value
-    value = _initial_value(model, z, log_space) + shift.value
+    state_values = msg.value()
+    value = _initial_value(model, msg.z, log_space) + msg.shift
     rec = None
     if record:
-        rec = _Record(_initial_value(model, zb, True) + shift_b.value,
-                      _initial_value(model, zj, False) + shift_j.value)
+        rec = _Record(_initial_value(model, msg_b.z, True) + msg_b.shift,
+                      _initial_value(model, msg_j.z, False) + msg_j.shift)
     view = table.view()
     view.flags.writeable = False
     # The kernel wrote each row as e/Σe (or kept the prior's row): a probability table by

@@ -27,6 +27,7 @@ from survival_em.core.errors import HorizonError, PolicyError
 from survival_em.core.forward import evaluation_steps
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, as_policy, check_policy_horizon, state_policy_at
+from survival_em.core.scan import CompensatedSum, ShiftedMessage
 
 __all__ = [
     "Evaluation",
@@ -114,32 +115,6 @@ class FreeEnergy(NamedTuple):
         from survival_em.core.display import fields_table
 
         return fields_table(self, title="FreeEnergy (−F = log P(Ā_T) − KL(Q‖posterior))")
-
-
-class CompensatedSum:
-    """Neumaier-compensated running sum (T up to 10⁵ terms without drift)."""
-
-    __slots__ = ("total", "comp")
-
-    def __init__(self) -> None:
-        self.total = 0.0
-        self.comp = 0.0
-
-    def add(self, x: float) -> float:
-        if x == -np.inf or self.total == -np.inf:  # log 0: absorbing, and no −inf − (−inf)
-            self.total, self.comp = -np.inf, 0.0
-            return -np.inf
-        t = self.total + x
-        if abs(self.total) >= abs(x):
-            self.comp += (self.total - t) + x
-        else:
-            self.comp += (x - t) + self.total
-        self.total = t
-        return t + self.comp
-
-    @property
-    def value(self) -> float:
-        return self.total + self.comp
 
 
 def _steps(model: SurvivalModel, policy: Policy, horizon: int, reverse: bool = False,
@@ -287,15 +262,10 @@ def backward_messages(model: SurvivalModel, policy, horizon: int) -> np.ndarray:
     """
     pol, horizon = _prepare(model, policy, horizon)
     log_beta = np.zeros((horizon + 1, model.n_states))
-    # Scaled messages: z = log βₜ₊₁ − mₜ₊₁ with O(1) entries near the top, and the
-    # shifts mₜ summed with compensation, so 10⁵ steps add no drift.
-    z, shift = np.zeros(model.n_states), CompensatedSum()
+    msg = ShiftedMessage(model.n_states)  # z = log βₜ − Mₜ (survival_em.core.scan)
     for t, probs, log_probs in _steps(model, pol, horizon, reverse=True, actions=True):
-        z = _kernels.policy_backward(model, z, probs, log_probs)
-        top = float(np.max(z))
-        top = top if np.isfinite(top) else 0.0  # every βₜ = 0: nothing to shift
-        z -= top
-        log_beta[t] = z + shift.add(top)
+        shift = msg.take(_kernels.policy_backward(model, msg.z, probs, log_probs))
+        log_beta[t] = msg.z + shift
     return log_beta
 
 

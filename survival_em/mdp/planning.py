@@ -21,7 +21,7 @@ from survival_em.core.checks import check_discount, check_horizon, check_toleran
 from survival_em.core.errors import HorizonError, require_fully_observed
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy, action_table, deterministic_policy, trusted_actions
-from survival_em.mdp.inference import CompensatedSum
+from survival_em.core.scan import ShiftedMessage
 
 __all__ = ["ValueIteration", "SurvivalDP", "value_iteration", "survival_dp"]
 
@@ -119,24 +119,15 @@ def value_iteration(model: SurvivalModel, horizon: int | None = None, *,
     # unshifted, T = 10⁵ drifts by a few 1e-12 relative (tests/mdp/test_vi_drift.py).
     # P Vₜ₊₁ = P z + M(1 + δ) with δ the rows' excess over 1 (kept: a row off by 1e-15 would
     # otherwise drift by T²|r|·1e-15/2).
-    z, shift = np.zeros(model.n_states), CompensatedSum()
+    msg = ShiftedMessage(model.n_states)
     actions = action_table(model, horizon)  # the argmaxes go straight into it
     for t in range(horizon - 1, -1, -1):
-        z, _ = _kernels.hard_backup(model, z, offset=shift.value, out_arg=actions[t])
-        top = _finite_max(z)
-        z -= top  # in place: the step's fresh output
-        shift.add(top)
+        msg.take(_kernels.hard_backup(model, msg.z, offset=msg.shift, out_arg=actions[t])[0])
     return ValueIteration(
-        value=_kernels.masked_dot(model.initial, z) + shift.value, state_values=z + shift.value,
+        value=_kernels.masked_dot(model.initial, msg.z) + msg.shift, state_values=msg.value(),
         policy=trusted_actions(model, actions), horizon=horizon, discount=None,
         iterations=horizon, error_bound=0.0,
     )
-
-
-def _finite_max(v: np.ndarray) -> float:
-    """max v, or 0 when it is −inf (every state dead for sure: nothing to shift)."""
-    top = float(np.max(v))
-    return top if np.isfinite(top) else 0.0
 
 
 def _discounted(model: SurvivalModel, discount: float, tol: float,
@@ -179,15 +170,12 @@ def survival_dp(model: SurvivalModel, horizon: int) -> SurvivalDP:
     require_fully_observed(model, "survival_dp")
     horizon = check_horizon(horizon)
     # Scaled: z = log Wₜ − mₜ, the shifts mₜ summed with compensation.
-    z, shift = np.zeros(model.n_states), CompensatedSum()
+    msg = ShiftedMessage(model.n_states)
     actions = action_table(model, horizon)
     for t in range(horizon - 1, -1, -1):
-        z, _ = _kernels.log_hard_backup(model, z, out_arg=actions[t])
-        top = _finite_max(z)
-        z -= top
-        shift.add(top)
+        msg.take(_kernels.log_hard_backup(model, msg.z, out_arg=actions[t])[0])
     return SurvivalDP(
-        log_survival=bk.log_total(model.log_initial + z) + shift.value,
-        state_log_survival=z + shift.value,
+        log_survival=bk.log_total(model.log_initial + msg.z) + msg.shift,
+        state_log_survival=msg.value(),
         policy=trusted_actions(model, actions),
     )

@@ -69,7 +69,7 @@ from survival_em.core.checks import check_horizon
 from survival_em.core.errors import PolicyError
 from survival_em.core.model import SurvivalModel
 from survival_em.core.policy import Policy
-from survival_em.mdp.inference import CompensatedSum
+from survival_em.core.scan import CompensatedSum
 from survival_em.pomdp.ascent import _Family, _inner_options, _lbfgs_ascent
 from survival_em.pomdp.gradient import GradientEStep, NegFreeEnergy, _observation_matrix
 
