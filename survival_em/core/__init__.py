@@ -10,7 +10,8 @@ estimate and budget every command line checks before work), ``checks`` (horizons
 real dtypes, tolerances), ``csr`` (raw sparse arrays checked before scipy runs), ``sparse`` and
 ``backups`` (the row-block products), ``kernels`` (the fused step kernels behind one selector,
 ``backend``: numba in ``numba_kernels``, numpy as the reference), ``forward`` (evaluate's
-forward step, the same operations on either backend) and ``operands`` (the arrays
+forward step, the same operations on either backend), ``scan`` (the backward scan's shifted
+message and the compensated sum every recursion keeps its shifts in) and ``operands`` (the arrays
 they read: row templates or a codebook, row excess, per-state reward and survival),
 ``atomic`` (atomic, fsync'ed file writes), ``progress`` and ``display`` (progress bars, terminal
 tables and the figures' legend). Imports nothing else of the package.
