@@ -274,3 +274,22 @@ def test_atol_reaches_the_model_as_well_as_the_door():
         from_cassandra(parse_cassandra(text))
     model = from_cassandra(parse_cassandra(text), atol=1e-6)
     np.testing.assert_array_equal(model.dense_transitions()[0][0], [0.5, 0.5 + 1e-9, 0.0, 0.0])
+
+
+def test_parse_cassandra_checks_the_declared_sizes_against_max_bytes():
+    text = "states: 3000000\nactions: 1\nobservations: 1\nT: * identity\n"
+    with pytest.raises(FileTooLargeError, match=r"allowed by `max_bytes`"):
+        parse_cassandra(text, max_bytes=1e6)
+
+
+def test_rewards_at_points_of_any_shape_are_the_dense_rewards_there():
+    pomdp = parse_cassandra(MIXED.replace("R: * : * : * : * 1\n",
+                                          "R: * : * : * : * 1\nR: 1 : 2 : * : * 3\n"
+                                          "R: 0 : * : 1 : 2 -2\n"))
+    dense = pomdp.rewards.dense()
+    a, s, s2, o = (np.array(x).reshape(2, 3) for x in
+                   ([0, 1, 1, 0, 0, 1], [0, 2, 2, 1, 2, 0], [1, 0, 2, 1, 0, 0], [2, 1, 0, 2, 0, 1]))
+    got = pomdp.rewards.at(a, s, s2, o)
+    assert got.shape == (2, 3)
+    np.testing.assert_array_equal(got, dense[a, s, s2, o])
+    assert set(got.ravel().tolist()) == {1.0, 3.0, -2.0}
