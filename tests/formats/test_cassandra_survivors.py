@@ -48,11 +48,17 @@ R: * : * : * : * 1
 """
 
 
-def test_the_joint_size_predicted_from_the_patterns_is_each_rows_count_of_outcomes():
-    pomdp = parse_cassandra(MIXED)
+#: MIXED with a third action (T identity, O of another pattern).
+MIXED3 = MIXED.replace("actions: 2", "actions: 3") + "T: 2 identity\nO: 2\n0.5 0.5 0\n1 0 0\n0 0 1\n"
+
+
+@pytest.mark.parametrize("text", [MIXED, MIXED3], ids=["A=2", "A=3"])
+def test_the_joint_size_predicted_from_the_patterns_is_each_rows_count_of_outcomes(text):
+    pomdp = parse_cassandra(text)
+    n_a = len(pomdp.actions)
     trans, omat = pomdp.dense_transitions(), pomdp.dense_observations()     # (A, S, S), (A, S, O)
     joint = trans[:, :, :, None] * omat[:, None, :, :]                      # (A, S, S', O)
-    expected = np.count_nonzero(joint.reshape(2 * 3, -1), axis=1)
+    expected = np.count_nonzero(joint.reshape(n_a * 3, -1), axis=1)
     got = _joint_rows(pomdp.transitions, pomdp.observation_probs, 3)
     assert got.dtype == np.int64 and got.tolist() == expected.tolist()
 
