@@ -112,3 +112,37 @@ def test_tuple_observations_refuse_plain_labels_and_non_integer_fields():
         SurvivalEnv(labelled(fields), observation="tuple")
     assert str(err.value) == ("`observation` is 'tuple' but the field 'height' of the model's "
                               "`observation_labels` has dtype float64: expected integers")
+
+
+@pytest.mark.parametrize("n", [10, 64, 100])
+def test_vector_autoresets_take_consecutive_slices_of_blocks_of_max_4n_256(monkeypatch, n):
+    # Every copy dies on every step, so every other step restarts all n copies.
+    from survival_em.rl import vector_env as vector_module
+
+    blocks = []
+
+    def recording(model, size, rng):
+        out = sample_initial(model, size, rng)
+        blocks.append(out.copy())
+        return out
+
+    monkeypatch.setattr(vector_module, "sample_initial", recording)
+    model = se.SurvivalModel(np.full((1, 3, 3), 1 / 3), np.zeros((3, 1)), np.full(3, 1 / 3))
+    env = vector_module.SurvivalVectorEnv(model, n)
+    env.reset(seed=0)
+    actions = np.zeros(n, dtype=np.int64)
+    starts = []
+    for _ in range(9):
+        assert env.step(actions)[2].all()                  # all die
+        starts.append(env.step(actions)[4]["state"].copy())   # all restart
+    size = max(4 * n, 256)
+    assert blocks[0].size == n and {b.size for b in blocks[1:]} == {size}
+    expected, block, pos = [], -1, size                    # no block before the first restart
+    for _ in starts:
+        if pos + n > size:
+            block, pos = block + 1, 0
+        expected.append(blocks[1 + block][pos:pos + n])
+        pos += n
+    assert len(blocks) == 2 + block
+    for got, want in zip(starts, expected, strict=True):
+        np.testing.assert_array_equal(got, want)
