@@ -23,6 +23,11 @@
 
 Both live on the lumped planning states of :mod:`survival_em.pomdp._planning_form`; the
 survival vectors are kept in logs (the plan's backups with a per-state log scale).
+
+With ``time_budget``, ``gap`` or ``max_trials`` an anytime search follows the backups at the
+sampled beliefs (:mod:`survival_em.pomdp._search`: HSVI-style trials and corner sweeps, both
+bounds per depth); ``lower`` is then the exact value of the plan its vectors form and ``upper``
+min(the search's sawtooth, the fast informed bound).
 """
 
 from __future__ import annotations
