@@ -28,6 +28,11 @@ states:
   use cup_t for c_t. On 4x3.95 at T = 50 (log P) this took the gap from 0.09 to 0.008 nats
   in 60 s.
 
+A chord is computed as b·cup − κ_i (b_i·cup − v_i) (one product of the points with the query
+rows): its rounding is at the level of 2^-52 of b·cup, not certified beyond that; for log P it
+is never taken below κ_i v_i, the chord's first term (the rest is ≥ 0). The root's upper bound
+is the running minimum and the vector sets only grow, so more trials never loosen either.
+
 The caller runs it under ``np.errstate(divide=, invalid=, over="ignore")`` (logs of 0, masked
 0·inf). The survival objective keeps every number in logs or on a fixed per-depth, per-state log scale
 c_t(s) = max_a log q_a^t(s) (the fast informed corner, ≥ any policy's value at δ_s): vectors
