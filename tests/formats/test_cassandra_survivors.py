@@ -299,3 +299,12 @@ def test_rewards_at_points_of_any_shape_are_the_dense_rewards_there():
     assert got.shape == (2, 3)
     np.testing.assert_array_equal(got, dense[a, s, s2, o])
     assert set(got.ravel().tolist()) == {1.0, 3.0, -2.0}
+
+
+def test_a_file_without_discount_has_none_and_a_keyword_without_colon_is_named():
+    body = "states: 2\nactions: 1\nobservations: 1\nT: * identity\nO: * uniform\n"
+    assert parse_cassandra(body).discount is None
+    assert parse_cassandra("discount: 0.5\n" + body).discount == 0.5
+    with pytest.raises(FormatError, match=r"^`<string>` line 1: expected ':' after 'discount', "
+                                          r"found '0\.9' \(column 10\)$"):
+        parse_cassandra("discount 0.9\n" + body)
