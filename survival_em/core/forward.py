@@ -67,9 +67,9 @@ def _support_forward(model, weights, log_w, top, scaled, live):
 _LOG_NO_UNDERFLOW = float(np.log(1e-300))
 
 
-def _fused_forward(model, x2: np.ndarray, log_w: np.ndarray, top: float,
+def _fused_forward(model, pair: np.ndarray, log_w: np.ndarray, top: float,
                    low: float, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_forward_step` on the numba kernels' interleaved ``x2`` = (w, e^{log w − top}).
+    """:func:`_forward_step` on the numba kernels' interleaved ``pair`` = (w, e^{log w − top}).
 
     ``rows``: the live (s, a), when at most :data:`SUPPORT_SHARE` of them (else None): P's
     rows of those only, scattered. Else one read of Pᵀ; when no finite input's product with
@@ -78,10 +78,10 @@ def _fused_forward(model, x2: np.ndarray, log_w: np.ndarray, top: float,
     inputs and is −inf without its exact walk.
     """
     if rows is not None:
-        return _kernels.support_forward(model, rows, x2, log_w, top)
+        return _kernels.support_forward(model, rows, pair, log_w, top)
     zero_dead = low == np.inf or (
         low > 0 and float(np.log(low)) + model.forward_operator.log_min_coefficient > _LOG_NO_UNDERFLOW)
-    return _kernels.forward_fused(model, x2, log_w, top, zero_dead)
+    return _kernels.forward_fused(model, pair, log_w, top, zero_dead)
 
 
 def _support_log(model, sub_t, rows, log_w, top, scaled) -> np.ndarray:
@@ -172,23 +172,23 @@ class NumbaSteps:
     def __init__(self, model, sure_death: bool) -> None:
         n = model.n_states * model.n_actions
         self.model, self.sure_death = model, bool(sure_death)
-        self.x2, self.log_w = np.empty((n, 2)), np.empty(n)
+        self.pair, self.log_w = np.empty((n, 2)), np.empty(n)
         self.live_rows = np.empty(n, dtype=np.int64)
         self.cap = int(SUPPORT_SHARE * n)
         self._rows, self._low = None, np.inf
 
     def prepare(self, forward, policy) -> tuple[list[float], float]:
         parts, top, self._rows = _kernels.evaluate_prepare(
-            self.model, forward, policy, self.sure_death, (self.x2, self.log_w),
+            self.model, forward, policy, self.sure_death, (self.pair, self.log_w),
             self.live_rows, self.cap)
         return parts, top
 
     def scale(self, top: float) -> float:
-        total, self._low = _kernels.evaluate_scale(self.model, self.log_w, top, self.x2)
+        total, self._low = _kernels.evaluate_scale(self.model, self.log_w, top, self.pair)
         return total
 
     def forward(self, top: float) -> tuple[np.ndarray, np.ndarray]:
-        return _fused_forward(self.model, self.x2, self.log_w, top, self._low, self._rows)
+        return _fused_forward(self.model, self.pair, self.log_w, top, self._low, self._rows)
 
 
 def evaluation_steps(model, sure_death: bool) -> NumpySteps | NumbaSteps:

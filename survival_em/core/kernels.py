@@ -125,7 +125,7 @@ def masked_dot(weights: np.ndarray, values: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------
 _NO_CORR = np.zeros(1)  # no row-sum correction (never read)
 _NO_OUT = np.zeros(1)  # log π_Q not kept (never written)
-_NO_X3 = np.zeros((1, 3))
+_NO_COLUMNS = np.zeros((1, 3))
 
 
 def hard_backup(model, z: np.ndarray, discount: float = 1.0, offset: float = 0.0,
@@ -234,7 +234,7 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
     ``prior``, ``log_prior``: π^k_t and log π^k_t, (S, A); ``out_p``, ``out_log`` receive
     π_Q,t and log π_Q,t and may be the same arrays (each state is read before it is written);
     ``out_log`` None: log π_Q,t is not kept (one (S, A) table less to write a step).
-    ``record = (zb, zj)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
+    ``record = (z_beta, z_j)``: the new policy's shifted log βₜ₊₁ and Jₜ₊₁; then its log βₜ and
     Jₜ are returned too (unshifted by this step). ``offsets``: the shifts of the additive
     columns (Vₜ₊₁ when not ``log_space``, and Jₜ₊₁), for the row-sum correction of
     :func:`hard_backup`. ``columns``: an (S, 3) float64 scratch array the record's three
@@ -255,20 +255,20 @@ def em_backup(model, z: np.ndarray, log_space: bool, prior: np.ndarray, log_prio
         return v, change, out_b, out_j
     scaled, top = _scaled(z) if log_space else (z, 0.0)
     if record is not None:
-        zb, zj = record
-        x3 = np.empty((n_s, 3)) if columns is None else columns
-        x3[:, 0] = scaled if log_space else z
-        topb = _scaled_into(zb, x3[:, 1])
-        x3[:, 2] = zj
+        z_beta, z_j = record
+        columns = np.empty((n_s, 3)) if columns is None else columns
+        columns[:, 0] = scaled if log_space else z
+        top_beta = _scaled_into(z_beta, columns[:, 1])
+        columns[:, 2] = z_j
     else:
-        zb = z
-        x3 = _NO_X3
-        topb = 0.0
+        z_beta = z
+        columns = _NO_COLUMNS
+        top_beta = 0.0
         out_b = out_j = v  # not written
     mat = matrix_operands(model)
     write_log = out_log is not None
     message = Message(z, scaled, top)
-    rec = Record(record is not None, zb, topb, x3)
+    rec = Record(record is not None, z_beta, top_beta, columns)
     correction = Correction(_corr_operand(model, excess), float(offsets[0]), float(offsets[1]),
                             corr is not None)
     per_row = PerRow(reward_operand(model), survival_operand(model))
@@ -303,9 +303,9 @@ def _em_numpy(model, z, log_space, prior_policy, record, out, correction):
     else:
         cols.append(z)
     if record is not None:
-        zb, zj = record
-        sb, topb = _scaled(zb)
-        cols += [sb, zj]
+        z_beta, z_j = record
+        scaled_beta, top_beta = _scaled(z_beta)
+        cols += [scaled_beta, z_j]
     y = _sparse.matvec(model.backward_operator, np.stack(cols, axis=1) if len(cols) > 1 else cols[0])
     y = y.reshape(n_s * n_a, -1)
     if log_space:
@@ -337,7 +337,7 @@ def _em_numpy(model, z, log_space, prior_policy, record, out, correction):
     if out_log is not None:
         out_log[...] = lp
     if record is not None:
-        lb = _log_column(model, np.ascontiguousarray(y[:, 1]), zb, topb).reshape(n_s, n_a)
+        lb = _log_column(model, np.ascontiguousarray(y[:, 1]), z_beta, top_beta).reshape(n_s, n_a)
         pj = y[:, 2].copy()
         if corr is not None:
             pj += offsets[1] * corr
@@ -360,9 +360,9 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
     """``d' = Pᵀ w`` and ``log Pᵀ e^{log w}`` (``scaled = e^{log w − top}``), one read of Pᵀ."""
     if _numpy(model):
         return bk.push_forward(model, weights), bk.log_push_forward(model, log_w, top, scaled)
-    x2 = np.empty((weights.size, 2))
-    x2[:, 0], x2[:, 1] = weights.reshape(-1), scaled.reshape(-1)
-    return forward_fused(model, x2, log_w.reshape(-1), top, False)
+    pair = np.empty((weights.size, 2))
+    pair[:, 0], pair[:, 1] = weights.reshape(-1), scaled.reshape(-1)
+    return forward_fused(model, pair, log_w.reshape(-1), top, False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -372,9 +372,9 @@ def forward_step(model, weights: np.ndarray, log_w: np.ndarray, top: float,
 _NO_LOG = np.zeros((1, 1))
 
 
-def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dead: bool
+def forward_fused(model, pair: np.ndarray, log_w: np.ndarray, top: float, zero_dead: bool
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`forward_step` from the interleaved ``x2`` = (w, e^{log w − top}), shape (S·A, 2).
+    """:func:`forward_step` from the interleaved ``pair`` = (w, e^{log w − top}), shape (S·A, 2).
 
     ``zero_dead``: no product of a coefficient and a finite input's scaled value underflows
     (:func:`evaluate_scale`'s smallest value times the smallest coefficient is normal), so a
@@ -382,7 +382,7 @@ def forward_fused(model, x2: np.ndarray, log_w: np.ndarray, top: float, zero_dea
     n_s = model.n_states
     d, lf = np.empty(n_s), np.empty(n_s)
     mat = matrix_operands(model, "forward")
-    weights = Weights(x2, log_w, top)
+    weights = Weights(pair, log_w, top)
     run_blocks(model.forward_operator, 1, lambda lo, hi: _nb_forward(
         Rows(mat, 1, lo, hi), weights, bool(zero_dead), d, lf))
     return d, lf
@@ -392,8 +392,8 @@ def evaluate_prepare(model, forward: tuple[np.ndarray, np.ndarray],
                      policy: tuple[np.ndarray, np.ndarray | None], sure_death: bool,
                      written: tuple[np.ndarray, np.ndarray], live_rows: np.ndarray, cap: int
                      ) -> tuple[list[float], float, np.ndarray | None]:
-    """w = d·π into ``x2[:, 0]`` and log w = (log f + log π) + r into ``log_w`` (S·A,), in one
-    pass, for ``forward`` = (d, log f), ``written`` = (x2, log w). ``policy`` = (π as (S, A),
+    """w = d·π into ``pair[:, 0]`` and log w = (log f + log π) + r into ``log_w`` (S·A,), in one
+    pass, for ``forward`` = (d, log f), ``written`` = (pair, log w). ``policy`` = (π as (S, A),
     log π), or a deterministic policy's (actions (S,), None). Returns the blocks' Σ w·r
     (over w > 0 when ``sure_death``: 0·log 0 = 0), max log w, and the live rows (log w finite
     or w > 0), increasing, when they are at most ``cap`` (else None); ``live_rows`` (S·A,)
@@ -416,7 +416,7 @@ def evaluate_prepare(model, forward: tuple[np.ndarray, np.ndarray],
     return [r[0] for r in res], max(r[1] for r in res), rows
 
 
-def support_forward(model, rows: np.ndarray, x2: np.ndarray, log_w: np.ndarray, top: float
+def support_forward(model, rows: np.ndarray, pair: np.ndarray, log_w: np.ndarray, top: float
                     ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`forward_fused` from the live rows (s, a) only (increasing): P's rows scattered,
     the same sums bit for bit; one thread (the rows are few)."""
@@ -424,13 +424,13 @@ def support_forward(model, rows: np.ndarray, x2: np.ndarray, log_w: np.ndarray, 
     d, y, lf = np.empty(n_s), np.empty(n_s), np.empty(n_s)
     reached = np.empty(n_s, dtype=np.uint8)
     _nb_support(matrix_operands(model), matrix_operands(model, "forward"), rows,
-                model.n_actions, Weights(x2, log_w, top), (d, y, reached, lf))
+                model.n_actions, Weights(pair, log_w, top), (d, y, reached, lf))
     return d, lf
 
 
-def evaluate_scale(model, log_w: np.ndarray, top: float, x2: np.ndarray) -> tuple[float, float]:
-    """``x2[:, 1] = e^{log w − top}``; returns (Σ, the smallest over finite log w, +inf if none)."""
-    res = run_blocks(model.backward_operator, 1, lambda lo, hi: _nb_scale(log_w, top, x2, lo, hi))
+def evaluate_scale(model, log_w: np.ndarray, top: float, pair: np.ndarray) -> tuple[float, float]:
+    """``pair[:, 1] = e^{log w − top}``; returns (Σ, the smallest over finite log w, +inf if none)."""
+    res = run_blocks(model.backward_operator, 1, lambda lo, hi: _nb_scale(log_w, top, pair, lo, hi))
     return sum(r[0] for r in res), min(r[1] for r in res)
 
 

@@ -117,8 +117,8 @@ def _dot(mat, x, row, anchor):
     return acc
 
 @_inline
-def _dot3(mat, x3, row, anchor):
-    """The three columns of ``x3`` (n, 3), C order, from one walk of the row: a gather
+def _dot3(mat, columns, row, anchor):
+    """The three columns of ``columns`` (n, 3), C order, from one walk of the row: a gather
     reads the three values of a column index from one cache line (three separate vectors
     of the paper grid's size overflow L2 and cost a miss each). Each sum is in _dot's
     order."""
@@ -130,9 +130,9 @@ def _dot3(mat, x3, row, anchor):
     while k < hi:
         p = entry_coef(mat, k)
         j = entry_col(mat, base, k)
-        a0 += p * x3[j, 0]
-        a1 += p * x3[j, 1]
-        a2 += p * x3[j, 2]
+        a0 += p * columns[j, 0]
+        a1 += p * columns[j, 1]
+        a2 += p * columns[j, 2]
         k += _ONE
     return a0, a1, a2
 
@@ -237,7 +237,7 @@ def _nb_log_hard(rows, message, per_row, out_v, out_arg):
 def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out):
     mat, n_a, s0, s1 = rows
     z, scaled, top = message
-    record, zb, topb, x3 = rec
+    record, z_beta, top_beta, columns = rec
     corr, off_v, off_j, has_corr = correction
     reward, surv = per_row
     prior, log_prior = prior_policy
@@ -255,7 +255,7 @@ def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out
         for a in range(n_a):
             row = s * n_a + a
             if record:
-                y0, yb[a], pj[a] = _dot3(mat, x3, row, s)
+                y0, yb[a], pj[a] = _dot3(mat, columns, row, s)
                 if has_corr:
                     pj[a] += off_j * _val(corr, row)
             else:
@@ -311,13 +311,13 @@ def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out
                     acc_j += x[a] * (_at_row(reward, s, row) + pj[a])
             out_j[s] = acc_j
             if acc_b >= EXACT_BELOW:
-                out_b[s] = np.log(acc_b) + topb
+                out_b[s] = np.log(acc_b) + top_beta
             else:
                 bt = -np.inf
                 for a in range(n_a):
                     row = s * n_a + a
                     if x[a] > 0:
-                        yb[a] = _log_of_sum(mat, yb[a], zb, topb, row, s)
+                        yb[a] = _log_of_sum(mat, yb[a], z_beta, top_beta, row, s)
                         u = lq[a] + _at_row(reward, s, row) + yb[a]
                         if u > bt:
                             bt = u
@@ -335,8 +335,8 @@ def _nb_em(rows, message, log_space, rec, correction, per_row, prior_policy, out
 @_jit
 def _nb_forward(rows, weights, zero_dead, out_d, out_lf):
     mat, _, r0, r1 = rows
-    x2, log_w, top = weights
-    # x2 (n, 2): w and e^{log w − top} side by side, one cache line per gather.
+    pair, log_w, top = weights
+    # pair (n, 2): w and e^{log w − top} side by side, one cache line per gather.
     # zero_dead: no product of a coefficient and a finite input's e^{log w − top} underflows
     # to 0, so a row whose sum is exactly 0 reaches only log w = −inf: its log is −inf
     # without the exact walk (common in a forward pass: states not reached yet).
@@ -348,8 +348,8 @@ def _nb_forward(rows, weights, zero_dead, out_d, out_lf):
         while k < hi:
             j = entry_col(mat, base, k)
             p = entry_coef(mat, k)
-            acc += p * x2[j, 0]
-            y += p * x2[j, 1]
+            acc += p * pair[j, 0]
+            y += p * pair[j, 1]
             k += _ONE
         out_d[i] = acc
         if zero_dead and y == 0.0:
@@ -397,14 +397,14 @@ def _policy_at_impl(probs, log_probs, s, a):
 
 @_jit
 def _nb_prepare(states, forward, policy, reward, sure_death, written, live_rows, cap):
-    """w = d·π into x2[:, 0], log w = (log f + log π) + r, over the states s0..s1; returns
+    """w = d·π into pair[:, 0], log w = (log f + log π) + r, over the states s0..s1; returns
     (Σ w·r over w > 0 when ``sure_death``, else over all; max log w; #(s, a) with log w
     finite or w > 0: the live rows, the first ``cap`` of them written to live_rows from
-    s0·A on). ``states`` = (A, s0, s1), ``forward`` = (d, log f), ``written`` = (x2, log w)."""
+    s0·A on). ``states`` = (A, s0, s1), ``forward`` = (d, log f), ``written`` = (pair, log w)."""
     n_a, s0, s1 = states
     d, log_f = forward
     probs, log_probs = policy
-    x2, log_w = written
+    pair, log_w = written
     part = 0.0
     top = -np.inf
     n_live = 0
@@ -418,7 +418,7 @@ def _nb_prepare(states, forward, policy, reward, sure_death, written, live_rows,
             w = ds * p
             r = _at_row(reward, s, row)
             lw = (lf + lp) + r
-            x2[row, 0] = w
+            pair[row, 0] = w
             log_w[row] = lw
             if lw > top:
                 top = lw
@@ -431,18 +431,18 @@ def _nb_prepare(states, forward, policy, reward, sure_death, written, live_rows,
     return part, top, n_live
 
 @_jit
-def _nb_scale(log_w, top, x2, r0, r1):
-    """x2[:, 1] = e^{log w − top} over the rows r0..r1; returns (their sum, the smallest of
+def _nb_scale(log_w, top, pair, r0, r1):
+    """pair[:, 1] = e^{log w − top} over the rows r0..r1; returns (their sum, the smallest of
     them whose log w is finite: 0 when one underflowed)."""
     tot = 0.0
     low = np.inf
     for i in range(r0, r1):
         lw = log_w[i]
         if lw == -np.inf:
-            x2[i, 1] = 0.0
+            pair[i, 1] = 0.0
         else:
             e = np.exp(lw - top)
-            x2[i, 1] = e
+            pair[i, 1] = e
             tot += e
             if e < low:
                 low = e
@@ -457,15 +457,15 @@ def _nb_support(back, fwd, rows, n_a, weights, out):
     _nb_forward's); then log f' = log y + top, exactly for a low y that a finite input
     reaches (the row of Pᵀ, ``fwd``), −inf for one that none reaches. ``out`` = (d', y,
     reached, log f')."""
-    x2, log_w, top = weights
+    pair, log_w, top = weights
     out_d, out_y, reached, out_lf = out
     out_d[:] = 0.0
     out_y[:] = 0.0
     reached[:] = 0
     for r in rows:
         s = r // n_a
-        w = x2[r, 0]
-        e = x2[r, 1]
+        w = pair[r, 0]
+        e = pair[r, 1]
         finite = log_w[r] > -np.inf
         k, hi = row_span(back, r)
         base = row_base(back, s)
@@ -490,14 +490,14 @@ def _nb_support(back, fwd, rows, n_a, weights, out):
 @_jit
 def _nb_policy_backward(rows, policy, message, per_row, out_b):
     """A policy's log βₜ(s) = log Σ_a π(a|s) p(s,a) (P βₜ₊₁)(s,a) over the states s0..s1, in
-    linear scale from ``scaled`` = e^{zb − topb} (one log per state), the actions with
+    linear scale from ``scaled`` = e^{z_beta − top_beta} (one log per state), the actions with
     π(a|s) = 0 left out (0·(−inf) = 0); a sum below EXACT_BELOW is redone in log space
     with each action's exact row, as in _nb_em's record. Each action's term of the exact
     path is taken once and kept (``u``): the same numbers as taking it in each of the two
     loops, and one inlined copy of the exact row instead of two (compile time)."""
     mat, n_a, s0, s1 = rows
     probs, log_probs = policy
-    zb, scaled, topb = message
+    z_beta, scaled, top_beta = message
     reward, surv = per_row
     u = np.empty(n_a)
     for s in range(s0, s1):
@@ -508,7 +508,7 @@ def _nb_policy_backward(rows, policy, message, per_row, out_b):
                 row = s * n_a + a
                 acc += p * _at_row(surv, s, row) * _dot(mat, scaled, row, s)
         if acc >= EXACT_BELOW:
-            out_b[s] = np.log(acc) + topb
+            out_b[s] = np.log(acc) + top_beta
             continue
         bt = -np.inf
         for a in range(n_a):
@@ -516,7 +516,7 @@ def _nb_policy_backward(rows, policy, message, per_row, out_b):
             u[a] = -np.inf
             if p > 0.0:
                 row = s * n_a + a
-                u[a] = lp + _at_row(reward, s, row) + _log_dot(mat, scaled, zb, topb, row, s)
+                u[a] = lp + _at_row(reward, s, row) + _log_dot(mat, scaled, z_beta, top_beta, row, s)
                 if u[a] > bt:
                     bt = u[a]
         if bt == -np.inf:

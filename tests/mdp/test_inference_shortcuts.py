@@ -24,8 +24,8 @@ def _kernel_only(model, weights, log_w, top, scaled):
     return _kernels.forward_step(model, weights, log_w, top, scaled)
 
 
-def _fused_kernel_only(model, x2, log_w, top, low, rows):
-    return _kernels.forward_fused(model, x2, log_w, top, False)
+def _fused_kernel_only(model, pair, log_w, top, low, rows):
+    return _kernels.forward_fused(model, pair, log_w, top, False)
 
 
 @pytest.mark.parametrize("share", [1.0, 0.0])  # the support path; the other one
@@ -60,10 +60,10 @@ def test_sparse_support_paths_equal_the_kernel(monkeypatch, grid, which, share, 
     else:
         real, name, plain = forward_mod._fused_forward, "_fused_forward", _fused_kernel_only
 
-        def spy(model, x2, log_w, top, low, rows):
-            out = real(model, x2, log_w, top, low, rows)
-            compare(out, x2[:, 0].reshape(shape), log_w.reshape(shape), top,
-                    x2[:, 1].reshape(shape))
+        def spy(model, pair, log_w, top, low, rows):
+            out = real(model, pair, log_w, top, low, rows)
+            compare(out, pair[:, 0].reshape(shape), log_w.reshape(shape), top,
+                    pair[:, 1].reshape(shape))
             return out
 
     with _kernels.use_backend(kernel_backend):
@@ -88,22 +88,22 @@ def test_the_zero_row_shortcut_only_when_nothing_underflows(monkeypatch, gap):
     n_s, n_a = model.n_states, model.n_actions
     log_w = np.full(n_s * n_a, -np.inf)
     log_w[0], log_w[3] = 0.0, -gap
-    x2 = np.empty((n_s * n_a, 2))
-    x2[:, 0] = np.isfinite(log_w)
+    pair = np.empty((n_s * n_a, 2))
+    pair[:, 0] = np.isfinite(log_w)
     calls = []
     real = _kernels.forward_fused
 
-    def spy(model, x2, log_w, top, zero_dead):
+    def spy(model, pair, log_w, top, zero_dead):
         calls.append(zero_dead)
-        return real(model, x2, log_w, top, zero_dead)
+        return real(model, pair, log_w, top, zero_dead)
 
     with _kernels.use_backend("numba"):
-        total, low = _kernels.evaluate_scale(model, log_w, 0.0, x2)
+        total, low = _kernels.evaluate_scale(model, log_w, 0.0, pair)
         assert total == np.sum(np.exp(log_w)) and (low == 0.0) == (gap == 800.0)
         monkeypatch.setattr(_kernels, "forward_fused", spy)
-        d, log_d = forward_mod._fused_forward(model, x2, log_w, 0.0, low, None)  # no support path
+        d, log_d = forward_mod._fused_forward(model, pair, log_w, 0.0, low, None)  # no support path
         monkeypatch.undo()
-        ref_d, ref_log = _kernels.forward_fused(model, x2, log_w, 0.0, False)
+        ref_d, ref_log = _kernels.forward_fused(model, pair, log_w, 0.0, False)
     assert calls == [gap != 800.0]
     np.testing.assert_array_equal(d, ref_d)
     np.testing.assert_allclose(log_d, ref_log, rtol=1e-14, atol=0)
@@ -125,10 +125,10 @@ def test_support_path_recomputes_underflowing_rows_exactly(kernel_backend):
     top = 0.0
     scaled = np.exp(log_w - top)
     if kernel_backend == "numba":
-        x2 = np.stack([weights.reshape(-1), scaled.reshape(-1)], axis=1)
+        pair = np.stack([weights.reshape(-1), scaled.reshape(-1)], axis=1)
         rows = np.flatnonzero(np.isfinite(log_w))
         with _kernels.use_backend("numba"):
-            d, log_d = forward_mod._fused_forward(model, x2, log_w.reshape(-1), top, 0.0, rows)
+            d, log_d = forward_mod._fused_forward(model, pair, log_w.reshape(-1), top, 0.0, rows)
     else:
         old = forward_mod.SUPPORT_SHARE
         try:
