@@ -10,7 +10,9 @@ user's script does (no setting switched unless the row says so), builds the pape
 * the plain stacked-CSR loop ``v = (r + (M @ v).reshape(S, A)).max(1)``, T steps (the
   baseline the goals are ratios of);
 * ``value_iteration(model, T)``, and its kernel alone (``hard_backup``, T calls);
-* ``run_em(model, T, 1)`` (one EM iteration: the E-step and the record of the new policy);
+* ``run_em(model, T, 1)`` (one EM iteration: the E-step and the record of the new policy),
+  best and first call (the first writes its fresh (T, S, A) policy table into memory the
+  process has not touched yet: where the page faults cost most);
 * ``neg_free_energy_and_grad`` for memoryless logits (one exact value and gradient).
 
 Settings:
@@ -83,12 +85,13 @@ calls = {
 }
 value_iteration(model, 2); run_em(model, 2, 1, progress=False)  # compile (cached) and warm
 neg_free_energy_and_grad(model, phi, theta, 2)
-best = {}
+best, first = {}, {}
 for _ in range(repeats):  # interleaved rounds: a noisy neighbour slows every row alike
     for name, fn in calls.items():
         t0 = time.perf_counter(); fn(); dt = time.perf_counter() - t0
         best[name] = min(best.get(name, dt), dt)
-print(json.dumps({"best": best, "backend": kernels.backend(model)}))
+        first.setdefault(name, dt)
+print(json.dumps({"best": best, "first": first, "backend": kernels.backend(model)}))
 """
 
 
@@ -119,18 +122,24 @@ def main(argv=None) -> int:
     print(f"paper grid, T = {args.horizon}, best of {args.repeats}; transparent huge pages: {thp}; "
           f"{len(os.sched_getaffinity(0))} cores")
     print()
-    print("| setting | CPU target | plain loop s | VI s | kernel alone s | EM(1) s | grad s | "
-          "VI / loop (≥ 3) | EM / loop (≤ 1.0) | grad / loop (≤ 0.6) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| setting | CPU target | plain loop s | VI s | kernel alone s | EM(1) s | EM first s | "
+          "grad s | VI / loop (≥ 3) | EM / loop (≤ 1.0) | grad / loop (≤ 0.6) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for cpu in args.cpu_names.split(","):
         for setting in args.settings.split(","):
-            b = _run(setting, cpu, args.horizon, args.repeats)["best"]
+            res = _run(setting, cpu, args.horizon, args.repeats)
+            b = res["best"]
             loop = b["plain loop"]
             vi, em, grad = b["value_iteration"], b["run_em(1)"], b["value + gradient"]
+            first = res["first"]["run_em(1)"]
+
+            def goal(ratio, bound, ge):
+                met = ratio >= bound if ge else ratio <= bound
+                return f"{ratio:.2f}× {'met' if met else 'not met'}"
+
             print(f"| {setting} | {cpu} | {loop:.2f} | {vi:.2f} | {b['hard_backup alone']:.2f} | "
-                  f"{em:.2f} | {grad:.2f} | {loop / vi:.2f}× {'met' if loop / vi >= 3 else 'not met'} | "
-                  f"{em / loop:.2f}× {'met' if em / loop <= 1.0 else 'not met'} | "
-                  f"{grad / loop:.2f}× {'met' if grad / loop <= 0.6 else 'not met'} |", flush=True)
+                  f"{em:.2f} | {first:.2f} | {grad:.2f} | {goal(loop / vi, 3.0, True)} | "
+                  f"{goal(em / loop, 1.0, False)} | {goal(grad / loop, 0.6, False)} |", flush=True)
     return 0
 
 
