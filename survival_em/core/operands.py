@@ -189,7 +189,7 @@ def _per_state(model, key: str, table: np.ndarray):
 
 
 def reward_operand(model):
-    """r(s, a) = log P(A = 1 | s, a) as the numba kernels read it (their ``_rew``): the (S,)
+    """r(s, a) = log P(A = 1 | s, a) as the numba kernels read it: the (S,)
     array in a 1-tuple when survival is per state, else the (S·A,) table."""
     return _per_state(model, "reward", model.reward)
 
