@@ -154,7 +154,8 @@ TWO = "states: 2\nactions: 2\nobservations: 2\n"
 
 
 def test_rows_within_atol_whose_joint_is_not_are_refused_as_the_joint_row():
-    # T(·|1, 1) and O(·|1, 1) each sum to 1 + 0.9e-12 (within atol 1e-12); their joint does not.
+    # T(·|1, 1) and O(·|1, 1) each sum to 1 + e, e = 0.9e-12 (within atol 1e-12); the joint row
+    # sums to 0.5·O(·|0, 1) + (0.5 + e)·O(·|1, 1) = 0.5 + (0.5 + e)(1 + e) = 1 + 1.5e + e².
     e = repr(0.5 + 0.9e-12)
     text = (TWO + f"T: * : 0 : 0 1\nT: 0 : 1 : 1 1\nT: 1 : 1 : 0 0.5\nT: 1 : 1 : 1 {e}\n"
             f"O: * : 0 : 0 1\nO: 0 : 1 : 1 1\nO: 1 : 1 : 0 0.5\nO: 1 : 1 : 1 {e}\n")
