@@ -31,8 +31,9 @@ the LP's dual, min_{λ∈Δ(W)} max_s (α − Σ λ_β β)(s), one model per pru
 column added per kept vector, only the rows' bounds changed between LPs, warm-started, no
 presolve; an order of magnitude less overhead per LP than a fresh linprog call) and
 ``"linprog"`` (:func:`scipy.optimize.linprog` with ``method="highs"``, the primal above, one
-call per LP: the reference the tests compare with). Pointwise dominance: a numba kernel when numba imports,
-else the numpy loop it is tested against.
+call per LP: the reference the tests compare with). Pointwise dominance and the two-state
+envelope: numba kernels when the package's one selector runs numba
+(:func:`survival_em.core.kernels.backend`), else the numpy loops they are tested against.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linprog
+
+from survival_em.core import kernels as _core_kernels
 
 try:  # highspy ships with cvxpy (a dependency); linprog is the fallback
     import highspy
@@ -125,13 +128,18 @@ if njit is not None:
         return out[:n]
 
 
-def pointwise_dominance(x: np.ndarray, backend: str = "auto") -> np.ndarray:
+def _numba_path() -> bool:
+    """Whether the numba kernels run (the package's one selector, for a model of any size)."""
+    return njit is not None and _core_kernels.backend() == "numba"
+
+
+def pointwise_dominance(x: np.ndarray) -> np.ndarray:
     """Indices (ascending) of the vectors no earlier vector in descending lexicographic order
     dominates entrywise (the first of equal vectors is kept); exact, no tolerance."""
     if x.shape[0] <= 1:
         return np.arange(x.shape[0])
     order = _descending_lex(x)
-    if backend == "numpy" or njit is None:
+    if not _numba_path():
         keep = _pointwise_numpy(x, order)
     else:
         keep = _pointwise_numba(np.ascontiguousarray(x), order.astype(np.int64))
@@ -215,7 +223,7 @@ def _linprog_lp(alpha: np.ndarray, competitors: np.ndarray, face: np.ndarray):
 # -- d ≤ 2: the upper envelope, no LP -----------------------------------------------------
 
 
-def _prune_small(x: np.ndarray, tol: float, backend: str = "auto") -> np.ndarray:
+def _prune_small(x: np.ndarray, tol: float) -> np.ndarray:
     """The needed vectors of a set on Δ_1 or Δ_2 (d ≤ 2), by the upper envelope of lines.
 
     d = 1: the largest. d = 2: b = (1 − u, u) gives the lines α(0) + u (α(1) − α(0)) of the
@@ -236,7 +244,7 @@ def _prune_small(x: np.ndarray, tol: float, backend: str = "auto") -> np.ndarray
         order = fin[np.lexsort((-x[fin, 0], slope))]
         first = np.r_[True, np.diff(x[order, 1] - x[order, 0]) != 0]  # highest of equal slopes
         order = order[first]
-        hull_fn = _hull_numpy if backend == "numpy" or njit is None else _hull_numba
+        hull_fn = _hull_numba if _numba_path() else _hull_numpy
         keep = order[hull_fn(np.ascontiguousarray(x[order, 0]),
                              np.ascontiguousarray(x[order, 1] - x[order, 0]))]
         keep = _drop_by_margin(x[keep, 0], x[keep, 1] - x[keep, 0], keep, tol)
@@ -331,7 +339,7 @@ def _interior(b: np.ndarray, face: np.ndarray, delta: float) -> np.ndarray:
 
 
 def prune(vectors: np.ndarray, points: np.ndarray | None = None, *, tol: float = PRUNE_TOL,
-          lp: str = "auto", dominance: str = "auto") -> Pruned:
+          lp: str = "auto") -> Pruned:
     """The vectors of ``vectors`` ``(K, d)`` that are needed for max_α b·α on Δ_d (module docstring).
 
     ``points`` ``(P, d)``: extra witness points (beliefs) to try before the LPs.
@@ -341,7 +349,7 @@ def prune(vectors: np.ndarray, points: np.ndarray | None = None, *, tol: float =
     if k <= 1:
         return Pruned(np.arange(k), np.zeros((0, d)), 0)
     x = _normalised(vectors)
-    cand = pointwise_dominance(x, dominance)
+    cand = pointwise_dominance(x)
     if cand.size == 1:
         return Pruned(cand, np.zeros((0, d)), 0)
     if d <= 2:

@@ -280,13 +280,24 @@ def test_prune_drops_what_no_belief_needs():
     assert_array_equal(_prune.prune(dead).keep, [0, 1])
 
 
-def test_pointwise_and_envelope_kernels_agree_with_their_numpy_reference():
+def test_pointwise_and_envelope_kernels_agree_with_their_numpy_reference(kernel_backend):
+    from survival_em.core import kernels as _core_kernels
+
     rng = np.random.default_rng(0)
     x = np.round(rng.normal(size=(300, 4)), 1)
     x[rng.random(x.shape) < 0.1] = -np.inf
-    assert_array_equal(_prune.pointwise_dominance(x, "numba"), _prune.pointwise_dominance(x, "numpy"))
     lines = rng.normal(size=(400, 2))
-    assert_array_equal(_prune._prune_small(lines, 0.0, "numba"), _prune._prune_small(lines, 0.0, "numpy"))
+    got = _prune.pointwise_dominance(x), _prune._prune_small(lines, 0.0)
+    with _core_kernels.use_backend("numpy"):
+        want = _prune.pointwise_dominance(x), _prune._prune_small(lines, 0.0)
+    assert_array_equal(got[0], want[0])
+    assert_array_equal(got[1], want[1])
+    # entrywise: no kept vector is ≤ another kept one everywhere (the dropped ones are)
+    kept = x[got[0]]
+    assert 0 < len(kept) < len(x)
+    weakly = np.all(kept[:, None, :] <= kept[None, :, :], axis=2)
+    np.fill_diagonal(weakly, False)
+    assert not weakly.any()
 
 
 # -- belief_planning's method keyword -----------------------------------------------------------
