@@ -309,3 +309,26 @@ def test_a_file_without_discount_has_none_and_a_keyword_without_colon_is_named()
     with pytest.raises(FormatError, match=r"^`<string>` line 1: expected ':' after 'discount', "
                                           r"found '0\.9' \(column 10\)$"):
         parse_cassandra("discount 0.9\n" + body)
+
+
+def test_start_with_one_integer_is_a_state_index_from_two_states_on():
+    body = "actions: 1\nobservations: 1\nT: * identity\nO: * uniform\n"
+    assert parse_cassandra("states: 2\nstart: 1\n" + body).start.tolist() == [0.0, 1.0]
+    assert parse_cassandra("states: 3\nstart: 2\n" + body).start.tolist() == [0.0, 0.0, 1.0]
+    assert parse_cassandra("states: 1\nstart: 1\n" + body).start.tolist() == [1.0]
+
+
+def test_an_entry_whose_value_lies_past_the_tokenizers_chunk_is_read():
+    # The tokenizer reads CHUNK characters at a time, up to a newline: with the value of
+    # `T: 0 : 1 : 0` on the next line just past that newline, the entry is read across chunks.
+    from survival_em.formats._numbers import Tokens
+
+    head = "states: 2\nactions: 1\nobservations: 1\nT: 0 : 0 : 0 1\n"
+    entry = "T: 0 : 1 : 0\n0.25\nT: 0 : 1 : 1 0.75\nO: * uniform\n"
+    pad = Tokens.CHUNK - len(head) - len("T: 0 : 1 : 0") + 1
+    lines = "".join(f"# {'x' * 60}\n" for _ in range(pad // 63))
+    lines += "#" + "x" * (pad - len(lines) - 2) + "\n"
+    text = head + lines + entry
+    assert text.index("\n", Tokens.CHUNK) == len(head) + len(lines) + len("T: 0 : 1 : 0")
+    pomdp = parse_cassandra(text)
+    np.testing.assert_array_equal(pomdp.dense_transitions()[0], [[1.0, 0.0], [0.25, 0.75]])
