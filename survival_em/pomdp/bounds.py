@@ -297,9 +297,22 @@ def _point_based_plan(model, form, roots, root_obs, horizon, objective, beliefs)
     return plan, value, tuple(len(b) for b in beliefs)
 
 
-def _anytime(model, form, root_obs, roots, horizon, objective, beliefs, progress, start,
-             time_budget, gap, max_trials) -> PomdpBounds:
-    """The anytime search of :mod:`survival_em.pomdp._search` from the sampled beliefs."""
+class _Budget(NamedTuple):
+    """When the anytime search stops: ``time_budget`` seconds after ``start``
+    (time.perf_counter), a gap ≤ ``gap``, or ``max_trials`` trials (each None: no limit)."""
+
+    start: float
+    time_budget: float | None
+    gap: float | None
+    max_trials: int | None
+
+
+def _anytime(model, form, root, horizon, objective, beliefs, budget: _Budget,
+             progress) -> PomdpBounds:
+    """The anytime search of :mod:`survival_em.pomdp._search` from the sampled beliefs;
+    ``root`` = (the root observations, the root weights) of :func:`_roots`."""
+    root_obs, roots = root
+    start, time_budget, gap, max_trials = budget
     qs = _informed_vectors(form, horizon, objective, first=0)
     informed = _informed_bound(form, roots, horizon, objective, qs)
     search = Search(form, roots, horizon, objective, qs)
@@ -379,8 +392,9 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         root_obs, roots = _roots(model, form)
         beliefs = _sample_beliefs(form, roots, horizon, objective == "log_survival",
                                   int(n_beliefs), np.random.default_rng(seed))
-        return _anytime(model, form, root_obs, roots, horizon, objective, beliefs, progress,
-                        start, time_budget, gap, None if max_trials is None else int(max_trials))
+        budget = _Budget(start, time_budget, gap, None if max_trials is None else int(max_trials))
+        return _anytime(model, form, (root_obs, roots), horizon, objective, beliefs, budget,
+                        progress)
     with progress_reporter(5, "pomdp_bounds", "stages", progress) as bar:
         def stage(name: str) -> None:
             bar.set_description(f"pomdp_bounds: {name}")
