@@ -13,7 +13,9 @@ user's script does (no setting switched unless the row says so), builds the pape
 * ``run_em(model, T, 1)`` (one EM iteration: the E-step and the record of the new policy),
   best and first call (the first writes its fresh (T, S, A) policy table into memory the
   process has not touched yet: where the page faults cost most);
-* ``neg_free_energy_and_grad`` for memoryless logits (one exact value and gradient).
+* ``neg_free_energy_and_grad`` for memoryless logits (one exact value and gradient);
+* writing a fresh (T, S, A) float64 table step by step (first call and best): what the page
+  faults of an E-step's output cost under the setting.
 
 Settings:
 
@@ -71,6 +73,11 @@ def plain():
     for _ in range(horizon):
         v = (r + (m @ v).reshape(n_s, n_a)).max(1)
 
+def touch():  # a fresh (T, S, A) table written step by step, as an E-step writes π
+    table = np.empty((horizon, n_s, n_a))
+    for t in range(horizon):
+        table[t] = 1.0
+
 def kernel_alone():
     z = z0
     for _ in range(horizon):
@@ -82,6 +89,7 @@ calls = {
     "hard_backup alone": kernel_alone,
     "run_em(1)": lambda: run_em(model, horizon, 1, progress=False),
     "value + gradient": lambda: neg_free_energy_and_grad(model, phi, theta, horizon),
+    "fresh table": touch,
 }
 value_iteration(model, 2); run_em(model, 2, 1, progress=False)  # compile (cached) and warm
 neg_free_energy_and_grad(model, phi, theta, 2)
@@ -123,8 +131,9 @@ def main(argv=None) -> int:
           f"{len(os.sched_getaffinity(0))} cores")
     print()
     print("| setting | CPU target | plain loop s | VI s | kernel alone s | EM(1) s | EM first s | "
-          "grad s | VI / loop (≥ 3) | EM / loop (≤ 1.0) | grad / loop (≤ 0.6) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "grad s | fresh table first / best s | VI / loop (≥ 3) | EM / loop (≤ 1.0) | "
+          "grad / loop (≤ 0.6) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for cpu in args.cpu_names.split(","):
         for setting in args.settings.split(","):
             res = _run(setting, cpu, args.horizon, args.repeats)
@@ -138,7 +147,9 @@ def main(argv=None) -> int:
                 return f"{ratio:.2f}× {'met' if met else 'not met'}"
 
             print(f"| {setting} | {cpu} | {loop:.2f} | {vi:.2f} | {b['hard_backup alone']:.2f} | "
-                  f"{em:.2f} | {first:.2f} | {grad:.2f} | {goal(loop / vi, 3.0, True)} | "
+                  f"{em:.2f} | {first:.2f} | {grad:.2f} | "
+                  f"{res['first']['fresh table']:.2f} / {b['fresh table']:.2f} | "
+                  f"{goal(loop / vi, 3.0, True)} | "
                   f"{goal(em / loop, 1.0, False)} | {goal(grad / loop, 0.6, False)} |", flush=True)
     return 0
 
