@@ -25,8 +25,7 @@ states:
 * **corner sweeps** — every :data:`SWEEP_EVERY` trials, each corner δ_s is backed up at every
   depth (T − 2 down to 0) and the upper corners cup_t(s) (first c_t) lowered to the result:
   V_t(b) ≤ Σ_s b(s) V_t(δ_s) by convexity, so b·cup_t is an upper bound and every chord may
-  use cup_t for c_t. On 4x3.95 at T = 50 (log P) this took the gap from 0.09 to 0.008 nats
-  in 60 s.
+  use cup_t for c_t (benchmarks/RESULTS.md has what the sweeps gained).
 
 A chord is computed as b·cup − κ_i (b_i·cup − v_i) (one product of the points with the query
 rows): its rounding is at the level of 2^-52 of b·cup, not certified beyond that; for log P it
