@@ -475,3 +475,82 @@ def test_memory_of_the_workers_is_checked(threads, tmp_path):
         engine._check_memory(spec._replace(task_memory=limit + 2**30), threads)
     assert str(info_.value) == want
     assert math.isfinite(limit) and limit > 2**30
+
+
+# -- the claims' arithmetic, on runs made up by hand -----------------------------------------
+
+def _record(**kw):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(**kw)
+
+
+def _made_up_runs(uniform=-3.0, vi_value=-0.5, vi_log=-1.0, dp_log=-0.8, soft_log=(-1.5, -1.4)):
+    from survival_em.sweep.claims import ModelRuns
+
+    soft = _record(history=[
+        _record(neg_free_energy=-2.0, expected_log_reward=-2.5, e_step_value=-2.2, log_survival=soft_log[0],
+                kl_to_posterior=0.9),
+        _record(neg_free_energy=-1.0, expected_log_reward=-1.2, e_step_value=-2.5, log_survival=soft_log[1],
+                kl_to_posterior=0.3)])
+    post = _record(history=[_record(log_survival=-2.0), _record(log_survival=-2.5)])
+    return ModelRuns(_record(n_actions=3), 1, 0, _record(log_survival=uniform), _record(value=vi_value),
+                     _record(log_survival=vi_log), _record(log_survival=dp_log), soft, post)
+
+
+def test_claim_rows_by_hand():
+    """The module docstring's definitions, worked out by hand for two made-up EM iterations."""
+    from survival_em.verify.claims import CLAIMS
+
+    rows = {r.claim: r for r in check_model_claims(_made_up_runs(), ("C4", "C5", "C7", "C8", "C9", "C10",
+                                                                      "C11"))}
+    want = {  # residual, value
+        "C4": (0.2, 0.2),  # |−2 + 2.5| / 2.5 > |−1 + 1.2| / 1.2
+        "C5": (0.2, 0.2),  # the chain −2.2, −2.0, −2.5, −1.0: (−2.0 + 2.5) / 2.5
+        "C7": (2.0 - math.log(3), 0.7),  # gaps 2.0, 0.7 against T log A / k = log 3, log 3 / 2
+        "C8": (0.5, 0.3),  # gaps 1.0, −0.2 against KL 0.9, 0.3
+        "C10": (0.2, 1.7),  # L = −3, −2, −2.5: (−2 + 2.5) / 2.5; DP −0.8 − (−2.5)
+        "C11": (0.0, 0.0),  # L = −3, −1.5, −1.4 never drops
+    }
+    for c, (res, val) in want.items():
+        r = rows[c]
+        assert r.residual == pytest.approx(res, rel=1e-12, abs=1e-15), c
+        assert r.value == pytest.approx(val, rel=1e-12), c
+        assert type(r.residual) is float and type(r.value) is float
+        if c != "C11":
+            assert r.verdict == ("pass" if res <= CLAIMS[c].tolerance else "fail"), c
+    assert rows["C11"].verdict == "pass"
+    # C9: low = (−0.5 + 1.0) / 1 violates max T·J_T ≤ log P(π_VI): fail, value = the gap 0.2
+    assert rows["C9"] == ("C9", "fail", 0.5, pytest.approx(0.2, rel=1e-12), "")
+    assert check_model_claims(_made_up_runs(vi_value=-1.5, vi_log=-1.0, dp_log=-0.8), ("C9",))[0][:3] == (
+        "C9", "finding", 0.0)
+    high = check_model_claims(_made_up_runs(vi_value=-4.0, vi_log=-2.0, dp_log=-4.0), ("C9",))[0]
+    assert high[:3] == ("C9", "fail", 0.5)  # log P(π_VI) − max log P = 2, relative to 4
+    assert check_model_claims(_made_up_runs(vi_value=-1.5, vi_log=-1.0, dp_log=-1.0), ("C9",))[0][:4] == (
+        "C9", "pass", 0.0, 0.0)
+    # C11 at its tolerance exactly: a pass; above it: a finding
+    tol = CLAIMS["C11"].tolerance
+    assert check_model_claims(_made_up_runs(uniform=0.0, soft_log=(-tol, -tol)), ("C11",))[0][:3] == (
+        "C11", "pass", tol)
+    assert check_model_claims(_made_up_runs(uniform=0.0, soft_log=(-2 * tol, 0.0)), ("C11",))[0][:3] == (
+        "C11", "finding", 2 * tol)
+
+
+def test_c1_c2_on_a_seeded_model():
+    from survival_em.mdp.inference import evaluate, free_energy
+    from survival_em.verify.claims import CLAIMS
+    from survival_em.worlds.catalog import load_model_spec
+    from survival_em.worlds.random_models import random_policy
+
+    model = load_model_spec("random", {"seed": 5, "sizes": [3, 2]})
+    runs = model_runs(model, 3, 2, 5, ("C1", "C2"))
+    assert runs.seed == 5 and runs.soft is None and runs.posterior is None
+    m = model.fully_observed()
+    rng = np.random.default_rng(5)
+    q, p = random_policy(rng, m, 3), random_policy(rng, m, 3)
+    fe, log_p = free_energy(m, q, p, 3), evaluate(m, p, 3).log_survival
+    c1, c2 = check_model_claims(runs, ("C2", "C1"))
+    assert c1 == ("C1", "pass" if abs(log_p - fe.neg_free_energy - fe.kl_posterior) <= CLAIMS["C1"].tolerance
+                  else "fail", abs(log_p - fe.neg_free_energy - fe.kl_posterior), fe.kl_posterior, "")
+    assert c2 == ("C2", "pass", max(0.0, fe.neg_free_energy - log_p), log_p - fe.neg_free_energy, "")
+    assert c1.value > 0  # two random policies: Q is not the posterior
