@@ -308,6 +308,7 @@ def test_cli_defaults_and_flags():
                       "--eval-episodes", "3", "--exact-horizon", "9", "--no-progress"])
     assert (a.eval_every, a.eval_episodes, a.exact_horizon, a.progress) == (2, 3, 9, False)
     for argv in (["claims", "--models", "m", "--horizon", "3"], ["grid", "--out", "o"],
+                 ["claims", "--out", "o", "--models", "m"],
                  ["sarsa", "--out", "o", "--episodes", "3"], ["sarsa", "--out", "o", "--seeds", "0-1"],
                  ["claims", "--out", "o", "--horizon", "3"], ["--out", "o"]):
         with pytest.raises(SystemExit) as info:
@@ -554,3 +555,62 @@ def test_c1_c2_on_a_seeded_model():
                   else "fail", abs(log_p - fe.neg_free_energy - fe.kl_posterior), fe.kl_posterior, "")
     assert c2 == ("C2", "pass", max(0.0, fe.neg_free_energy - log_p), log_p - fe.neg_free_energy, "")
     assert c1.value > 0  # two random policies: Q is not the posterior
+
+
+# -- the engine's parts that need no cluster -------------------------------------------------
+
+class _FakeClient:
+    """What _check_memory and _wait_for_workers read of a distributed.Client."""
+
+    def __init__(self, workers):
+        self.workers, self.waited = workers, []
+
+    def scheduler_info(self):
+        return {"address": "tcp://s:1", "workers": self.workers}
+
+    def wait_for_workers(self, n, timeout):
+        self.waited.append((n, timeout))
+        raise TimeoutError
+
+
+def test_memory_of_the_workers_is_checked_against_the_tasks_need():
+    gib = 2**30
+    client = _FakeClient({"tcp://w:1": {"memory_limit": 3 * gib, "nthreads": 2},
+                          "tcp://w:2": {"nthreads": 4}})
+    spec = claims_sweep("random:0-0:3,2", 2, 3)
+    engine._check_memory(spec._replace(task_memory=int(1.5 * gib)), client)  # 3 GiB for 2 × 1.5: enough
+    engine._check_memory(spec._replace(task_memory=1), client)  # w:2 has no limit: never refused
+    with pytest.raises(SweepError) as info:
+        engine._check_memory(spec._replace(task_memory=int(1.5 * gib) + 1), client)
+    assert str(info.value) == ("worker tcp://w:1 has memory_limit 3.00 GiB for 2 thread(s); a claims task "
+                               "needs 1.50 GiB (grid_task_memory): start workers with --memory-limit, "
+                               "or fewer threads / workers")
+    assert engine._wait_for_workers(client) == 2 and client.waited == []
+    empty = _FakeClient({})
+    with pytest.raises(SweepError, match=r"^the cluster at tcp://s:1 has no worker \(\d+(\.\d+)? s waited\)"):
+        engine._wait_for_workers(empty)
+    assert empty.waited == [(1, engine.WORKER_WAIT_S)]
+
+
+def test_format_csv_cells():
+    rows = [{"a": 0.1, "b": None, "c": "x,y"}, {"a": 3, "c": 'say "hi"'}, {"a": True, "b": 1e-300}]
+    assert format_csv(("a", "b", "c"), rows) == '0.1,,"x,y"\n3,,"say ""hi"""\nTrue,1e-300,\n'
+    assert format_csv(("a",), []) == ""
+
+
+def test_write_outputs_without_a_cluster(tmp_path):
+    spec = grid_sweep({"recharge": [3, 5]}, horizon=3)
+    done = {1: [{"point": "recharge=5", "recharge": 5, "verdict": "error", "message": "m"}],
+            0: [{"point": "recharge=3", "recharge": 3, "verdict": "ok", "n_states": 9, "gap": 0.25}]}
+    rows, s = engine._write_outputs(spec, tmp_path, spec.tasks, done, plot=True)
+    assert rows == [done[0][0], done[1][0]]
+    text = (tmp_path / "summary.json").read_text()
+    assert text == json.dumps(s, indent=2, allow_nan=True) + "\n"
+    want = {**summarize(spec, rows), "tasks_done": 2, "tasks_total": 2, "task_memory_bytes": spec.task_memory}
+    assert json.dumps(s) == json.dumps(want)  # NaN bounds: compared as text
+    assert (tmp_path / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figure.png", "results.csv", "summary.json"]
+    assert _lines(tmp_path / "results.csv")[0] == ",".join(spec.columns)
+    (tmp_path / "figure.png").unlink()
+    engine._write_outputs(spec, tmp_path, spec.tasks, done, plot=False)
+    assert not (tmp_path / "figure.png").exists()
