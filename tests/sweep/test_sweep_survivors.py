@@ -614,3 +614,55 @@ def test_write_outputs_without_a_cluster(tmp_path):
     (tmp_path / "figure.png").unlink()
     engine._write_outputs(spec, tmp_path, spec.tasks, done, plot=False)
     assert not (tmp_path / "figure.png").exists()
+
+
+def _runs3(uniform=-1.5, post=(-1.4, -1.3), dp_log=-1.2, vi_value=-0.5, vi_log=-1.5):
+    """Three made-up iterations, values of size in (1, 2): max(1, |·|) is |·| there."""
+    from survival_em.sweep.claims import ModelRuns
+
+    its = [(-1.5, -1.6, -1.55, -1.4, 0.1), (-1.2, -1.25, -1.6, -1.5, 0.4), (-1.1, -1.3, -1.15, -0.1, 0.2)]
+    soft = _record(history=[_record(neg_free_energy=n, expected_log_reward=j, e_step_value=e, log_survival=s,
+                                    kl_to_posterior=k) for n, j, e, s, k in its])
+    posterior = _record(history=[_record(log_survival=x) for x in post])
+    return ModelRuns(_record(n_actions=3), 1, 0, _record(log_survival=uniform), _record(value=vi_value),
+                     _record(log_survival=vi_log), _record(log_survival=dp_log), soft, posterior)
+
+
+def test_claim_rows_by_hand_three_iterations():
+    from survival_em.sweep.claims import _asserted
+    from survival_em.verify.claims import CLAIMS
+
+    rows = {r.claim: r for r in check_model_claims(_runs3(), ("C4", "C5", "C7", "C8", "C9", "C10"))}
+    want = {"C4": (0.2 / 1.3, 0.2 / 1.3),  # |−1.1 + 1.3| / 1.3
+            "C5": (0.1 / 1.6, 0.1 / 1.6),  # the chain's drop −1.5 → −1.6
+            "C7": (0.8 - math.log(3) / 3, 0.8),  # gaps 1.1, 0.75, 0.8 against log 3 / k
+            "C8": (1.0 / 1.2, 0.2),  # gap 1.2 against KL 0.2, relative to 1.2
+            "C9": (1.0 / 1.5, 0.3),  # low = (−0.5 + 1.5) / 1.5
+            "C10": (0.0, 0.1)}  # L = −1.5, −1.4, −1.3 below DP −1.2, never dropping
+    for c, (res, val) in want.items():
+        assert rows[c].residual == pytest.approx(res, rel=1e-12, abs=0.0), c
+        assert rows[c].value == pytest.approx(val, rel=1e-12), c
+    above = check_model_claims(_runs3(post=(-1.4, -1.1)), ("C10",))[0]  # −1.1 above DP −1.2
+    assert above.residual == pytest.approx(0.1 / 1.1, rel=1e-12)
+    high = check_model_claims(_runs3(vi_value=-2.0, vi_log=-1.2, dp_log=-1.5), ("C9",))[0]
+    assert high.residual == pytest.approx(0.3 / 1.5, rel=1e-12)
+    tol = CLAIMS["C9"].tolerance  # ties at the tolerance: not a failure, not a finding
+    tie = check_model_claims(_runs3(vi_value=-1.0, vi_log=tol, dp_log=0.0), ("C9",))[0]
+    assert tie[:3] == ("C9", "pass", tol)
+    assert check_model_claims(_runs3(vi_value=-1.0, vi_log=0.0, dp_log=tol), ("C9",))[0][:4] == (
+        "C9", "pass", 0.0, tol)
+    assert _asserted("C4", CLAIMS["C4"].tolerance, 1.0).verdict == "pass"
+
+
+def test_model_runs_are_the_em_runs_asked_for():
+    from survival_em.mdp.em import run_em
+    from survival_em.sweep.claims import SUPPORTED_CLAIMS
+    from survival_em.worlds.catalog import load_model_spec
+
+    model = load_model_spec("random", {"seed": 2, "sizes": [3, 2]})
+    runs = model_runs(model, 3, 2, 2, SUPPORTED_CLAIMS)
+    m = model.fully_observed()
+    for got, e_step in ((runs.soft, "soft"), (runs.posterior, "posterior")):
+        want = run_em(m, 3, 2, progress=False, **({} if e_step == "soft" else {"e_step": "posterior"}))
+        assert [r.log_survival for r in got.history] == [r.log_survival for r in want.history], e_step
+    assert [r.log_survival for r in runs.soft.history] != [r.log_survival for r in runs.posterior.history]
