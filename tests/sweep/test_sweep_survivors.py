@@ -103,6 +103,7 @@ def test_grid_task_row_message_and_quiet(capsys):
     ((key, (row,)),) = run_batch(spec.kind, spec.config, spec.tasks)
     assert key == spec.tasks[0].key
     assert row["verdict"] == "ok" and row["message"] == ""
+    assert tuple(row) == spec.columns  # every column, by name, in the CSV's order
     assert row["point"] == "battery_max=6,battery_start=4,recharge=3,optimum=3.0,scale=10.0"
     cap = capsys.readouterr()
     assert cap.out == "" and cap.err == ""  # progress=False everywhere on a worker
@@ -142,8 +143,18 @@ def test_summary_keys_and_groups():
     assert s["groups"]["C9"]["values_of_findings"]["mean"] == 2.0
     assert "values_of_findings" not in s["groups"]["C11"]
     assert summary.value_summary(np.array([])) == {"n": 0}
-    v = summary.value_summary(np.array([1.0, -2.0, 4.0]))
-    assert list(v) == ["n", "mean", "positive", "quantiles", "quantile_ci95"] and v["mean"] == 1.0
+    x = np.array([1.0, -2.0, 4.0, 0.5, 0.0] * 4)
+    v = summary.value_summary(x)
+    assert list(v) == ["n", "mean", "positive", "quantiles", "quantile_ci95"] and v["mean"] == 0.7
+    assert v["positive"] == 12  # 0.5 counts, 0 does not
+    from scipy.stats import quantile_test
+
+    for p in (0.5, 0.9, 0.99):
+        ci = quantile_test(x, q=float(np.quantile(x, p)), p=p).confidence_interval(0.95)
+        np.testing.assert_array_equal(v["quantile_ci95"][f"{p:g}"], [ci.low, ci.high])
+    assert list(s["groups"]["C9"]["frequency"]["pass"]) == ["k", "n", "p", "ci95"]
+    passed = s["groups"]["C9"]["frequency"]["pass"]
+    assert (passed["k"], passed["n"]) == (1, 2)
     g = grid_sweep({"recharge": [3]}, 3)
     assert list(summarize(g, [{"verdict": "ok"}])["groups"]) == ["all"]
     sp = sarsa_sweep("0-1", 4, params=SMALL_GRID)
