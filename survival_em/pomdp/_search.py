@@ -56,6 +56,7 @@ _CHUNK = 2_000_000  # entries of one (pairs, states) block of the sawtooth
 
 
 def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
+    """G v with 0·(−inf) = 0 (G ≥ 0)."""
     dead = np.isneginf(v)
     out = g @ np.where(dead, 0.0, v)
     if dead.any():

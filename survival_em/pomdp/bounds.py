@@ -44,7 +44,7 @@ from survival_em.core.progress import progress as progress_reporter
 from survival_em.pomdp._planning_form import PlanningForm, planning_form
 from survival_em.pomdp._prune import values_at
 from survival_em.pomdp._sawtooth import sawtooth_upper
-from survival_em.pomdp._search import Search
+from survival_em.pomdp._search import Search, _ext_matvec
 from survival_em.pomdp.belief_space import _segment_logsumexp
 from survival_em.pomdp.policy_graph import LayeredPlan, PlanEvaluation, evaluate_plan, trim_plan
 
@@ -99,15 +99,6 @@ def _row_log_dot(g: sp.csr_array, log_v: np.ndarray) -> np.ndarray:
         x = np.log(g.data) + log_v[g.indices]
     live = np.isfinite(x)  # a run of −inf alone would form −inf − (−inf)
     return _segment_logsumexp(rows[live], x[live], g.shape[0])
-
-
-def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
-    """G v with 0·(−inf) = 0 (G ≥ 0)."""
-    dead = np.isneginf(v)
-    out = g @ np.where(dead, 0.0, v)
-    if dead.any():
-        out[g @ dead.astype(np.float64) > 0] = -np.inf
-    return out
 
 
 # -- the upper bound -----------------------------------------------------------------------
