@@ -55,6 +55,14 @@ def _log_q(model, z):
     return logsumexp(lp + z[None, None, :], axis=2).T + model.reward
 
 
+def _forward_dense(model, weights, log_w):
+    """(Σ_{s,a} P(·|s,a) w(s,a), log Σ_{s,a} P(·|s,a) e^{log w(s,a)}) on the dense array."""
+    p = _dense(model)
+    with np.errstate(divide="ignore"):
+        return (np.einsum("ast,sa->t", p, weights),
+                logsumexp(np.log(p) + log_w.T[:, :, None], axis=(0, 1)))
+
+
 def _close(got, want):
     got, want = np.asarray(got), np.asarray(want)
     assert np.array_equal(np.isneginf(got), np.isneginf(want))
@@ -126,10 +134,9 @@ def test_forward_step(kernel_backend, model):
     log_w = np.log(weights) + model.reward
     top = float(np.max(log_w))
     d, log_d = _kernels.forward_step(model, weights, log_w, top, np.exp(log_w - top))
-    p = _dense(model)
-    _close(d, np.einsum("ast,sa->t", p, weights))
-    with np.errstate(divide="ignore"):
-        _close(log_d, logsumexp(np.log(p) + log_w.T[:, :, None], axis=(0, 1)))
+    want_d, want_log = _forward_dense(model, weights, log_w)
+    _close(d, want_d)
+    _close(log_d, want_log)
 
 
 @pytest.mark.parametrize("deterministic", [False, True])
@@ -158,10 +165,9 @@ def test_evaluation_steps(kernel_backend, model, deterministic):
     assert top == np.max(log_w)
     np.testing.assert_allclose(steps.scale(top), np.sum(np.exp(log_w - top)), rtol=RTOL)
     d1, log_d1 = steps.forward(top)
-    p = _dense(model)
-    _close(d1, np.einsum("ast,sa->t", p, w))
-    with np.errstate(divide="ignore"):
-        _close(log_d1, logsumexp(np.log(p) + log_w.T[:, :, None], axis=(0, 1)))
+    want_d, want_log = _forward_dense(model, w, log_w)
+    _close(d1, want_d)
+    _close(log_d1, want_log)
 
 
 @pytest.mark.parametrize("log_space", [False, True])

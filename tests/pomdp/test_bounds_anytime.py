@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from test_alpha import _sure_death_model  # the sure-death POMDPs the exact planners are tested on
 
 from survival_em.core.model import SurvivalModel
 from survival_em.formats import load
@@ -65,16 +66,6 @@ def test_the_search_brackets_the_exact_optimum(name, horizons, objective):
         res = pomdp_bounds(model, horizon, objective, n_beliefs=4, max_trials=25, progress=False)
         _check(model, res, exact)
         assert res.trials <= 25
-
-
-def _sure_death_model(seed: int) -> SurvivalModel:
-    rng = np.random.default_rng(seed)
-    base = random_model(seed, 3, 2, 2, survival_per_action=True, sparse=seed % 2 == 1)
-    survival = np.array(base.survival)
-    survival[rng.random(survival.shape) < 0.35] = 0.0
-    if seed % 3 == 0:
-        survival[0] = 0.0  # a state where every action is fatal
-    return SurvivalModel(base.dense_transitions(), survival, base.initial, base.observations.toarray())
 
 
 @pytest.mark.parametrize("seed", range(6))
