@@ -27,10 +27,16 @@ states:
   V_t(b) ≤ Σ_s b(s) V_t(δ_s) by convexity, so b·cup_t is an upper bound and every chord may
   use cup_t for c_t (benchmarks/RESULTS.md has what the sweeps gained).
 
-A chord is computed as b·cup − κ_i (b_i·cup − v_i) (one product of the points with the query
-rows): its rounding is at the level of 2^-52 of b·cup, not certified beyond that; for log P it
-is never taken below κ_i v_i, the chord's first term (the rest is ≥ 0). The root's upper bound
-is the running minimum and the vector sets only grow, so more trials never loosen either.
+A chord is computed as b·cup − κ_i (b_i·cup − v_i): its rounding is at the level of 2^-52 of
+b·cup, not certified beyond that; for log P it is never taken below κ_i v_i, the chord's first
+term (the rest is ≥ 0). The chords of a block of rows are one kernel (:meth:`_Supports.chords`:
+numba where the package's selector says so for the model, numpy otherwise; the same formula pair
+by pair, tests/pomdp/test_bounds_search_kernels.py compares them): a chord is formed only where
+supp b_i ⊆ supp b (else κ_i = 0 and the chord is b·cup, already in the minimum), found by 64-bit
+support masks in the numba path. A point at a corner (|supp b_i| = 1) is not stored: it lowers
+cup_t(s) to v_i instead (v_i ≥ V_t(δ_s), so cup_t stays a corner bound; its chord is b·cup
+then, and every other chord through cup_t only tightens). The root's upper bound is the running
+minimum and the vector sets only grow, so more trials never loosen either.
 
 The caller runs it under ``np.errstate(divide=, invalid=, over="ignore")`` (logs of 0, masked
 0·inf). The survival objective keeps every number in logs or on a fixed per-depth, per-state log scale
@@ -48,11 +54,18 @@ import scipy.sparse as sp
 
 from survival_em.pomdp._prune import values_at
 
+try:  # numba is optional (the ``fast`` extra): kappa_numpy computes the same numbers
+    from numba import njit
+except ImportError:  # pragma: no cover - exercised only without numba
+    HAVE_NUMBA = False
+else:
+    HAVE_NUMBA = True
+
 __all__ = ["Search"]
 
 ZETA = 0.9  # the share of the root's gap a trial aims below (ε_t above)
 SWEEP_EVERY = 32  # trials between two corner sweeps (Search.corner_sweep), the first before trial 0
-_CHUNK = 2_000_000  # entries of one (pairs, states) block of the sawtooth
+_CHUNK = 2_000_000  # entries of one (rows, points) block of the sawtooth
 
 
 def _ext_matvec(g: sp.csr_array, v: np.ndarray) -> np.ndarray:
@@ -93,10 +106,131 @@ class _Rows:
         return self.data[:self.n]
 
 
+class _Supports:
+    """The points' supports and 1/b_i(s) there: CSR rows and bit masks (numba), dense rows
+    (numpy)."""
+
+    def __init__(self, width: int):
+        self.idx, self.inv, self.val = np.empty(64, dtype=np.int64), np.empty(64), np.empty(64)
+        self.ptr, self.n, self.nnz = np.zeros(9, dtype=np.int64), 0, 0
+        self.masks = _Rows(-(-width // 64), dtype=np.uint64)
+        self.dense, self.dense_inv, self.rows = _Rows(width), _Rows(width), _Rows(width)
+
+    def add(self, b: np.ndarray) -> None:
+        sup = b > 0
+        idx = np.flatnonzero(sup)
+        end = self.nnz + len(idx)
+        while end > len(self.idx):
+            self.idx = np.concatenate([self.idx, np.empty_like(self.idx)])
+            self.inv = np.concatenate([self.inv, np.empty_like(self.inv)])
+            self.val = np.concatenate([self.val, np.empty_like(self.val)])
+        if self.n + 2 > len(self.ptr):
+            self.ptr = np.concatenate([self.ptr, np.zeros_like(self.ptr)])
+        self.idx[self.nnz:end], self.inv[self.nnz:end], self.val[self.nnz:end] = idx, 1.0 / b[idx], b[idx]
+        self.n, self.nnz = self.n + 1, end
+        self.ptr[self.n] = end
+        mask = np.zeros(self.masks.data.shape[1], dtype=np.uint64)
+        np.bitwise_or.at(mask, idx >> 6, np.left_shift(np.uint64(1), (idx & 63).astype(np.uint64)))
+        self.masks.add(mask)
+        self.dense.add(sup.astype(np.float64))
+        self.dense_inv.add(np.where(sup, 1.0 / np.where(sup, b, 1.0), np.inf))
+        self.rows.add(b)
+
+    def chords(self, u: np.ndarray, base: np.ndarray, extra: np.ndarray, scale, numba: bool):
+        """min over the points i with supp b_i ⊆ supp u_q of the chord at row q (+inf where
+        none): T·J_T (``scale`` None) base_q − κ_qi extra_i; log P (``scale`` = (ĉ rows, m))
+        max(base_q − κ_qi b_i·ĉ_q + p, p) with p = κ_qi e^{extra_i − m_q}, linear on the row's
+        scale (rows with m_q = −inf are skipped)."""
+        hat, m = scale if scale is not None else (np.zeros((1, 1)), np.zeros(1))
+        if numba:
+            return chords_numba(np.ascontiguousarray(u), self.ptr[:self.n + 1], self.idx[:self.nnz],
+                                self.inv[:self.nnz], self.val[:self.nnz], self.masks.view, base,
+                                extra, np.ascontiguousarray(hat), m, scale is not None)
+        return chords_numpy(u, (self.rows.view, self.dense.view, self.dense_inv.view), base,
+                            extra, scale)
+
+
+def chords_numpy(u, points, base, extra, scale) -> np.ndarray:
+    """:meth:`_Supports.chords` from the points' dense rows ``points`` = (b_i, their 0/1
+    supports, 1/b_i(s) there and +inf elsewhere); u ≥ 0."""
+    pts, support, inv = points
+    out = np.full(len(u), np.inf)
+    q, i = np.nonzero(((u == 0).astype(np.float64) @ support.T) == 0)  # q ascending
+    if scale is not None:
+        hat, m = scale
+        keep = np.isfinite(m[q])
+        q, i = q[keep], i[keep]
+    if not q.size:
+        return out
+    on = support[i] > 0
+    with np.errstate(invalid="ignore"):  # 0·inf off the support
+        kappa = np.where(on, u[q] * inv[i], np.inf).min(axis=1)
+    if scale is None:
+        saw = base[q] - kappa * extra[i]
+    else:
+        dot = np.einsum("ij,ij->i", pts[i], hat[q])
+        point = kappa * np.exp(extra[i] - m[q])
+        saw = np.maximum(base[q] - kappa * dot + point, point)
+    first = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
+    out[q[first]] = np.minimum.reduceat(saw, first)
+    return out
+
+
+if HAVE_NUMBA:
+    @njit(cache=True, nogil=True)
+    def chords_numba(u, ptr, idx, inv, val, masks, base, extra, hat, m,
+                     survival):  # pragma: no cover - compiled; tested against numpy
+        """:func:`chords_numpy` from the points' CSR rows (``idx[ptr[i]:ptr[i+1]]``, ``inv`` =
+        1/b_i and ``val`` = b_i there) and support bit masks (state s: bit s % 64 of word
+        s // 64): a chord is formed only where the masks say supp b_i ⊆ supp u_q."""
+        n_q, n = u.shape
+        n_pts, n_w = len(ptr) - 1, masks.shape[1]
+        out = np.full(n_q, np.inf)
+        row = np.zeros(n_w, dtype=np.uint64)
+        one = np.uint64(1)
+        for q in range(n_q):
+            if survival and not np.isfinite(m[q]):
+                continue
+            row[:] = 0
+            for s in range(n):
+                if u[q, s] != 0.0:
+                    row[s >> 6] |= one << np.uint64(s & 63)
+            best = np.inf
+            for i in range(n_pts):
+                inside = True
+                for w in range(n_w):
+                    if masks[i, w] & ~row[w]:
+                        inside = False
+                        break
+                if not inside:
+                    continue
+                k = np.inf
+                for j in range(ptr[i], ptr[i + 1]):
+                    x = u[q, idx[j]] * inv[j]
+                    if x < k:
+                        k = x
+                if survival:
+                    dot = 0.0
+                    for j in range(ptr[i], ptr[i + 1]):
+                        dot += hat[q, idx[j]] * val[j]
+                    point = k * np.exp(extra[i] - m[q])
+                    saw = max(base[q] - k * dot + point, point)
+                else:
+                    saw = base[q] - k * extra[i]
+                if saw < best:
+                    best = saw
+            out[q] = best
+        return out
+else:  # pragma: no cover - exercised only without numba
+    def chords_numba(*args):
+        raise RuntimeError("numba is not installed")
+
+
 class Search:
     """Both bounds per depth and the trials (module docstring)."""
 
-    def __init__(self, form, roots: np.ndarray, horizon: int, objective: str, qs: list):
+    def __init__(self, form, roots: np.ndarray, horizon: int, objective: str, qs: list,
+                 kernels: str = "numpy"):
         self.form, self.T, self.survival = form, horizon, objective == "log_survival"
         n, n_a, n_o = form.n_states, form.n_actions, len(form.blocks[0])
         pairs = [(a, o) for a in range(n_a) for o in range(n_o) if form.blocks[a][o].nnz]
@@ -121,12 +255,13 @@ class Search:
         self.succ = [[] for _ in range(horizon - 1)]
         self.keys = [dict() for _ in range(horizon - 1)]
         self.points = [_Rows(n) for _ in range(horizon - 1)]
-        self.support = [_Rows(n) for _ in range(horizon - 1)]
-        self.inv = [_Rows(n) for _ in range(horizon - 1)]
+        self.ragged = [_Supports(n) for _ in range(horizon - 1)]  # each point's support, 1/b_i
+        self.numba = kernels == "numba" and HAVE_NUMBA
         self.extra = [_Rows(1) for _ in range(horizon - 1)]  # v_i (log P), b_i·c − v_i (T·J_T)
         self.pvals = [_Rows(1) for _ in range(horizon - 1)]  # v_i
         self.last = self.fib[horizon - 1]  # Γ_{T−1}: one vector per action (scaled for log P)
-        self.trials, self.root_upper, self._blocks = 0, np.inf, {}
+        self.trials, self.root_upper, self._blocks, self._stacks = 0, np.inf, {}, {}
+        self.dead = [False] * (horizon - 1) + [bool(np.isneginf(self.last).any())]  # −inf in Γ_t
         self.cfac = [np.where(np.isfinite(c), 1.0, 0.0) for c in self.corner]  # e^{cup − c} (log P)
 
     # -- the two bounds at unnormalised rows ------------------------------------------------
@@ -143,25 +278,32 @@ class Search:
     def _vectors(self, t: int) -> np.ndarray:
         return self.last if t == self.T - 1 else self.gamma[t].view
 
-    def lower_at(self, t: int, u: np.ndarray, scaled=None) -> np.ndarray:
-        """``(m, K_t)``: each vector's value at each row (logs for log P)."""
+    def lower_at(self, t: int, u: np.ndarray, scaled=None) -> tuple[np.ndarray, np.ndarray]:
+        """(the best vector's value, its index) at each row (logs for log P; −inf, 0 with no
+        vector yet). log P compares e^{−m} b·α̂ and takes one log per row."""
         g = self._vectors(t)
+        if not len(g):
+            return np.full(len(u), -np.inf), np.zeros(len(u), dtype=np.int64)
         if not self.survival:
-            return values_at(u, g)
+            vals = values_at(u, g) if self.dead[t] else u @ g.T  # (values_at's −inf scan)
+            k = np.argmax(vals, axis=1)
+            return vals[np.arange(len(u)), k], k
         s, m = scaled or self._scaled(t, u)
-        return np.log(s @ g.T) + m[:, None]
+        vals = s @ g.T
+        k = np.argmax(vals, axis=1)
+        return np.log(vals[np.arange(len(u)), k]) + m, k
 
     def bounds_at(self, t: int, u: np.ndarray):
-        """(the upper bound, every vector's value) at each row of ``u`` (depth t)."""
+        """(the upper bound, the best vector's value, its index) at each row of ``u`` (depth t)."""
         scaled = self._scaled(t, u) if self.survival else None
-        low = self.lower_at(t, u, scaled)
+        low, k = self.lower_at(t, u, scaled)
         if t == self.T - 1:
-            return low.max(axis=1), low
-        return self._upper(t, u, scaled), low
+            return low, low, k
+        return self._upper(t, u, scaled), low, k
 
     def upper_at(self, t: int, u: np.ndarray) -> np.ndarray:
         if t == self.T - 1:
-            return self.lower_at(t, u).max(axis=1)
+            return self.lower_at(t, u)[0]
         return self._upper(t, u, self._scaled(t, u) if self.survival else None)
 
     def _upper(self, t: int, u: np.ndarray, scaled) -> np.ndarray:
@@ -171,10 +313,10 @@ class Search:
         else:
             out = np.minimum(values_at(u, self.fib[t]).max(axis=1),
                              values_at(u, self.cup[t][None, :])[:, 0])
-        pts = self.points[t].view
-        if not len(pts):
+        n_pts = self.points[t].n
+        if not n_pts:
             return out
-        support, inv, extra = self.support[t].view, self.inv[t].view, self.extra[t].view[:, 0]
+        extra = self.extra[t].view[:, 0]
         if self.survival:  # base_j − κ (b_i·ĉ_j − e^{v_i − m_j}) on the row's scale, ĉ_j = e^{c − m_j}
             c = self.cup[t]
             fin = np.isfinite(c)
@@ -183,35 +325,24 @@ class Search:
             base = s @ self.cfac[t]
         else:
             base = values_at(u, self.cup[t][None, :])[:, 0]
-        step = max(1, _CHUNK // max(1, len(pts) * self.n))
+        scale = (hat, m) if self.survival else None
+        step = max(1, _CHUNK // (n_pts * self.n))
         for lo in range(0, len(u), step):
-            chunk = u[lo:lo + step]
-            q, i = np.nonzero(((chunk == 0).astype(np.float64) @ support.T) == 0)
-            if self.survival:  # rows with no finite corner are 0 (−inf) by the informed bound
-                keep = np.isfinite(m[lo + q])
-                q, i = q[keep], i[keep]
-            if not q.size:
-                continue
-            kappa = np.where(support[i] > 0, chunk[q] * inv[i], np.inf).min(axis=1)
+            hi = min(len(u), lo + step)
+            best = self.ragged[t].chords(u[lo:hi], base[lo:hi], extra, None if scale is None
+                                         else (hat[lo:hi], m[lo:hi]), self.numba)
             if self.survival:
-                mq = m[lo + q]
-                dot = np.einsum("ij,ij->i", pts[i], hat[lo + q])
-                point = kappa * np.exp(extra[i] - mq)
-                # ≥ κ e^{v_i − m}, the chord's first term (the rest, (b − κ b_i)·ĉ ≥ 0, may
-                # lose its last bits to the cancellation): only ever raises the bound
-                saw = np.log(np.maximum(base[lo + q] - kappa * dot + point, point)) + mq
-            else:
-                saw = base[lo + q] - kappa * extra[i]
-            best = np.full(len(chunk), np.inf)
-            np.minimum.at(best, q, saw)
-            out[lo:lo + step] = np.minimum(out[lo:lo + step], best)
+                best = np.where(np.isfinite(best), np.log(best) + m[lo:hi], np.inf)
+            out[lo:hi] = np.minimum(out[lo:hi], best)
         return out
 
     def _add_point(self, t: int, b: np.ndarray, v: float) -> None:
-        self.points[t].add(b)
         sup = b > 0
-        self.support[t].add(sup.astype(np.float64))
-        self.inv[t].add(np.where(sup, 1.0 / np.where(sup, b, 1.0), np.inf))
+        if np.count_nonzero(sup) == 1:  # a corner: its chord is b·cup once cup(s) ≤ v
+            self._lower_corners(t, np.where(sup, v, np.inf))
+            return
+        self.points[t].add(b)
+        self.ragged[t].add(b)
         self.pvals[t].add(v)
         # log P: v; T·J_T: b·cup − v ≥ 0 (v is below the upper bound there, ≤ b·cup)
         self.extra[t].add(v if self.survival else
@@ -231,9 +362,7 @@ class Search:
         lo = up.copy()
         karg = np.zeros(nb * n_p, dtype=np.int64)
         if live.any():
-            up[live], lv = self.bounds_at(t + 1, kids[live])
-            karg[live] = np.argmax(lv, axis=1)
-            lo[live] = lv[np.arange(len(lv)), karg[live]]
+            up[live], lo[live], karg[live] = self.bounds_at(t + 1, kids[live])
         up2, lo2 = up.reshape(nb, n_p), lo.reshape(nb, n_p)
         if self.survival:
             q_up, q_lo = _seg_logsumexp(up2, self.starts), _seg_logsumexp(lo2, self.starts)
@@ -242,8 +371,7 @@ class Search:
             q_up = np.add.reduceat(up2, self.starts, axis=1) + r
             q_lo = np.add.reduceat(lo2, self.starts, axis=1) + r
         new_up = q_up.max(axis=1)
-        cur_up, cur_lo = self.bounds_at(t, b)
-        cur_lo = cur_lo.max(axis=1, initial=-np.inf)
+        cur_up, cur_lo, _ = self.bounds_at(t, b)
         for k in np.flatnonzero(new_up < cur_up):
             self._add_point(t, b[k], float(new_up[k]))
         a_lo = np.argmax(q_lo, axis=1)
@@ -263,23 +391,28 @@ class Search:
         if key in self.keys[t]:
             return
         nxt = self._vectors(t + 1)
+        x = nxt[karg[mine]].ravel()  # Σ_p G_p g_p = [G_p …] [g_p; …], one product per action
         if self.survival:  # log α = log p + M_a + log Σ_p G̃_p α̂, α̂_t = e^{log α − c_t}
             mats, top = self._scaled_blocks(t, a)
-            total = sum(mats[j] @ nxt[karg[p]] for j, p in enumerate(mine))
+            total = mats @ x
             log_v = np.log(self.form.survival[:, a]) + top + np.log(total)
             c = self.corner[t]
             if np.any(np.isfinite(log_v) & ~np.isfinite(c)):
                 raise RuntimeError("a plan survives where the fast informed bound says it cannot")
             vec = np.where(np.isfinite(c), np.exp(log_v - np.where(np.isfinite(c), c, 0.0)), 0.0)
         else:
-            vec = self.form.reward[:, a] + sum(_ext_matvec(self.gs[p], nxt[karg[p]]) for p in mine)
+            if a not in self._stacks:
+                self._stacks[a] = sp.csr_array(sp.hstack([self.gs[p] for p in mine], format="csr"))
+            vec = self.form.reward[:, a] + _ext_matvec(self._stacks[a], x)
+        self.dead[t] = self.dead[t] or bool(np.isneginf(vec).any())
         self.keys[t][key] = self.gamma[t].add(vec)
         self.act[t].append(a)
         self.succ[t].append(succ)
 
     def _scaled_blocks(self, t: int, a: int):
-        """G̃_p[s, s'] = G_p[s, s'] e^{c_{t+1}(s') − M_a(s)} for the pairs of a, and M_a (the
-        largest c_{t+1} on row s of any of them; 0 where none is finite), cached per (t, a)."""
+        """[G̃_p …] with G̃_p[s, s'] = G_p[s, s'] e^{c_{t+1}(s') − M_a(s)} for the pairs p of a side
+        by side, and M_a (the largest c_{t+1} on row s of any of them; 0 where none is finite),
+        cached per (t, a)."""
         key = (t, a)
         if key not in self._blocks:
             c = self.corner[t + 1]
@@ -298,7 +431,7 @@ class Search:
                 fin = np.isfinite(cc)
                 data = np.where(fin, g.data * np.exp(np.where(fin, cc, 0.0) - top[rows]), 0.0)
                 mats.append(sp.csr_array((data, g.indices, g.indptr), shape=g.shape))
-            self._blocks[key] = (mats, top)
+            self._blocks[key] = (sp.csr_array(sp.hstack(mats, format="csr")), top)
         return self._blocks[key]
 
     def corner_sweep(self) -> None:
@@ -308,15 +441,20 @@ class Search:
         alone; a point's b_i·cup − v_i may turn negative, and its chord is then above b·cup)."""
         eye = np.eye(self.n)
         for t in range(self.T - 2, -1, -1):
-            up = self.backup(t, eye)[0]
-            self.cup[t] = np.minimum(self.cup[t], up)
-            if self.survival:
-                c = self.corner[t]
-                fin = np.isfinite(c)
-                self.cfac[t] = np.where(fin, np.exp(self.cup[t] - np.where(fin, c, 0.0)), 0.0)
-            elif self.points[t].n:
-                ex = values_at(self.points[t].view, self.cup[t][None, :])[:, 0] - self.extra_values(t)
-                self.extra[t].data[:self.points[t].n, 0] = ex
+            self._lower_corners(t, self.backup(t, eye)[0])
+
+    def _lower_corners(self, t: int, up: np.ndarray) -> None:
+        """cup_t = min(cup_t, up) for ``up`` ≥ V_t(δ_s) (+inf: no news), and what reads it."""
+        if not np.any(up < self.cup[t]):
+            return
+        self.cup[t] = np.minimum(self.cup[t], up)
+        if self.survival:
+            c = self.corner[t]
+            fin = np.isfinite(c)
+            self.cfac[t] = np.where(fin, np.exp(self.cup[t] - np.where(fin, c, 0.0)), 0.0)
+        elif self.points[t].n:
+            ex = values_at(self.points[t].view, self.cup[t][None, :])[:, 0] - self.extra_values(t)
+            self.extra[t].data[:self.points[t].n, 0] = ex
 
     def extra_values(self, t: int) -> np.ndarray:
         """The points' upper values v_i."""
@@ -326,7 +464,7 @@ class Search:
 
     def root_bounds(self) -> tuple[float, float, np.ndarray, np.ndarray]:
         """(upper, lower) over all roots (running minimum of the upper) and per root."""
-        up, lo = self.upper_at(0, self.roots), self.lower_at(0, self.roots).max(axis=1)
+        up, lo = self.upper_at(0, self.roots), self.lower_at(0, self.roots)[0]
         total = (lambda x: float(np.logaddexp.reduce(x))) if self.survival else (lambda x: float(np.sum(x)))
         self.root_upper = min(self.root_upper, total(up))
         return self.root_upper, total(lo), up, lo
@@ -376,7 +514,7 @@ class Search:
 
     def plan(self):
         """(root nodes, actions per depth, successors per depth) of the vectors' plan."""
-        node = np.argmax(self.lower_at(0, self.roots), axis=1)
+        node = self.lower_at(0, self.roots)[1]
         actions = [np.asarray(a, dtype=np.int64) for a in self.act]
         actions.append(np.arange(self.form.n_actions, dtype=np.int64))
         succ = [np.stack(s).astype(np.int64) for s in self.succ]

@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from survival_em.core.backend import backend
 from survival_em.core.checks import check_horizon, check_tolerance
 from survival_em.core.model import SurvivalModel
 from survival_em.core.progress import progress as progress_reporter
@@ -306,7 +307,7 @@ def _anytime(model, form, root, horizon, objective, beliefs, budget: _Budget,
     start, time_budget, gap, max_trials = budget
     qs = _informed_vectors(form, horizon, objective, first=0)
     informed = _informed_bound(form, roots, horizon, objective, qs)
-    search = Search(form, roots, horizon, objective, qs)
+    search = Search(form, roots, horizon, objective, qs, backend(model))
     with (np.errstate(divide="ignore", invalid="ignore", over="ignore"),
           progress_reporter(max_trials, "pomdp_bounds", "trials", progress) as bar):
         for t in range(horizon - 2, -1, -1):  # the sampled beliefs first, depth by depth
