@@ -197,6 +197,64 @@ def test_the_probe_skips_schemes_not_over_tcp_and_names_the_flag():
         _probe("127.0.0.1:1", "$X")
 
 
+
+class _Dialled(Exception):
+    """Raised by the fake ``socket.create_connection`` after it noted what it was given."""
+
+
+@pytest.mark.parametrize(("address", "host", "port"), [
+    ("tcp://127.0.0.1:8786", "127.0.0.1", 8786),
+    ("127.0.0.1:8786", "127.0.0.1", 8786),
+    ("tls://[::1]:9001", "::1", 9001),
+    ("[::1]:9001", "::1", 9001),
+    ("ws://[fe80::1:2]:80", "fe80::1:2", 80),
+    ("wss://sched.example:443", "sched.example", 443),
+])
+def test_the_probe_dials_the_host_and_port_of_the_address_with_the_timeout(address, host, port, monkeypatch):
+    """The host without its scheme or IPv6 brackets, the last ':' as the port's, and
+    CONNECT_TIMEOUT_S as the limit (no timeout would wait for the system's, minutes)."""
+    seen = []
+
+    def dial(where, timeout=None):
+        seen.append((where, timeout))
+        raise _Dialled
+
+    monkeypatch.setattr(engine.socket, "create_connection", dial)
+    with pytest.raises(_Dialled):
+        _probe(address, "--scheduler")
+    assert seen == [((host, port), engine.CONNECT_TIMEOUT_S)]
+
+
+@pytest.mark.parametrize(("error", "cause"), [
+    (ConnectionRefusedError(111, "Connection refused"), "Connection refused"),
+    (TimeoutError("timed out"), "timed out"),
+    (OSError(-2, "Name or service not known"), "Name or service not known"),
+])
+def test_the_probe_names_the_cause_by_the_systems_words(error, cause, monkeypatch):
+    """The error's strerror where it has one (not its "[Errno 111] …" form), else its text."""
+    def dial(where, timeout=None):
+        raise error
+
+    monkeypatch.setattr(engine.socket, "create_connection", dial)
+    with pytest.raises(SweepError) as info:
+        _probe("tcp://10.1.2.3:8786", "--scheduler")
+    assert str(info.value) == f"`--scheduler` is 'tcp://10.1.2.3:8786': cannot connect ({cause})"
+
+
+def test_the_probe_closes_the_connection_it_opened(monkeypatch):
+    class Conn:
+        closed = False
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            Conn.closed = True
+
+    monkeypatch.setattr(engine.socket, "create_connection", lambda where, timeout=None: Conn())
+    assert _probe("tcp://127.0.0.1:8786", "--scheduler") is None
+    assert Conn.closed
+
 def test_the_results_memory_bound_is_inclusive(tmp_path):
     spec = claims_sweep("random:0-3:3,2", 2, 2, "C9,C11")
     need = results_memory(4, 2)

@@ -677,3 +677,162 @@ def test_model_runs_are_the_em_runs_asked_for():
         want = run_em(m, 3, 2, progress=False, **({} if e_step == "soft" else {"e_step": "posterior"}))
         assert [r.log_survival for r in got.history] == [r.log_survival for r in want.history], e_step
     assert [r.log_survival for r in runs.soft.history] != [r.log_survival for r in runs.posterior.history]
+
+
+# -- what run_sweep hands on, on its own LocalCluster and on a given client ------------------
+
+def _counting_fsync(monkeypatch) -> list:
+    """Count the journal's fsyncs: one per batch kept (a batch is one Dask task)."""
+    calls = []
+    real = engine.os.fsync
+
+    def fsync(fd):
+        calls.append(fd)
+        real(fd)
+
+    monkeypatch.setattr(engine.os, "fsync", fsync)
+    return calls
+
+
+def _check_handed_on(res, spec, d, seen, fsyncs, err, workers):
+    """4 tasks in batches of 2, the bar on stderr, the figure, every key to on_result."""
+    assert (res.computed, res.total, res.workers) == (4, 4, workers)
+    assert len(fsyncs) == 2
+    assert "4/4" in err and "task" in err
+    assert (d / "figure.png").stat().st_size > 1000
+    assert sorted(k for k, _ in seen) == sorted(t.key for t in spec.tasks)
+
+
+def test_run_sweep_hands_every_option_to_its_own_cluster(tmp_path, monkeypatch, capsys):
+    """client=None: connect(scheduler, workers) makes the cluster, and batch, progress, plot and
+    on_result reach the run (a cluster of 1 worker process, not the default one per core)."""
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
+    fsyncs, seen = _counting_fsync(monkeypatch), []
+    d = tmp_path / "d"
+    res = run_sweep(spec, d, workers=1, batch=2, progress=True, plot=True, max_memory=2**30,
+                    on_result=lambda key, rows: seen.append((key, rows)))
+    _check_handed_on(res, spec, d, seen, fsyncs, capsys.readouterr().err, workers=1)
+
+
+def test_run_sweep_hands_every_option_to_a_given_client(threads, tmp_path, monkeypatch, capsys):
+    spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "nonsense://x")  # a client given: never read
+    fsyncs, seen = _counting_fsync(monkeypatch), []
+    d = tmp_path / "d"
+    res = run_sweep(spec, d, client=threads, batch=2, progress=True, plot=True, max_memory=2**30,
+                    on_result=lambda key, rows: seen.append((key, rows)))
+    _check_handed_on(res, spec, d, seen, fsyncs, capsys.readouterr().err, workers=1)
+    with pytest.raises(SweepError, match="results"):  # max_memory reaches the plan
+        run_sweep(spec, tmp_path / "e", client=threads, max_memory=1)
+    assert not (tmp_path / "e").exists()
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    ({"scheduler": "http://x:1"}, r"^`--scheduler` is 'http://x:1': the scheme"),
+    ({"workers": 0}, r"^`--workers` is 0"),
+])
+def test_run_sweep_checks_the_cluster_options_before_the_folder(option, message, tmp_path):
+    """A bad --scheduler or --workers is named even when the folder is bad too: the plan checks
+    them first (connect would only be reached after the folder's error)."""
+    spec = claims_sweep("random:0-1:3,2", 2, 2, "C9")
+    afile = tmp_path / "f"
+    afile.write_text("x")
+    with pytest.raises(SweepError, match=message):
+        run_sweep(spec, afile, **option)
+    assert afile.read_text() == "x"
+
+
+# -- how _run cuts and schedules the batches (a made-up task; the client's submits seen) -------
+
+class _SeenClient:
+    """A client that notes each submit's key and batch, and how many were submitted when each
+    batch's rows were kept (on_result); everything else is the real client's."""
+
+    def __init__(self, client):
+        self._client, self.keys, self.batches, self.submitted_at_result = client, [], [], []
+
+    def __getattr__(self, name):
+        return getattr(self._client, name)
+
+    def submit(self, fn, kind, config, ts, *, key):
+        self.keys.append(key)
+        self.batches.append(ts)
+        return self._client.submit(fn, kind, config, ts, key=key)
+
+    def on_result(self, key, rows):
+        self.submitted_at_result.append(len(self.keys))
+
+
+def _made_up_batch(kind, config, ts):
+    return [(key, error_rows(kind, config, params, "made up")) for key, params in ts]
+
+
+def _seen_sweep(spec, out, cluster, monkeypatch, **kw) -> _SeenClient:
+    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
+    seen = _SeenClient(cluster)
+    run_sweep(spec, out, client=seen, progress=False, plot=False, on_result=seen.on_result, **kw)
+    return seen
+
+
+@pytest.fixture(scope="module")
+def two_workers_three_threads():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=3, processes=False, dashboard_address=":0",
+                                  silence_logs=40) as cluster, distributed.Client(cluster) as c:
+        c.wait_for_workers(2, timeout=60)
+        yield c
+
+
+@pytest.mark.parametrize(("n_models", "sizes"), [
+    (4, [1] * 4),  # ceil(4 / 8) = 1
+    (17, [3] * 5 + [2]),  # ceil(17 / 8) = 3
+    (1000, [50] * 20),  # ceil(1000 / 8) = 125, at most 50
+])
+def test_claims_batches_default_to_an_eighth_per_worker_at_most_50(n_models, sizes, threads, tmp_path,
+                                                                   monkeypatch):
+    spec = claims_sweep(f"random:0-{n_models - 1}:3,2", 2, 2, "C9")
+    seen = _seen_sweep(spec, tmp_path / "d", threads, monkeypatch)
+    assert [len(b) for b in seen.batches] == sizes
+    assert [k for b in seen.batches for k, _ in b] == [t.key for t in spec.tasks]
+
+
+def test_claims_batches_count_the_workers_and_what_is_left(two_workers_three_threads, threads, tmp_path,
+                                                           monkeypatch):
+    spec = claims_sweep("random:0-16:3,2", 2, 2, "C9")
+    seen = _seen_sweep(spec, tmp_path / "d", two_workers_three_threads, monkeypatch)
+    assert [len(b) for b in seen.batches] == [2] * 8 + [1]  # ceil(17 / (8 · 2 workers)) = 2
+    # resumed with 2 of 16 done: ceil(14 / 8) = 2 (not ceil(16 / 8) or ceil(18 / 8))
+    spec = claims_sweep("random:0-15:3,2", 2, 2, "C9")
+
+    def stop_after_the_first(key, rows):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=False,
+                  on_result=stop_after_the_first)
+    seen = _seen_sweep(spec, tmp_path / "e", threads, monkeypatch, resume=True)
+    assert [len(b) for b in seen.batches] == [2] * 7
+
+
+@pytest.mark.parametrize("make", [lambda: sarsa_sweep("0-4", 3, params=SMALL_GRID),
+                                  lambda: grid_sweep({"recharge": [3, 4, 5]}, horizon=4)])
+def test_other_kinds_run_one_task_a_batch(make, threads, tmp_path, monkeypatch):
+    spec = make()
+    seen = _seen_sweep(spec, tmp_path / "d", threads, monkeypatch)
+    assert [len(b) for b in seen.batches] == [1] * len(spec.tasks)
+
+
+def test_batches_in_flight_are_4_per_thread_at_least_8(two_workers_three_threads, threads, tmp_path,
+                                                       monkeypatch):
+    """Before the first batch's rows are kept, exactly in_flight batches were submitted (and one
+    more right after): max(8, 4 · 1 thread) = 8, max(8, 4 · 6 threads) = 24."""
+    from dask.base import tokenize
+
+    spec = claims_sweep("random:0-39:3,2", 2, 2, "C9")
+    seen = _seen_sweep(spec, tmp_path / "d", threads, monkeypatch, batch=1)
+    assert seen.submitted_at_result[0] == 9
+    assert seen.keys == [f"sweep-claims-{i}-{tokenize('claims', spec.config, b)}"
+                         for i, b in enumerate(seen.batches)]
+    seen = _seen_sweep(spec, tmp_path / "e", two_workers_three_threads, monkeypatch, batch=1)
+    assert seen.submitted_at_result[0] == 25
