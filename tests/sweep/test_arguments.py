@@ -209,6 +209,7 @@ class _Dialled(Exception):
     ("[::1]:9001", "::1", 9001),
     ("ws://[fe80::1:2]:80", "fe80::1:2", 80),
     ("wss://sched.example:443", "sched.example", 443),
+    ("tcp://Xeon-7:8786", "Xeon-7", 8786),  # only brackets are stripped
 ])
 def test_the_probe_dials_the_host_and_port_of_the_address_with_the_timeout(address, host, port, monkeypatch):
     """The host without its scheme or IPv6 brackets, the last ':' as the port's, and
