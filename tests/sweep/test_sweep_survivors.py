@@ -815,10 +815,13 @@ def test_claims_batches_count_the_workers_and_what_is_left(two_workers_three_thr
     assert [len(b) for b in seen.batches] == [2] * 7
 
 
-@pytest.mark.parametrize("make", [lambda: sarsa_sweep("0-4", 3, params=SMALL_GRID),
-                                  lambda: grid_sweep({"recharge": [3, 4, 5]}, horizon=4)])
+@pytest.mark.parametrize("make", [lambda: sarsa_sweep("0-16", 3, params=SMALL_GRID),
+                                  lambda: grid_sweep({"recharge": [3, 4, 5], "battery_max": [6, 7, 8]},
+                                                     horizon=4)])
 def test_other_kinds_run_one_task_a_batch(make, threads, tmp_path, monkeypatch):
+    """One task a batch, also past 8 tasks a worker (where the claims' rule would batch)."""
     spec = make()
+    assert len(spec.tasks) > 8
     seen = _seen_sweep(spec, tmp_path / "d", threads, monkeypatch)
     assert [len(b) for b in seen.batches] == [1] * len(spec.tasks)
 
