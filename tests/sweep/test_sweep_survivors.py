@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -839,3 +841,42 @@ def test_batches_in_flight_are_4_per_thread_at_least_8(two_workers_three_threads
                          for i, b in enumerate(seen.batches)]
     seen = _seen_sweep(spec, tmp_path / "e", two_workers_three_threads, monkeypatch, batch=1)
     assert seen.submitted_at_result[0] == 25
+
+
+@pytest.mark.parametrize(("progress", "terminal", "shown"), [
+    (True, False, True), (False, True, False), (None, True, True), (None, False, False)])
+def test_the_bar_counts_tasks_from_those_done_before(progress, terminal, shown, threads, tmp_path,
+                                                     monkeypatch, capsys):
+    """progress: shown when True, or None on a terminal; the bar starts at the tasks a resume
+    skips and counts to the total, in tasks."""
+    spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
+    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
+
+    def stop_after_the_first(key, rows):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False, batch=1,
+                  on_result=stop_after_the_first)
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: terminal)
+    res = run_sweep(spec, tmp_path / "d", client=threads, progress=progress, plot=False, resume=True)
+    err = capsys.readouterr().err
+    assert (res.skipped, res.computed) == (1, 3)
+    if shown:
+        assert re.search(r"\b4/4 \[", err) and "task/s" in err and "0/4" not in err
+    else:
+        assert err == ""
+
+
+def test_a_batch_must_give_one_result_per_task_and_the_seconds_are_the_runs(threads, tmp_path, monkeypatch):
+    import time
+
+    spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
+    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
+    t0 = time.perf_counter()
+    res = run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False, batch=2)
+    assert 0 < res.seconds <= time.perf_counter() - t0
+    monkeypatch.setattr(engine, "run_batch", lambda kind, config, ts: _made_up_batch(kind, config, ts)[:-1])
+    with pytest.raises(ValueError, match="zip"):  # a task left without rows is never passed over
+        run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=False, batch=2)
