@@ -880,3 +880,46 @@ def test_a_batch_must_give_one_result_per_task_and_the_seconds_are_the_runs(thre
     monkeypatch.setattr(engine, "run_batch", lambda kind, config, ts: _made_up_batch(kind, config, ts)[:-1])
     with pytest.raises(ValueError, match="zip"):  # a task left without rows is never passed over
         run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=False, batch=2)
+
+
+# -- the grid's stated memory, its traced peak, and the figures' edge cases ------------------
+
+def test_grid_task_memory_covers_the_two_policies_and_the_default_grid():
+    """A grid task keeps the two optima's time-varying (T, S) int64 policies (16·T bytes a
+    state) and the model (more than 1 kB a state): the stated need must cover both, at every
+    horizon; a grid with no battery_max is the default paper grid, 196,344 states (its spec)."""
+    for n_states in (1_000, 196_344):
+        for horizon in (1, 100, 10_000):
+            need = grid_task_memory(n_states, horizon)
+            assert need >= n_states * (16 * horizon + 1024)
+            assert need - grid_task_memory(0, horizon) == n_states * (grid_task_memory(1, horizon)
+                                                                      - grid_task_memory(0, horizon))
+    assert grid_sweep({"recharge": [3]}, horizon=4).task_memory == grid_task_memory(196_344, 4)
+
+
+def test_grid_task_row_reports_the_traced_peak_in_mib(monkeypatch):
+    monkeypatch.setattr(tasks.tracemalloc, "get_traced_memory", lambda: (0, 5 * 2**20))
+    spec = grid_sweep({k: [v] for k, v in SMALL_GRID.items()}, horizon=6, max_count=5)
+    ((_, (row,)),) = run_batch(spec.kind, spec.config, spec.tasks)
+    assert row["peak_traced_mb"] == 5.0
+
+
+def test_grid_figure_labels_by_a_parameter_of_two_values_and_names_each_fixed_one(monkeypatch, tmp_path):
+    saved = _Saved(monkeypatch)
+    spec = grid_sweep({"recharge": [3, 5], "battery_max": [6], "optimum": [3.0]}, horizon=4)
+    rows = [{"point": f"p{r}", "recharge": r, "battery_max": 6, "optimum": 3.0, "verdict": "ok",
+             "uniform_median_lifetime": 1.0, "gap": 0.5, "battery_at_death_dp": 2.0} for r in (3, 5)]
+    write_figure(spec, rows, tmp_path / "f.png")
+    fig = saved.calls[-1][0]
+    assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["recharge=3", "recharge=5"]
+    assert fig._suptitle.get_text() == "paper_grid(battery_max=6, optimum=3.0), T = 4"
+
+
+def test_sarsa_figure_of_one_seed_draws_its_optimum(monkeypatch, tmp_path):
+    saved = _Saved(monkeypatch)
+    spec = sarsa_sweep("0-0", 2, eval_every=2, params=SMALL_GRID)
+    rows = [{"seed": 0, "episodes": 2, "verdict": "ok", "median_lifetime": 5.0, "log_survival": -1.0,
+             "optimum_median_lifetime": 7.0}]
+    write_figure(spec, rows, tmp_path / "f.png")
+    _, opt = saved.calls[-1][0].axes[0].get_lines()
+    assert opt.get_ydata()[0] == 7.0
