@@ -21,7 +21,16 @@ states:
   largest upper Q and the observation of the largest weighted excess gap P(o')(gap(b') − ε_{t+1})
   (log P: the share of the upper value times the gap in nats), with ε_t = ζ·gap(root)·(T − t)/T;
   stop where gap(b) ≤ ε_t or at depth T − 2 (its successors are exact); back up on the way
-  down and again on the way back.
+  down and again on the way back, there after a lower-bound backup (:meth:`Search.backup_lower`)
+  at the :data:`SIBLINGS` successors of the chosen action with the largest scores (the
+  observations the trial did not follow: on hallway the lower bound is the slow side, and
+  these backups cost no upper-bound evaluation).
+* **the vectors compared** — lower_at compares a subset of Γ_t (depths 1 … T − 2): every
+  :data:`SWEEP_EVERY` trials, the vectors that were nowhere the best since the last time
+  (no backup's successor, no belief backed up) leave it (:meth:`Search.prune_vectors`). They
+  stay in Γ_t, which the plan's successor indices point into, so every vector is still the
+  exact value of a conditional plan; the root's depth 0 is never pruned, so its lower bound
+  cannot fall.
 * **corner sweeps** — every :data:`SWEEP_EVERY` trials, each corner δ_s is backed up at every
   depth (T − 2 down to 0) and the upper corners cup_t(s) (first c_t) lowered to the result:
   V_t(b) ≤ Σ_s b(s) V_t(δ_s) by convexity, so b·cup_t is an upper bound and every chord may
@@ -64,6 +73,7 @@ else:
 __all__ = ["Search"]
 
 ZETA = 0.9  # the share of the root's gap a trial aims below (ε_t above)
+SIBLINGS = 4  # the path's siblings a trial backs up (lower bound only) on its way back
 SWEEP_EVERY = 32  # trials between two corner sweeps (Search.corner_sweep), the first before trial 0
 _CHUNK = 2_000_000  # entries of one (rows, points) block of the sawtooth
 
@@ -251,6 +261,11 @@ class Search:
         else:
             self.fib = list(qs)
         self.gamma = [_Rows(n) for _ in range(horizon - 1)] + [None]
+        # the vectors lower_at compares (a subset of Γ_t), their indices in Γ_t, the last trial
+        # each was the best somewhere (prune_vectors)
+        self.active = [_Rows(n) for _ in range(horizon - 1)]
+        self.ids = [_Rows(1, dtype=np.int64) for _ in range(horizon - 1)]
+        self.used = [_Rows(1, dtype=np.int64) for _ in range(horizon - 1)]
         self.act = [[] for _ in range(horizon - 1)]
         self.succ = [[] for _ in range(horizon - 1)]
         self.keys = [dict() for _ in range(horizon - 1)]
@@ -279,19 +294,25 @@ class Search:
         return self.last if t == self.T - 1 else self.gamma[t].view
 
     def lower_at(self, t: int, u: np.ndarray, scaled=None) -> tuple[np.ndarray, np.ndarray]:
-        """(the best vector's value, its index) at each row (logs for log P; −inf, 0 with no
-        vector yet). log P compares e^{−m} b·α̂ and takes one log per row."""
-        g = self._vectors(t)
+        """(the best active vector's value, its index in Γ_t) at each row (logs for log P; −inf,
+        0 with no vector yet). log P compares e^{−m} b·α̂ and takes one log per row."""
+        last = t == self.T - 1
+        g = self.last if last else self.active[t].view
         if not len(g):
             return np.full(len(u), -np.inf), np.zeros(len(u), dtype=np.int64)
         if not self.survival:
             vals = values_at(u, g) if self.dead[t] else u @ g.T  # (values_at's −inf scan)
             k = np.argmax(vals, axis=1)
-            return vals[np.arange(len(u)), k], k
-        s, m = scaled or self._scaled(t, u)
-        vals = s @ g.T
-        k = np.argmax(vals, axis=1)
-        return np.log(vals[np.arange(len(u)), k]) + m, k
+            best = vals[np.arange(len(u)), k]
+        else:
+            s, m = scaled or self._scaled(t, u)
+            vals = s @ g.T
+            k = np.argmax(vals, axis=1)
+            best = np.log(vals[np.arange(len(u)), k]) + m
+        if last:
+            return best, k
+        self.used[t].data[k, 0] = self.trials
+        return best, self.ids[t].view[k, 0]
 
     def bounds_at(self, t: int, u: np.ndarray):
         """(the upper bound, the best vector's value, its index) at each row of ``u`` (depth t)."""
@@ -383,6 +404,27 @@ class Search:
         return (np.minimum(new_up, cur_up), np.maximum(new_lo, cur_lo), np.argmax(q_up, axis=1),
                 (kids, up, lo, karg))
 
+    def backup_lower(self, t: int, b: np.ndarray) -> None:
+        """The lower half of :meth:`backup` alone at the rows of ``b`` (depth t ≤ T − 2)."""
+        nb, n_p, n = len(b), len(self.gs), self.n
+        kids = np.asarray(self.h_t @ b.T).T.reshape(nb * n_p, n)
+        live = kids.sum(axis=1) > 0
+        lo = np.full(nb * n_p, -np.inf if self.survival else 0.0)
+        karg = np.zeros(nb * n_p, dtype=np.int64)
+        if live.any():
+            lo[live], karg[live] = self.lower_at(t + 1, kids[live])
+        lo2 = lo.reshape(nb, n_p)
+        if self.survival:
+            q_lo = _seg_logsumexp(lo2, self.starts)
+        else:
+            q_lo = np.add.reduceat(lo2, self.starts, axis=1) + values_at(b, self.form.reward.T)
+        cur_lo = self.lower_at(t, b)[0]
+        a_lo = np.argmax(q_lo, axis=1)
+        new_lo = q_lo[np.arange(nb), a_lo]
+        karg2 = karg.reshape(nb, n_p)
+        for k in np.flatnonzero(new_lo > cur_lo):
+            self._add_vector(t, int(a_lo[k]), karg2[k])
+
     def _add_vector(self, t: int, a: int, karg: np.ndarray) -> None:
         mine = np.flatnonzero(self.pair_a == a)
         succ = np.full(self.n_o, -1, dtype=np.int64)
@@ -406,6 +448,9 @@ class Search:
             vec = self.form.reward[:, a] + _ext_matvec(self._stacks[a], x)
         self.dead[t] = self.dead[t] or bool(np.isneginf(vec).any())
         self.keys[t][key] = self.gamma[t].add(vec)
+        self.active[t].add(vec)
+        self.ids[t].add(self.keys[t][key])
+        self.used[t].add(self.trials)
         self.act[t].append(a)
         self.succ[t].append(succ)
 
@@ -433,6 +478,20 @@ class Search:
                 mats.append(sp.csr_array((data, g.indices, g.indptr), shape=g.shape))
             self._blocks[key] = (sp.csr_array(sp.hstack(mats, format="csr")), top)
         return self._blocks[key]
+
+    def prune_vectors(self, since: int) -> None:
+        """Stop comparing the vectors of depths 1 … T − 2 that were nowhere the best since trial
+        ``since``. They stay in Γ_t (the plan's successors point into it), so every vector is
+        still a conditional plan's value and the root's lower bound (depth 0, never pruned)
+        cannot fall; the search only sees fewer candidates."""
+        for t in range(1, self.T - 1):
+            keep = np.flatnonzero(self.used[t].view[:, 0] >= since)
+            if len(keep) == self.used[t].n:
+                continue
+            for rows in (self.active[t], self.ids[t], self.used[t]):
+                kept = rows.view[keep].copy()
+                rows.n = len(keep)
+                rows.data[:rows.n] = kept
 
     def corner_sweep(self) -> None:
         """Back up every corner δ_s, depth T − 2 down to 0, and lower the upper corners to the
@@ -475,6 +534,8 @@ class Search:
     def trial(self) -> None:
         if self.trials % SWEEP_EVERY == 0:
             self.corner_sweep()
+            if self.trials:
+                self.prune_vectors(self.trials - SWEEP_EVERY)
         _, _, up, lo = self.root_bounds()
         mass = self.roots.sum(axis=1)
         if self.survival:
@@ -505,11 +566,15 @@ class Search:
             j = int(np.argmax(score))
             if not score[j] > 0:
                 break
-            path.append((t, b))
+            top = np.argsort(-score, kind="stable")[:SIBLINGS]
+            sib = mine[top[score[top] > -np.inf]]  # the largest scores, each with a gap
+            path.append((t, b, kids[sib] / kids[sib].sum(axis=1, keepdims=True)))
             b = kids[mine[j]] / w[j]
             t += 1
-        for t, b in reversed(path):  # every successor anew: the new points and vectors reach
-            self.backup(t, b[None])  # the siblings of the path too
+        for t, b, sib in reversed(path):  # every successor anew: the new points and vectors reach
+            if len(sib) and t + 1 <= self.T - 2:  # the siblings of the path too
+                self.backup_lower(t + 1, sib)
+            self.backup(t, b[None])
         self.trials += 1
 
     def plan(self):

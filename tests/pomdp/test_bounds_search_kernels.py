@@ -144,3 +144,24 @@ def test_a_corner_point_lowers_the_corner_and_tightens_the_bound(objective):
     assert np.all(after <= np.minimum(before, chord) + 1e-12 * np.abs(before))
     assert_array_equal(after[:10], before[:10])  # rows off the corner do not see it
     assert np.any(after[10:] < before[10:] - 1e-6)
+
+
+@pytest.mark.parametrize("objective", ["expected_log_reward", "log_survival"])
+def test_pruning_the_compared_vectors_keeps_the_bracket_and_the_plan(objective, monkeypatch):
+    """With a sweep and a pruning every 3 trials the compared sets shrink below Γ_t, and the
+    bounds still bracket the optimum with lower = the plan's exact value, never falling."""
+    from test_bounds_anytime import PLANNERS, _check
+
+    monkeypatch.setattr(_search, "SWEEP_EVERY", 3)
+    model = load(DATA / "4x3.95.POMDP")
+    exact = PLANNERS[objective](model, 7).value
+    runs = [pomdp_bounds(model, 7, objective, n_beliefs=2, max_trials=k, progress=False)
+            for k in (3, 12, 40)]
+    for res in runs:
+        _check(model, res, exact)
+    for a, b in zip(runs, runs[1:], strict=False):
+        assert b.lower >= a.lower - 1e-12 * abs(a.lower) and b.upper <= a.upper
+    search = _search_on("4x3.95", 7, objective, 40)
+    assert sum(r.n for r in search.active) < sum(r.n for r in search.gamma[:-1])
+    for t in range(1, 6):  # the compared rows are the Γ_t rows they name
+        assert_array_equal(search.active[t].view, search.gamma[t].view[search.ids[t].view[:, 0]])
