@@ -30,7 +30,9 @@ states:
   (no backup's successor, no belief backed up) leave it (:meth:`Search.prune_vectors`). They
   stay in Γ_t, which the plan's successor indices point into, so every vector is still the
   exact value of a conditional plan; the root's depth 0 is never pruned, so its lower bound
-  cannot fall.
+  cannot fall. At the same time the points whose value the others already give at their own
+  belief leave the point sets (:meth:`Search.prune_points`, HSVI2's pruning): Ū stays a
+  minimum of upper bounds, and the root's upper is a running minimum.
 * **corner sweeps** — every :data:`SWEEP_EVERY` trials, each corner δ_s is backed up at every
   depth (T − 2 down to 0) and the upper corners cup_t(s) (first c_t) lowered to the result:
   V_t(b) ≤ Σ_s b(s) V_t(δ_s) by convexity, so b·cup_t is an upper bound and every chord may
@@ -73,7 +75,7 @@ else:
 __all__ = ["Search"]
 
 ZETA = 0.9  # the share of the root's gap a trial aims below (ε_t above)
-SIBLINGS = 4  # the path's siblings a trial backs up (lower bound only) on its way back
+SIBLINGS = 8  # the path's siblings a trial backs up (lower bound only) on its way back
 SWEEP_EVERY = 32  # trials between two corner sweeps (Search.corner_sweep), the first before trial 0
 _CHUNK = 2_000_000  # entries of one (rows, points) block of the sawtooth
 
@@ -362,6 +364,9 @@ class Search:
         if np.count_nonzero(sup) == 1:  # a corner: its chord is b·cup once cup(s) ≤ v
             self._lower_corners(t, np.where(sup, v, np.inf))
             return
+        self._store_point(t, b, v)
+
+    def _store_point(self, t: int, b: np.ndarray, v: float) -> None:
         self.points[t].add(b)
         self.ragged[t].add(b)
         self.pvals[t].add(v)
@@ -479,6 +484,52 @@ class Search:
             self._blocks[key] = (sp.csr_array(sp.hstack(mats, format="csr")), top)
         return self._blocks[key]
 
+    def prune_points(self) -> None:
+        """Drop, depth by depth, each point whose upper value the rest already give at its own
+        belief (the fast informed or corner bound, or a kept point's chord ≤ v_i there; oldest
+        first, so of two that cover each other one stays: HSVI2's pruning). Ū stays a minimum
+        of upper bounds, so nothing certified changes; it may rise off the points (the root's
+        upper is a running minimum). log P: the chords on the depth's scale e^{max cup}, and a
+        depth whose corners span more than e^{±600} is left as it is."""
+        for t in range(self.T - 1):
+            n_pts = self.points[t].n
+            if n_pts < 2:
+                continue
+            pts, v = self.points[t].view, self.pvals[t].view[:, 0]
+            on = pts > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                kappa = np.where(on[None, :, :], pts[:, None, :] / np.where(on, pts, 1.0)[None],
+                                 np.inf).min(axis=2)  # κ_j(b_i) at [i, j]
+            cup = self.cup[t]
+            if self.survival:
+                fin = np.isfinite(cup)
+                top = np.max(cup[fin], initial=-np.inf)
+                if not np.isfinite(top) or np.any(cup[fin] < top - 600.0) or np.any(v < top - 600.0):
+                    continue
+                e = np.where(fin, np.exp(cup - top), 0.0)
+                base, ev = pts @ e, np.exp(v - top)
+                chord = np.maximum(base[:, None] - kappa * (base[None, :] - ev[None, :]),
+                                   kappa * ev[None, :])
+                own = np.minimum(base, (pts @ self.fib[t].T).max(axis=1)) <= ev
+                covered = chord <= ev[:, None]
+            else:
+                base = values_at(pts, cup[None, :])[:, 0]
+                chord = base[:, None] - kappa * (base - v)[None, :]
+                own = np.minimum(base, values_at(pts, self.fib[t]).max(axis=1)) <= v
+                covered = chord <= v[:, None]
+            np.fill_diagonal(covered, False)
+            keep = ~own
+            for i in range(n_pts):
+                if keep[i] and np.any(covered[i] & keep):
+                    keep[i] = False
+            if keep.all():
+                continue
+            kept, vals = pts[keep].copy(), v[keep].copy()
+            self.points[t], self.ragged[t] = _Rows(self.n), _Supports(self.n)
+            self.pvals[t], self.extra[t] = _Rows(1), _Rows(1)
+            for b, val in zip(kept, vals, strict=True):
+                self._store_point(t, b, float(val))
+
     def prune_vectors(self, since: int) -> None:
         """Stop comparing the vectors of depths 1 … T − 2 that were nowhere the best since trial
         ``since``. They stay in Γ_t (the plan's successors point into it), so every vector is
@@ -536,6 +587,7 @@ class Search:
             self.corner_sweep()
             if self.trials:
                 self.prune_vectors(self.trials - SWEEP_EVERY)
+                self.prune_points()
         _, _, up, lo = self.root_bounds()
         mass = self.roots.sum(axis=1)
         if self.survival:

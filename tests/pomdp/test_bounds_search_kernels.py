@@ -165,3 +165,17 @@ def test_pruning_the_compared_vectors_keeps_the_bracket_and_the_plan(objective, 
     assert sum(r.n for r in search.active) < sum(r.n for r in search.gamma[:-1])
     for t in range(1, 6):  # the compared rows are the Γ_t rows they name
         assert_array_equal(search.active[t].view, search.gamma[t].view[search.ids[t].view[:, 0]])
+
+
+@pytest.mark.parametrize("objective", ["expected_log_reward", "log_survival"])
+def test_a_pruned_point_is_still_covered_at_its_own_belief(objective, monkeypatch):
+    monkeypatch.setattr(_search, "SWEEP_EVERY", 10_000)  # one sweep, no pruning in the trials
+    search = _search_on("4x3.95", 9, objective, 60)
+    before = [(search.points[t].view.copy(), search.pvals[t].view[:, 0].copy())
+              for t in range(search.T - 1)]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        search.prune_points()
+        for t, (pts, v) in enumerate(before):
+            if len(pts):
+                assert np.all(search.upper_at(t, pts) <= v + 1e-12 * np.maximum(1.0, np.abs(v)))
+    assert sum(p.n for p in search.points[:-1]) < sum(len(p) for p, _ in before)
