@@ -289,6 +289,9 @@ def _point_based_plan(model, form, roots, root_obs, horizon, objective, beliefs)
     return plan, value, tuple(len(b) for b in beliefs)
 
 
+_RESERVE_EVERY = 16  # trials between two estimates of the final evaluate_plan's seconds
+
+
 class _Budget(NamedTuple):
     """When the anytime search stops: ``time_budget`` seconds after ``start``
     (time.perf_counter), a gap ≤ ``gap``, or ``max_trials`` trials (each None: no limit)."""
@@ -312,6 +315,12 @@ def _anytime(model, form, root, horizon, objective, beliefs, budget: _Budget,
           progress_reporter(max_trials, "pomdp_bounds", "trials", progress) as bar):
         for t in range(horizon - 2, -1, -1):  # the sampled beliefs first, depth by depth
             search.backup(t, beliefs[t])
+        per_node, reserve = 0.0, 0.0  # evaluate_plan's seconds per plan node, and for the plan
+        if time_budget is not None:
+            first = trim_plan(LayeredPlan(root_obs, *search.plan()))
+            clock = time.perf_counter()
+            evaluate_plan(model, first)
+            per_node = (time.perf_counter() - clock) / sum(len(a) for a in first.actions)
         while True:
             up, lo = search.root_bounds()[:2]
             up = min(up, informed)
@@ -319,10 +328,14 @@ def _anytime(model, form, root, horizon, objective, beliefs, budget: _Budget,
             bar.set_postfix(refresh=False, lower=f"{lo:.6f}", upper=f"{up:.6f}", gap=f"{width:.3g}")
             if (width <= 0 or (gap is not None and width <= gap)
                     or (max_trials is not None and search.trials >= max_trials)
-                    or (time_budget is not None and time.perf_counter() - start >= time_budget)):
+                    or (time_budget is not None
+                        and time.perf_counter() - start + reserve >= time_budget)):
                 break
             search.trial()
             bar.update(1)
+            if time_budget is not None and search.trials % _RESERVE_EVERY == 0:
+                plan = trim_plan(LayeredPlan(root_obs, *search.plan()))
+                reserve = per_node * sum(len(a) for a in plan.actions)
         plan = trim_plan(LayeredPlan(root_obs, *search.plan()))
     exact = evaluate_plan(model, plan)
     lower = exact.log_survival if objective == "log_survival" else exact.expected_log_reward
@@ -360,7 +373,10 @@ def pomdp_bounds(model: SurvivalModel, horizon: int, objective: str = "log_survi
         lower, within rounding of the certified one) or ``max_trials`` trials, whichever comes
         first (or the gap closes). ``gap`` alone may run long. The result is deterministic
         unless ``time_budget`` stops it. ``upper`` is then min(the search's, the fast informed
-        bound) and ``lower`` the exact value of the plan its vectors form.
+        bound) and ``lower`` the exact value of the plan its vectors form. ``time_budget``
+        covers that evaluation too: the trials stop where the time left is what the plan's
+        evaluation is estimated to take (its seconds per node on the first plan, times the
+        plan's nodes, every 16 trials).
 
     Returns
     -------
