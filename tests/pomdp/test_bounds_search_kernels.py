@@ -179,3 +179,24 @@ def test_a_pruned_point_is_still_covered_at_its_own_belief(objective, monkeypatc
             if len(pts):
                 assert np.all(search.upper_at(t, pts) <= v + 1e-12 * np.maximum(1.0, np.abs(v)))
     assert sum(p.n for p in search.points[:-1]) < sum(len(p) for p, _ in before)
+
+
+def test_the_time_budget_covers_the_plans_evaluation(monkeypatch):
+    """With an evaluate_plan that takes 4 ms per plan node, the call still ends near its
+    budget: the trials stop early by the evaluation's estimate (without it: seconds late)."""
+    import time
+
+    exact = _bounds.evaluate_plan
+
+    def slow(model, plan):
+        time.sleep(4e-3 * sum(len(a) for a in plan.actions))
+        return exact(model, plan)
+
+    monkeypatch.setattr(_bounds, "evaluate_plan", slow)
+    model = load(DATA / "4x3.95.POMDP")
+    start = time.perf_counter()
+    res = pomdp_bounds(model, 30, "expected_log_reward", n_beliefs=2, time_budget=3.0, progress=False)
+    took = time.perf_counter() - start
+    nodes = sum(len(a) for a in res.policy.actions)
+    assert res.trials > 0 and 4e-3 * nodes > 1.5  # the evaluation alone is long
+    assert took < 3.0 + 1.0, (took, nodes)
