@@ -427,7 +427,7 @@ def test_cli_errors_are_one_line_with_the_status(tmp_path, capsys, monkeypatch):
 
 @pytest.fixture(scope="module")
 def threads():
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0",
                                   silence_logs=40) as cluster, distributed.Client(cluster) as c:
         c.wait_for_workers(1, timeout=60)
         yield c
@@ -923,3 +923,31 @@ def test_sarsa_figure_of_one_seed_draws_its_optimum(monkeypatch, tmp_path):
     write_figure(spec, rows, tmp_path / "f.png")
     _, opt = saved.calls[-1][0].axes[0].get_lines()
     assert opt.get_ydata()[0] == 7.0
+
+
+def test_a_failed_claims_batch_gives_an_error_row_per_claim(threads, tmp_path, monkeypatch):
+    def broken(kind, config, ts):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(engine, "run_batch", broken)
+    spec = claims_sweep("random:0-1:3,2", 2, 2, "C9,C11")
+    res = run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False)
+    assert [(r["model"], r["claim"], r["verdict"], r["message"]) for r in res.rows] == [
+        (f"random:{m}:3,2", c, "error", "RuntimeError: boom") for m in (0, 1) for c in ("C9", "C11")]
+
+
+def test_the_figure_only_when_asked_and_the_sweep_finished(threads, tmp_path, monkeypatch):
+    spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
+    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
+    run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False, batch=1)
+    assert not (tmp_path / "d" / "figure.png").exists()
+
+    def stop_after_the_first(key, rows):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=True, batch=1,
+                  on_result=stop_after_the_first)
+    assert (tmp_path / "e" / "summary.json").exists() and not (tmp_path / "e" / "figure.png").exists()
+    run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=True, resume=True)
+    assert (tmp_path / "e" / "figure.png").stat().st_size > 1000
