@@ -1,4 +1,4 @@
-"""The anytime search's chord kernels and corner points (pomdp/_search.py, Q9 §8).
+"""The anytime search's chord kernels and corner points (pomdp/_chords.py, pomdp/_search.py, Q9 §8).
 
 The sawtooth's chords at a block of rows are one kernel with a numpy and a numba path: both
 must give the chord formula evaluated pair by pair (T·J_T bitwise, log P to rounding), and the
@@ -17,19 +17,19 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from survival_em.core import kernels as _core_kernels
 from survival_em.formats import load
-from survival_em.pomdp import _search
+from survival_em.pomdp import _chords, _search
 from survival_em.pomdp import bounds as _bounds
 from survival_em.pomdp._planning_form import planning_form
 from survival_em.pomdp.bounds import pomdp_bounds
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-NUMBA = pytest.mark.skipif(not _search.HAVE_NUMBA, reason="numba is not installed")
+NUMBA = pytest.mark.skipif(not _chords.HAVE_NUMBA, reason="numba is not installed")
 
 
 def _points_and_rows(n: int, seed: int):
     """Points with supports from 1 to n states, rows whose supports contain many of them."""
     rng = np.random.default_rng(seed)
-    sup = _search._Supports(n)
+    sup = _chords.Supports(n)
     points = []
     for size in rng.integers(2, n + 1, size=40):
         b = np.zeros(n)
@@ -77,7 +77,7 @@ def test_the_chord_kernels_compute_the_chords_pair_by_pair(n, survival):
     assert np.isfinite(want).sum() >= 25 and np.isinf(want).sum() >= 2
     got = sup.chords(u, base, extra, scale, numba=False)
     assert_allclose(got, want, rtol=1e-13, atol=0.0)
-    if _search.HAVE_NUMBA:
+    if _chords.HAVE_NUMBA:
         fast = sup.chords(u, base, extra, scale, numba=True)
         if survival:
             assert_allclose(fast, got, rtol=1e-13, atol=0.0)
