@@ -182,21 +182,28 @@ def test_a_pruned_point_is_still_covered_at_its_own_belief(objective, monkeypatc
 
 
 def test_the_time_budget_covers_the_plans_evaluation(monkeypatch):
-    """With an evaluate_plan that takes 4 ms per plan node, the call still ends near its
-    budget: the trials stop early by the evaluation's estimate (without it: seconds late)."""
-    import time
+    """On a made-up clock (1 ms a trial, 4 ms per plan node to evaluate), the call still ends
+    near its budget: the trials stop early by the evaluation's estimate (without it: the
+    evaluation's seconds late). The clock is the module's, so no real timing is involved."""
+    from types import SimpleNamespace
+
+    clock = SimpleNamespace(now=0.0)
+
+    def perf_counter():
+        clock.now += 1e-3  # each look at the clock: one trial's (or the set-up's) time
+        return clock.now
 
     exact = _bounds.evaluate_plan
 
     def slow(model, plan):
-        time.sleep(4e-3 * sum(len(a) for a in plan.actions))
+        clock.now += 4e-3 * sum(len(a) for a in plan.actions)
         return exact(model, plan)
 
+    monkeypatch.setattr(_bounds, "time", SimpleNamespace(perf_counter=perf_counter))
     monkeypatch.setattr(_bounds, "evaluate_plan", slow)
     model = load(DATA / "4x3.95.POMDP")
-    start = time.perf_counter()
     res = pomdp_bounds(model, 30, "expected_log_reward", n_beliefs=2, time_budget=3.0, progress=False)
-    took = time.perf_counter() - start
+    took = clock.now - 1e-3  # from the call's first look at the clock
     nodes = sum(len(a) for a in res.policy.actions)
     assert res.trials > 0 and 4e-3 * nodes > 1.5  # the evaluation alone is long
-    assert took < 3.0 + 1.0, (took, nodes)
+    assert took < 3.0 + 0.5, (took, nodes)
