@@ -7,13 +7,13 @@ never loosen either bound, and the budgets must stop the search.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from test_alpha import _sure_death_model  # the sure-death POMDPs the exact planners are tested on
+from test_bounds_search_kernels import made_up_clock
 
 from survival_em.core.model import SurvivalModel
 from survival_em.formats import load
@@ -103,7 +103,7 @@ def test_more_trials_never_loosen_the_bounds(objective):
     assert runs[-1].upper - runs[-1].lower < runs[0].upper - runs[0].lower
 
 
-def test_a_gap_and_a_time_budget_stop_the_search():
+def test_a_gap_and_a_time_budget_stop_the_search(monkeypatch):
     model = _model("4x3.95")
     wide = pomdp_bounds(model, 8, "log_survival", n_beliefs=2, gap=100.0, progress=False)
     assert wide.trials == 0
@@ -111,9 +111,9 @@ def test_a_gap_and_a_time_budget_stop_the_search():
     half = (start.upper - start.lower) / 2
     res = pomdp_bounds(model, 8, "log_survival", n_beliefs=2, gap=half, max_trials=5000, progress=False)
     assert 0 < res.trials < 5000 and res.upper - res.backup_value <= half
-    t0 = time.perf_counter()
-    res = pomdp_bounds(model, 40, "expected_log_reward", n_beliefs=2, time_budget=0.3, progress=False)
-    assert time.perf_counter() - t0 < 5.0  # the backups at the sampled beliefs, then a trial at most
+    clock = made_up_clock(monkeypatch)  # 1 ms each look: 50 looks in 0.05 s, a few of them set-up
+    res = pomdp_bounds(model, 40, "expected_log_reward", n_beliefs=2, time_budget=0.05, progress=False)
+    assert 0 < res.trials < 50 and clock.now < 0.06  # fewer: the estimated evaluation is kept aside
     assert np.isfinite(res.lower) and res.lower <= res.upper
 
 

@@ -181,25 +181,32 @@ def test_a_pruned_point_is_still_covered_at_its_own_belief(objective, monkeypatc
     assert sum(p.n for p in search.points[:-1]) < sum(len(p) for p, _ in before)
 
 
-def test_the_time_budget_covers_the_plans_evaluation(monkeypatch):
-    """On a made-up clock (1 ms a trial, 4 ms per plan node to evaluate), the call still ends
-    near its budget: the trials stop early by the evaluation's estimate (without it: the
-    evaluation's seconds late). The clock is the module's, so no real timing is involved."""
+def made_up_clock(monkeypatch, per_look: float = 1e-3):
+    """pomdp_bounds' clock replaced by one that advances ``per_look`` seconds each time it is
+    read (one trial's or the set-up's time): what the budget stops is then deterministic."""
     from types import SimpleNamespace
 
     clock = SimpleNamespace(now=0.0)
 
     def perf_counter():
-        clock.now += 1e-3  # each look at the clock: one trial's (or the set-up's) time
+        clock.now += per_look
         return clock.now
 
+    monkeypatch.setattr(_bounds, "time", SimpleNamespace(perf_counter=perf_counter))
+    return clock
+
+
+def test_the_time_budget_covers_the_plans_evaluation(monkeypatch):
+    """On a made-up clock (1 ms a trial, 4 ms per plan node to evaluate), the call still ends
+    near its budget: the trials stop early by the evaluation's estimate (without it: the
+    evaluation's seconds late). No real timing is involved."""
+    clock = made_up_clock(monkeypatch)
     exact = _bounds.evaluate_plan
 
     def slow(model, plan):
         clock.now += 4e-3 * sum(len(a) for a in plan.actions)
         return exact(model, plan)
 
-    monkeypatch.setattr(_bounds, "time", SimpleNamespace(perf_counter=perf_counter))
     monkeypatch.setattr(_bounds, "evaluate_plan", slow)
     model = load(DATA / "4x3.95.POMDP")
     res = pomdp_bounds(model, 30, "expected_log_reward", n_beliefs=2, time_budget=3.0, progress=False)
