@@ -150,6 +150,10 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
     plan = check_plan(plan, model.n_observations, model.n_actions)
     obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
     obs_dense = obs.toarray()
+    # per observation o: the states that emit it and P(o|s') there (a step scatters only those)
+    emitting = [(cols, obs_dense[cols, o]) for o in range(obs_dense.shape[1])
+                if (cols := np.flatnonzero(obs_dense[:, o])).size]
+    observed = [o for o in range(obs_dense.shape[1]) if obs_dense[:, o].any()]
     r = np.asarray(model.reward)
     p = np.exp(r)
     k0 = len(plan.actions[0])
@@ -168,15 +172,8 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
             total = survived.sum()
             with np.errstate(divide="ignore"):
                 return PlanEvaluation(reward, float(np.log(total)) + log_scale if total > 0 else -np.inf)
-        succ = plan.successors[t]
-        nxt = np.zeros((len(plan.actions[t + 1]), model.n_states))
-        nxt_t = np.zeros_like(nxt)
-        for k, a in enumerate(act):
-            moved, moved_t = trans[a].T @ mu[k], trans[a].T @ survived[k]
-            for o in range(obs_dense.shape[1]):
-                if succ[k, o] >= 0:
-                    nxt[succ[k, o]] += moved * obs_dense[:, o]
-                    nxt_t[succ[k, o]] += moved_t * obs_dense[:, o]
+        nxt, nxt_t = _plan_step(trans, act, (mu, survived), plan.successors[t],
+                                len(plan.actions[t + 1]), (observed, emitting))
         total = nxt_t.sum()
         if total == 0:
             log_scale = -np.inf
@@ -185,6 +182,28 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
             log_scale += float(np.log(total))
         mu, mu_t = nxt, nxt_t
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _plan_step(trans, act, weights, succ, n_next: int, emission) -> tuple[np.ndarray, np.ndarray]:
+    """μ_{t+1} of :func:`evaluate_plan` for both weights (μ, μ̃): the nodes of one action move
+    together (one sparse product), then each observation o scatters the states that emit it to
+    the nodes succ[k, o] (one sparse sum over the nodes)."""
+    observed, emitting = emission
+    moved = [np.empty_like(w) for w in weights]
+    for a in np.unique(act):
+        rows = np.flatnonzero(act == a)
+        for w, m in zip(weights, moved, strict=True):
+            m[rows] = (trans[a].T @ w[rows].T).T
+    out = [np.zeros((n_next, w.shape[1])) for w in weights]
+    for o, (cols, p_o) in zip(observed, emitting, strict=True):
+        src = np.flatnonzero(succ[:, o] >= 0)
+        if not src.size:
+            continue
+        gather = sp.csr_array((np.ones(src.size), (succ[src, o], np.arange(src.size))),
+                              shape=(n_next, src.size))
+        for m, x in zip(moved, out, strict=True):
+            x[:, cols] += gather @ (m[np.ix_(src, cols)] * p_o)
+    return out[0], out[1]
 
 
 # -- the exact plan of the alpha vectors --------------------------------------------------------

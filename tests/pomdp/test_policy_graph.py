@@ -223,3 +223,49 @@ def test_the_alpha_planners_stop_at_their_time_limit():
     fallback = pomdp_optimum(model, 10, "expected_log_reward", time_limit=1e-9, tree_nodes=1,
                              n_beliefs=8)
     assert fallback.method == "bounds" and fallback.lower <= fallback.upper
+
+
+def _per_node_evaluation(model, plan):
+    """evaluate_plan's forward pass written node by node and observation by observation (the
+    recursion of its docstring, no grouping by action): T·J_T and log P(Ā_T)."""
+    obs = np.eye(model.n_states) if model.observations is None else model.observations.toarray()
+    r = np.asarray(model.reward)
+    mu = np.zeros((len(plan.actions[0]), model.n_states))
+    for o, k in zip(plan.root_observation, plan.root_node, strict=True):
+        mu[k] += model.initial * obs[:, o]
+    mu_t, log_scale, reward = mu.copy(), 0.0, 0.0
+    dense = [model.transitions(a).toarray() for a in range(model.n_actions)]
+    for t, act in enumerate(plan.actions):
+        for k, a in enumerate(act):
+            for s in np.flatnonzero(mu[k] > 0):
+                reward += mu[k, s] * r[s, a]
+        survived = mu_t * np.exp(r[:, act].T)
+        if t + 1 == len(plan.actions):
+            return reward, np.log(survived.sum()) + log_scale
+        nxt = np.zeros((len(plan.actions[t + 1]), model.n_states))
+        nxt_t = np.zeros_like(nxt)
+        for k, a in enumerate(act):
+            for o in range(obs.shape[1]):
+                child = plan.successors[t][k, o]
+                if child >= 0:
+                    nxt[child] += (mu[k] @ dense[a]) * obs[:, o]
+                    nxt_t[child] += (survived[k] @ dense[a]) * obs[:, o]
+        log_scale += np.log(nxt_t.sum())
+        mu, mu_t = nxt, nxt_t / nxt_t.sum()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_evaluate_plan_is_the_per_node_forward_pass(seed):
+    """Random plans (several actions per depth, nodes shared by many parents, some unreached)
+    on random POMDPs: the grouped pass of evaluate_plan against the node-by-node one."""
+    rng = np.random.default_rng(seed)
+    model = random_model(seed, 5, 3, 3, survival_per_action=True, sparse=seed % 2 == 1)
+    widths = rng.integers(1, 6, size=6)
+    actions = tuple(rng.integers(0, model.n_actions, size=w) for w in widths)
+    successors = tuple(rng.integers(0, widths[t + 1], size=(widths[t], model.n_observations))
+                       for t in range(len(widths) - 1))
+    roots = np.arange(model.n_observations)
+    plan = LayeredPlan(roots, rng.integers(0, widths[0], size=roots.size), actions, successors)
+    got = evaluate_plan(model, plan)
+    want = _per_node_evaluation(model, plan)
+    assert_allclose([got.expected_log_reward, got.log_survival], want, rtol=1e-13, atol=0)
