@@ -8,6 +8,7 @@ the figures' contents, and a whole sweep's files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
@@ -425,11 +426,19 @@ def test_cli_errors_are_one_line_with_the_status(tmp_path, capsys, monkeypatch):
 
 # -- a whole sweep, on threads of this process -----------------------------------------------
 
+@contextlib.contextmanager
+def _thread_cluster(n_workers: int, threads_per_worker: int):
+    """A client on a LocalCluster of worker threads in this process (its dashboard on a free port)."""
+    with distributed.LocalCluster(n_workers=n_workers, threads_per_worker=threads_per_worker,
+                                  processes=False, dashboard_address=":0", silence_logs=40) as cluster, \
+            distributed.Client(cluster) as c:
+        c.wait_for_workers(n_workers, timeout=60)
+        yield c
+
+
 @pytest.fixture(scope="module")
 def threads():
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0",
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as c:
-        c.wait_for_workers(1, timeout=60)
+    with _thread_cluster(1, 1) as c:
         yield c
 
 
@@ -779,9 +788,7 @@ def _seen_sweep(spec, out, cluster, monkeypatch, **kw) -> _SeenClient:
 
 @pytest.fixture(scope="module")
 def two_workers_three_threads():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=3, processes=False, dashboard_address=":0",
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as c:
-        c.wait_for_workers(2, timeout=60)
+    with _thread_cluster(2, 3) as c:
         yield c
 
 
