@@ -237,54 +237,57 @@ class Search:
 
         Returns (upper, lower) at b after the update, the action of the largest upper Q, and the
         successors with their bounds (each row's pairs, flattened)."""
-        nb, n_p, n = len(b), len(self.gs), self.n
-        kids = np.asarray(self.h_t @ b.T).T.reshape(nb * n_p, n)
-        live = kids.sum(axis=1) > 0
-        up = np.full(nb * n_p, -np.inf if self.survival else 0.0)
+        kids, live = self._successors(b)
+        up = np.full(len(kids), -np.inf if self.survival else 0.0)
         lo = up.copy()
-        karg = np.zeros(nb * n_p, dtype=np.int64)
+        karg = np.zeros(len(kids), dtype=np.int64)
         if live.any():
             up[live], lo[live], karg[live] = self.bounds_at(t + 1, kids[live])
-        up2, lo2 = up.reshape(nb, n_p), lo.reshape(nb, n_p)
-        if self.survival:
-            q_up, q_lo = _seg_logsumexp(up2, self.starts), _seg_logsumexp(lo2, self.starts)
-        else:
-            r = values_at(b, self.form.reward.T)
-            q_up = np.add.reduceat(up2, self.starts, axis=1) + r
-            q_lo = np.add.reduceat(lo2, self.starts, axis=1) + r
+        r = None if self.survival else values_at(b, self.form.reward.T)
+        q_up = self._action_values(up, len(b), r)
         new_up = q_up.max(axis=1)
         cur_up, cur_lo, _ = self.bounds_at(t, b)
         for k in np.flatnonzero(new_up < cur_up):
             self._add_point(t, b[k], float(new_up[k]))
-        a_lo = np.argmax(q_lo, axis=1)
-        new_lo = q_lo[np.arange(nb), a_lo]
-        karg2 = karg.reshape(nb, n_p)
-        for k in range(nb):
-            if new_lo[k] > cur_lo[k] or not self.gamma[t].n:
-                self._add_vector(t, int(a_lo[k]), karg2[k])
+        new_lo = self._keep_lower(t, self._action_values(lo, len(b), r), karg, cur_lo)
         return (np.minimum(new_up, cur_up), np.maximum(new_lo, cur_lo), np.argmax(q_up, axis=1),
                 (kids, up, lo, karg))
 
     def backup_lower(self, t: int, b: np.ndarray) -> None:
         """The lower half of :meth:`backup` alone at the rows of ``b`` (depth t ≤ T − 2)."""
-        nb, n_p, n = len(b), len(self.gs), self.n
-        kids = np.asarray(self.h_t @ b.T).T.reshape(nb * n_p, n)
-        live = kids.sum(axis=1) > 0
-        lo = np.full(nb * n_p, -np.inf if self.survival else 0.0)
-        karg = np.zeros(nb * n_p, dtype=np.int64)
+        kids, live = self._successors(b)
+        lo = np.full(len(kids), -np.inf if self.survival else 0.0)
+        karg = np.zeros(len(kids), dtype=np.int64)
         if live.any():
             lo[live], karg[live] = self.lower_at(t + 1, kids[live])
-        lo2 = lo.reshape(nb, n_p)
-        if self.survival:
-            q_lo = _seg_logsumexp(lo2, self.starts)
-        else:
-            q_lo = np.add.reduceat(lo2, self.starts, axis=1) + values_at(b, self.form.reward.T)
-        cur_lo = self.lower_at(t, b)[0]
+        r = None if self.survival else values_at(b, self.form.reward.T)
+        self._keep_lower(t, self._action_values(lo, len(b), r), karg, self.lower_at(t, b)[0])
+
+    def _successors(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The unnormalised successor beliefs of each row of ``b``, one per (action, observation)
+        pair (flattened, row by row), and which of them are reached (mass > 0)."""
+        kids = np.asarray(self.h_t @ b.T).T.reshape(len(b) * len(self.gs), self.n)
+        return kids, kids.sum(axis=1) > 0
+
+    def _action_values(self, per_pair: np.ndarray, nb: int, reward) -> np.ndarray:
+        """(nb, A) Q from the pairs' values: log-sum per action (log P; ``reward`` None), else
+        the sum plus the expected reward ``reward`` (nb, A)."""
+        pairs = per_pair.reshape(nb, len(self.gs))
+        if reward is None:
+            return _seg_logsumexp(pairs, self.starts)
+        return np.add.reduceat(pairs, self.starts, axis=1) + reward
+
+    def _keep_lower(self, t: int, q_lo: np.ndarray, karg: np.ndarray, cur_lo: np.ndarray) -> np.ndarray:
+        """Add the vector of each row's best lower action where it beats ``cur_lo`` (or Γ_t is
+        empty); the rows' best lower Q."""
+        nb = len(q_lo)
         a_lo = np.argmax(q_lo, axis=1)
         new_lo = q_lo[np.arange(nb), a_lo]
-        karg2 = karg.reshape(nb, n_p)
-        for k in np.flatnonzero(new_lo > cur_lo):
-            self._add_vector(t, int(a_lo[k]), karg2[k])
+        karg2 = karg.reshape(nb, len(self.gs))
+        for k in range(nb):
+            if new_lo[k] > cur_lo[k] or not self.gamma[t].n:
+                self._add_vector(t, int(a_lo[k]), karg2[k])
+        return new_lo
 
     def _add_vector(self, t: int, a: int, karg: np.ndarray) -> None:
         mine = np.flatnonzero(self.pair_a == a)

@@ -151,9 +151,8 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
     obs = sp.identity(model.n_states, format="csr") if model.observations is None else model.observations
     obs_dense = obs.toarray()
     # per observation o: the states that emit it and P(o|s') there (a step scatters only those)
-    emitting = [(cols, obs_dense[cols, o]) for o in range(obs_dense.shape[1])
+    emitting = [(o, cols, obs_dense[cols, o]) for o in range(obs_dense.shape[1])
                 if (cols := np.flatnonzero(obs_dense[:, o])).size]
-    observed = [o for o in range(obs_dense.shape[1]) if obs_dense[:, o].any()]
     r = np.asarray(model.reward)
     p = np.exp(r)
     k0 = len(plan.actions[0])
@@ -173,7 +172,7 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
             with np.errstate(divide="ignore"):
                 return PlanEvaluation(reward, float(np.log(total)) + log_scale if total > 0 else -np.inf)
         nxt, nxt_t = _plan_step(trans, act, (mu, survived), plan.successors[t],
-                                len(plan.actions[t + 1]), (observed, emitting))
+                                len(plan.actions[t + 1]), emitting)
         total = nxt_t.sum()
         if total == 0:
             log_scale = -np.inf
@@ -184,18 +183,17 @@ def evaluate_plan(model: SurvivalModel, plan: LayeredPlan) -> PlanEvaluation:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _plan_step(trans, act, weights, succ, n_next: int, emission) -> tuple[np.ndarray, np.ndarray]:
+def _plan_step(trans, act, weights, succ, n_next: int, emitting) -> tuple[np.ndarray, np.ndarray]:
     """μ_{t+1} of :func:`evaluate_plan` for both weights (μ, μ̃): the nodes of one action move
-    together (one sparse product), then each observation o scatters the states that emit it to
-    the nodes succ[k, o] (one sparse sum over the nodes)."""
-    observed, emitting = emission
+    together (one sparse product), then each observation o of ``emitting`` (o, the states that
+    emit it, P(o|s') there) scatters those states to the nodes succ[k, o] (one sparse sum)."""
     moved = [np.empty_like(w) for w in weights]
     for a in np.unique(act):
         rows = np.flatnonzero(act == a)
         for w, m in zip(weights, moved, strict=True):
             m[rows] = (trans[a].T @ w[rows].T).T
     out = [np.zeros((n_next, w.shape[1])) for w in weights]
-    for o, (cols, p_o) in zip(observed, emitting, strict=True):
+    for o, cols, p_o in emitting:
         src = np.flatnonzero(succ[:, o] >= 0)
         if not src.size:
             continue

@@ -786,6 +786,15 @@ def _seen_sweep(spec, out, cluster, monkeypatch, **kw) -> _SeenClient:
     return seen
 
 
+def _interrupted_after_the_first_batch(spec, out, client, **kw) -> None:
+    """A made-up sweep stopped by an interrupt as its first batch's rows are kept."""
+    def stop(key, rows):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, client=client, progress=False, on_result=stop, **kw)
+
+
 @pytest.fixture(scope="module")
 def two_workers_three_threads():
     with _thread_cluster(2, 3) as c:
@@ -812,14 +821,7 @@ def test_claims_batches_count_the_workers_and_what_is_left(two_workers_three_thr
     assert [len(b) for b in seen.batches] == [2] * 8 + [1]  # ceil(17 / (8 · 2 workers)) = 2
     # resumed with 2 of 16 done: ceil(14 / 8) = 2 (not ceil(16 / 8) or ceil(18 / 8))
     spec = claims_sweep("random:0-15:3,2", 2, 2, "C9")
-
-    def stop_after_the_first(key, rows):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(engine, "run_batch", _made_up_batch)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=False,
-                  on_result=stop_after_the_first)
+    _interrupted_after_the_first_batch(spec, tmp_path / "e", threads, plot=False)  # run_batch: made up
     seen = _seen_sweep(spec, tmp_path / "e", threads, monkeypatch, resume=True)
     assert [len(b) for b in seen.batches] == [2] * 7
 
@@ -858,13 +860,7 @@ def test_the_bar_counts_tasks_from_those_done_before(progress, terminal, shown, 
     skips and counts to the total, in tasks."""
     spec = claims_sweep("random:0-3:3,2", 2, 2, "C9")
     monkeypatch.setattr(engine, "run_batch", _made_up_batch)
-
-    def stop_after_the_first(key, rows):
-        raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False, batch=1,
-                  on_result=stop_after_the_first)
+    _interrupted_after_the_first_batch(spec, tmp_path / "d", threads, plot=False, batch=1)
     assert capsys.readouterr().err == ""
     monkeypatch.setattr(sys.stderr, "isatty", lambda: terminal)
     res = run_sweep(spec, tmp_path / "d", client=threads, progress=progress, plot=False, resume=True)
@@ -948,13 +944,7 @@ def test_the_figure_only_when_asked_and_the_sweep_finished(threads, tmp_path, mo
     monkeypatch.setattr(engine, "run_batch", _made_up_batch)
     run_sweep(spec, tmp_path / "d", client=threads, progress=False, plot=False, batch=1)
     assert not (tmp_path / "d" / "figure.png").exists()
-
-    def stop_after_the_first(key, rows):
-        raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=True, batch=1,
-                  on_result=stop_after_the_first)
+    _interrupted_after_the_first_batch(spec, tmp_path / "e", threads, plot=True, batch=1)
     assert (tmp_path / "e" / "summary.json").exists() and not (tmp_path / "e" / "figure.png").exists()
     run_sweep(spec, tmp_path / "e", client=threads, progress=False, plot=True, resume=True)
     assert (tmp_path / "e" / "figure.png").stat().st_size > 1000
